@@ -1,0 +1,519 @@
+//! One environment: an episode of a drone among obstacles, stepped at the decision rate.
+//!
+//! A step is one 20 Hz decision: the action (network output in [-1, 1]^2, scaled by `a_max`) is
+//! held for `physics_hz / control_hz` physics ticks, during which the obstacles move in closed
+//! form, the drone is integrated by [`crate::dynamics`] and collisions are checked every tick.
+//! Then the lidar takes a sub-scan, the encoder updates the map and the reward is computed.
+//! Everything is driven by the env's own seeded RNG: the same seed gives the same episode bit
+//! for bit, whatever thread steps it.
+
+use crate::config::{LidarPattern, SimConfig};
+use crate::dynamics::{QuadParams, Quadrotor};
+use crate::lidar::Lidar;
+use crate::reward::{self, DynamicView, RewardInput, RewardTerms};
+use crate::scenario::{self, Motion, Scenario};
+use crate::world::World;
+use crate::SimError;
+use dynav_proto::encoder::ObstacleEncoder;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+/// Number of state values: `[v_x, v_y, a_prev_x, a_prev_y]`.
+pub const STATE_LEN: usize = 4;
+/// Number of command values: goal minus position, `[x, y]`.
+pub const COMMAND_LEN: usize = 2;
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Goal reached and held without collision.
+    Success,
+    /// Hit an obstacle or a wall.
+    Collision,
+    /// Step limit reached.
+    Timeout,
+}
+
+impl Outcome {
+    /// Lower-case name.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Outcome::Success => "success",
+            Outcome::Collision => "collision",
+            Outcome::Timeout => "timeout",
+        }
+    }
+}
+
+/// Per-episode metrics, as the paper reports them (Table III).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeMetrics {
+    /// Scenario of the episode.
+    pub scenario: Scenario,
+    /// Seed the episode was drawn from.
+    pub seed: u64,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Decisions taken.
+    pub steps: u32,
+    /// Flight time: until the goal was first reached (success) or the end, seconds.
+    pub time_s: f32,
+    /// Path length flown over that time, metres.
+    pub path_length: f32,
+    /// Average speed `path_length / time_s`, m/s.
+    pub average_speed: f32,
+    /// Straight start-goal distance, metres.
+    pub straight_distance: f32,
+    /// The paper's `R_l = 10 l / |P_g - P_s|`.
+    pub path_ratio: f32,
+    /// Smallest clearance to any obstacle surface over the episode, metres.
+    pub min_clearance: f32,
+    /// Sum of rewards.
+    pub episode_return: f32,
+}
+
+/// Result of one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepInfo {
+    /// Reward of the step.
+    pub reward: f32,
+    /// Every reward term.
+    pub terms: RewardTerms,
+    /// Ended by collision or success (no bootstrap).
+    pub terminated: bool,
+    /// Ended by the step limit (bootstrap from the value).
+    pub truncated: bool,
+    /// Metrics of the finished episode, when it ended.
+    pub metrics: Option<EpisodeMetrics>,
+}
+
+impl StepInfo {
+    /// The episode ended on this step.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// A single environment.
+#[derive(Debug)]
+pub struct Env {
+    cfg: Arc<SimConfig>,
+    scenario: Scenario,
+    rng: ChaCha8Rng,
+    seed: u64,
+    world: World,
+    motion: Motion,
+    drone: Quadrotor,
+    lidar: Lidar,
+    encoder: ObstacleEncoder,
+    noise: f32,
+    points: Vec<[f32; 3]>,
+    start: [f32; 2],
+    goal: [f32; 2],
+    cmd_prev: [f32; 2],
+    goal_prev: f32,
+    steps: u32,
+    time: f32,
+    path: f32,
+    reached_at: Option<(f32, f32)>,
+    hold: f32,
+    min_clearance: f32,
+    episode_return: f32,
+    dyn_views: Vec<DynamicView>,
+    finished: bool,
+}
+
+impl Env {
+    /// An environment on `scenario`, reset to the episode of `seed`.
+    pub fn new(cfg: Arc<SimConfig>, scenario: Scenario, seed: u64) -> Result<Self, SimError> {
+        cfg.validate()?;
+        let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| SimError::Config(e.to_string()))?;
+        let lidar = Lidar::new(&cfg.lidar, cfg.lidar.pattern, cfg.timing.control_hz, cfg.encoder.sectors);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let layout = scenario::generate(scenario, &cfg, &mut rng)?;
+        let drone = Quadrotor::new([0.0; 3], 0.0, QuadParams { lag: 0.1, drag: 0.0, tilt_max: 0.6, latency_ticks: 0 });
+        let mut env = Self {
+            cfg,
+            scenario,
+            rng,
+            seed,
+            world: layout.world,
+            motion: layout.motion,
+            drone,
+            lidar,
+            encoder,
+            noise: 0.0,
+            points: Vec::new(),
+            start: layout.start,
+            goal: layout.goal,
+            cmd_prev: [0.0; 2],
+            goal_prev: 0.0,
+            steps: 0,
+            time: 0.0,
+            path: 0.0,
+            reached_at: None,
+            hold: 0.0,
+            min_clearance: f32::INFINITY,
+            episode_return: 0.0,
+            dyn_views: Vec::new(),
+            finished: false,
+        };
+        env.begin_episode();
+        Ok(env)
+    }
+
+    /// Starts the episode of `seed` (same seed, same episode).
+    pub fn reset(&mut self, seed: u64) -> Result<(), SimError> {
+        self.seed = seed;
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        let layout = scenario::generate(self.scenario, &self.cfg, &mut self.rng)?;
+        self.world = layout.world;
+        self.motion = layout.motion;
+        self.start = layout.start;
+        self.goal = layout.goal;
+        self.begin_episode();
+        Ok(())
+    }
+
+    fn begin_episode(&mut self) {
+        let r = &self.cfg.randomization;
+        let draw = |rng: &mut ChaCha8Rng, v: [f32; 2]| if v[1] > v[0] { rng.random_range(v[0]..v[1]) } else { v[0] };
+        let params = QuadParams {
+            lag: draw(&mut self.rng, r.lag_s),
+            drag: draw(&mut self.rng, r.drag),
+            tilt_max: self.cfg.drone.tilt_max_deg.to_radians(),
+            latency_ticks: self.rng.random_range(r.latency_ticks[0]..=r.latency_ticks[1]),
+        };
+        self.noise = draw(&mut self.rng, r.range_noise_m);
+        let yaw = self.rng.random_range(0.0..std::f32::consts::TAU);
+        let phase = self.rng.random::<u32>() as u64;
+        self.drone = Quadrotor::new([self.start[0], self.start[1], self.cfg.drone.altitude], yaw, params);
+        self.lidar.reset(phase);
+        self.encoder.reset();
+        self.cmd_prev = [0.0; 2];
+        self.goal_prev = self.goal_distance();
+        self.steps = 0;
+        self.time = 0.0;
+        self.path = 0.0;
+        self.reached_at = None;
+        self.hold = 0.0;
+        self.min_clearance = f32::INFINITY;
+        self.episode_return = 0.0;
+        self.finished = false;
+        self.sense();
+    }
+
+    fn goal_distance(&self) -> f32 {
+        let p = self.drone.pos;
+        ((self.goal[0] - p[0]).powi(2) + (self.goal[1] - p[1]).powi(2)).sqrt()
+    }
+
+    fn clearance(&self) -> f32 {
+        let p = [self.drone.pos[0], self.drone.pos[1]];
+        let z = self.drone.pos[2];
+        let mut c = self.world.static_distance(p);
+        for i in 0..self.world.dynamics.len() {
+            c = c.min(self.world.dynamic_distance(i, p, z));
+        }
+        c - self.cfg.drone.radius
+    }
+
+    fn sense(&mut self) {
+        if self.lidar.pattern() == LidarPattern::Mid360 {
+            self.world.sync_colliders();
+        }
+        let att = self.drone.attitude();
+        self.lidar.scan(&self.world, self.drone.pos, &att, self.noise, &mut self.rng, &mut self.points);
+        let pos = Vector3::new(self.drone.pos[0], self.drone.pos[1], self.drone.pos[2]);
+        self.encoder.push(&self.points, &att, &pos);
+    }
+
+    /// Applies `action` (network output, clipped to [-1, 1] per axis) for one decision.
+    pub fn step(&mut self, action: [f32; 2]) -> StepInfo {
+        let a_max = self.cfg.drone.a_max;
+        let clip = |x: f32| if x.is_finite() { x.clamp(-1.0, 1.0) } else { 0.0 };
+        let cmd = [clip(action[0]) * a_max, clip(action[1]) * a_max];
+        let dt = 1.0 / self.cfg.timing.physics_hz;
+        let mut collided = false;
+        let mut succeeded = false;
+        for _ in 0..self.cfg.substeps() {
+            let before = self.drone.pos;
+            self.drone.step(cmd, dt);
+            let drone_xy = [self.drone.pos[0], self.drone.pos[1]];
+            scenario::advance_dynamics(&mut self.world, &self.motion, dt, drone_xy, &mut self.rng);
+            self.time += dt;
+            self.path += ((self.drone.pos[0] - before[0]).powi(2) + (self.drone.pos[1] - before[1]).powi(2)).sqrt();
+            let clearance = self.clearance();
+            self.min_clearance = self.min_clearance.min(clearance.max(0.0));
+            if clearance <= 0.0 {
+                collided = true;
+                break;
+            }
+            if self.goal_distance() <= self.cfg.goal.reach_radius {
+                if self.reached_at.is_none() {
+                    self.reached_at = Some((self.time, self.path));
+                }
+                self.hold += dt;
+                if self.hold + 1e-6 >= self.cfg.goal.hold_s {
+                    succeeded = true;
+                    break;
+                }
+            } else {
+                self.reached_at = None;
+                self.hold = 0.0;
+            }
+        }
+        self.steps += 1;
+        if !collided {
+            self.sense();
+        }
+        let p = [self.drone.pos[0], self.drone.pos[1]];
+        let z = self.drone.pos[2];
+        self.dyn_views.clear();
+        for (i, o) in self.world.dynamics.iter().enumerate() {
+            self.dyn_views.push(DynamicView {
+                distance: self.world.dynamic_distance(i, p, z),
+                to_drone: [p[0] - o.pos[0], p[1] - o.pos[1]],
+                velocity: o.vel,
+            });
+        }
+        let g = self.goal_distance();
+        let terms = reward::compute(
+            &self.cfg.reward,
+            &RewardInput {
+                velocity: [self.drone.vel[0], self.drone.vel[1]],
+                accel: cmd,
+                accel_prev: self.cmd_prev,
+                a_max,
+                goal_distance: g,
+                goal_distance_prev: self.goal_prev,
+                static_distance: self.world.static_distance(p),
+                dynamics: &self.dyn_views,
+                collided,
+                succeeded,
+            },
+        );
+        self.cmd_prev = cmd;
+        self.goal_prev = g;
+        self.episode_return += terms.total;
+        let truncated = !collided && !succeeded && self.steps >= self.cfg.max_steps();
+        let terminated = collided || succeeded;
+        let metrics = (terminated || truncated).then(|| {
+            self.finished = true;
+            let outcome = if succeeded {
+                Outcome::Success
+            } else if collided {
+                Outcome::Collision
+            } else {
+                Outcome::Timeout
+            };
+            let (time_s, path_length) = match (outcome, self.reached_at) {
+                (Outcome::Success, Some(r)) => r,
+                _ => (self.time, self.path),
+            };
+            let straight = ((self.goal[0] - self.start[0]).powi(2) + (self.goal[1] - self.start[1]).powi(2)).sqrt();
+            EpisodeMetrics {
+                scenario: self.scenario,
+                seed: self.seed,
+                outcome,
+                steps: self.steps,
+                time_s,
+                path_length,
+                average_speed: if time_s > 0.0 { path_length / time_s } else { 0.0 },
+                straight_distance: straight,
+                path_ratio: if straight > 0.0 { 10.0 * path_length / straight } else { 0.0 },
+                min_clearance: self.min_clearance,
+                episode_return: self.episode_return,
+            }
+        });
+        StepInfo { reward: terms.total, terms, terminated, truncated, metrics }
+    }
+
+    /// Writes the observation: the map (`sectors x history`), the state
+    /// `[v_x, v_y, a_prev_x, a_prev_y]` (m/s, m/s^2, in H) and the command `goal - position` (m, H).
+    pub fn observe(&self, map: &mut [f32], state: &mut [f32], command: &mut [f32]) {
+        map.copy_from_slice(self.encoder.map());
+        state.copy_from_slice(&[self.drone.vel[0], self.drone.vel[1], self.cmd_prev[0], self.cmd_prev[1]]);
+        command.copy_from_slice(&[self.goal[0] - self.drone.pos[0], self.goal[1] - self.drone.pos[1]]);
+    }
+
+    /// The map of the last decision.
+    pub fn map(&self) -> &[f32] {
+        self.encoder.map()
+    }
+
+    /// The last lidar sub-scan, body frame.
+    pub fn points(&self) -> &[[f32; 3]] {
+        &self.points
+    }
+
+    /// The drone.
+    pub fn drone(&self) -> &Quadrotor {
+        &self.drone
+    }
+
+    /// The world.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Goal position.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Start position.
+    pub fn start(&self) -> [f32; 2] {
+        self.start
+    }
+
+    /// Seed of the current episode.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Scenario.
+    pub fn scenario(&self) -> Scenario {
+        self.scenario
+    }
+
+    /// Decisions taken in this episode.
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// Simulated time in this episode, seconds.
+    pub fn time(&self) -> f32 {
+        self.time
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.cfg
+    }
+
+    /// Whether the episode has ended (call [`Env::reset`]).
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::controller::GoalSeeker;
+
+    fn run(seed: u64, pattern: LidarPattern) -> (Vec<u32>, EpisodeMetrics, Vec<f32>) {
+        let mut cfg = SimConfig::default();
+        cfg.lidar.pattern = pattern;
+        let mut env = Env::new(Arc::new(cfg), Scenario::Benchmark(3), seed).unwrap();
+        let ctl = GoalSeeker::default();
+        let mut trace = Vec::new();
+        let (mut map, mut state, mut cmd) = (vec![0.0; 1296], [0.0; 4], [0.0; 2]);
+        loop {
+            env.observe(&mut map, &mut state, &mut cmd);
+            let a = ctl.act(&state, &cmd, env.config().drone.a_max);
+            let info = env.step(a);
+            trace.push(info.reward.to_bits());
+            trace.extend(env.drone().pos.iter().map(|v| v.to_bits()));
+            trace.extend(env.map().iter().step_by(37).map(|v| v.to_bits()));
+            if let Some(m) = info.metrics {
+                return (trace, m, env.map().to_vec());
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_same_episode_bit_for_bit() {
+        for pattern in [LidarPattern::Training, LidarPattern::Mid360] {
+            let (a, ma, map_a) = run(42, pattern);
+            let (b, mb, map_b) = run(42, pattern);
+            assert_eq!(a, b);
+            assert_eq!(ma, mb);
+            assert_eq!(
+                map_a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                map_b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            let (c, _, _) = run(43, pattern);
+            assert_ne!(a, c, "a different seed gives a different episode");
+        }
+    }
+
+    #[test]
+    fn metrics_follow_the_paper_definitions() {
+        let cfg = Arc::new(SimConfig::default());
+        // Scenario 4 has no static obstacles; find an episode the goal seeker finishes.
+        let ctl = GoalSeeker::default();
+        let mut found = false;
+        for seed in 0..20 {
+            let mut env = Env::new(cfg.clone(), Scenario::Benchmark(4), seed).unwrap();
+            let (mut map, mut state, mut cmd) = (vec![0.0; 1296], [0.0; 4], [0.0; 2]);
+            let m = loop {
+                env.observe(&mut map, &mut state, &mut cmd);
+                let info = env.step(ctl.act(&state, &cmd, 6.0));
+                if let Some(m) = info.metrics {
+                    break m;
+                }
+            };
+            if m.outcome == Outcome::Success {
+                assert!((m.path_ratio - 10.0 * m.path_length / m.straight_distance).abs() < 1e-4);
+                assert!(m.path_ratio >= 10.0 - 0.5, "path at least (almost) the straight line: {}", m.path_ratio);
+                assert!((m.average_speed - m.path_length / m.time_s).abs() < 1e-4);
+                assert!(m.min_clearance > 0.0);
+                found = true;
+                break;
+            }
+            assert!(m.outcome == Outcome::Collision || m.steps == 800);
+        }
+        assert!(found, "the goal seeker reaches some goals in scenario 4");
+    }
+
+    #[test]
+    fn collision_ends_the_episode_with_the_penalty() {
+        let cfg = Arc::new(SimConfig::default());
+        let mut env = Env::new(cfg, Scenario::Training, 3).unwrap();
+        // Fly flat out east until something is hit (the wall at the latest).
+        let info = loop {
+            let info = env.step([1.0, 0.0]);
+            if info.done() {
+                break info;
+            }
+        };
+        let m = info.metrics.unwrap();
+        assert_eq!(m.outcome, Outcome::Collision);
+        assert!(info.terminated && !info.truncated);
+        assert!(info.reward < -5.0);
+        assert!(env.finished());
+    }
+
+    #[test]
+    fn timeout_is_a_truncation() {
+        let mut cfg = SimConfig::default();
+        cfg.timing.episode_time_s = 1.0;
+        let mut env = Env::new(Arc::new(cfg), Scenario::Benchmark(4), 1).unwrap();
+        let mut last = None;
+        for _ in 0..20 {
+            last = Some(env.step([0.0, 0.0]));
+        }
+        let info = last.unwrap();
+        assert!(info.truncated && !info.terminated);
+        assert_eq!(info.metrics.unwrap().outcome, Outcome::Timeout);
+    }
+
+    #[test]
+    fn observation_is_in_the_horizontal_frame() {
+        let cfg = Arc::new(SimConfig::default());
+        let mut env = Env::new(cfg, Scenario::Benchmark(1), 5).unwrap();
+        env.step([0.5, -0.25]);
+        let (mut map, mut state, mut cmd) = (vec![0.0; 1296], [0.0; 4], [0.0; 2]);
+        env.observe(&mut map, &mut state, &mut cmd);
+        assert_eq!(&state[2..], &[3.0, -1.5]);
+        let d = env.drone();
+        assert_eq!(cmd, [env.goal()[0] - d.pos[0], env.goal()[1] - d.pos[1]]);
+        assert!(map.iter().any(|&v| v < 1.0), "the walls or obstacles show up within 10 m");
+        assert!(map.iter().all(|&v| (0.0..=1.0).contains(&v)));
+    }
+}

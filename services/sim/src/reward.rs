@@ -1,0 +1,400 @@
+//! The paper's reward (Sec. III-C-2, DESIGN §6), every weight and threshold in config.
+//!
+//! `R = r_b - k_a|a| - k_v r_v - k_g g - k_p r_p - k_j r_j - k_o (r_o + r_d) + k_h r_h`, plus a
+//! collision penalty on the step that ends the episode by collision and an optional success bonus
+//! (0 reproduces the paper, which has none).
+//!
+//! Units and choices the paper leaves open, fixed here:
+//! * `a` in `k_a|a|` and `r_j` is the commanded acceleration divided by `a_max` (the network
+//!   output, in [-1, 1] per axis), so `exp(|a(t) - a(t-1)|)` stays bounded; set
+//!   `normalized_accel = false` to use m/s^2.
+//! * `d` (static) and `d_i` (dynamic) are distances from the drone's centre to the closest point
+//!   of the obstacle's surface; walls count as static obstacles.
+//! * `theta_i` is the angle between obstacle i's velocity and the vector from the obstacle to the
+//!   drone; `c_i` the drone's distance from the line through the obstacle along its velocity.
+//!   An obstacle at rest has `k_i = 1`.
+
+use crate::SimError;
+use serde::{Deserialize, Serialize};
+
+/// How dynamic obstacles are penalised (the ablation of Table IV).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DynamicPenalty {
+    /// The paper's dilated dynamic-obstacle reward `r_d` (eq. 13-15).
+    Dilated,
+    /// Ablation: `r_o`'s static form applied to dynamic obstacles (`k_i = 1`).
+    StaticForm,
+}
+
+/// Reward weights and thresholds. Positive weights; the signs are those of the equation above.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Base reward `r_b` per step without collision.
+    pub r_b: f32,
+    /// Weight of the acceleration magnitude `|a|`.
+    pub k_a: f32,
+    /// Weight of the velocity-range term `r_v`.
+    pub k_v: f32,
+    /// Upper speed of `r_vmax`, m/s.
+    pub v_max: f32,
+    /// Lower speed of `r_vmin`, m/s.
+    pub v_min: f32,
+    /// Weight of the goal distance `g`.
+    pub k_g: f32,
+    /// Weight of the progress term `r_p`.
+    pub k_p: f32,
+    /// Weight of the jerk term `r_j`.
+    pub k_j: f32,
+    /// Weight of the obstacle terms `r_o + r_d`.
+    pub k_o: f32,
+    /// Safety distance `d_s`, metres.
+    pub d_s: f32,
+    /// Weight of the hovering term `r_h`.
+    pub k_h: f32,
+    /// Hovering threshold `g_h`, metres.
+    pub g_h: f32,
+    /// Penalty added (subtracted) on a collision.
+    pub collision_penalty: f32,
+    /// Bonus on success (goal reached and held); 0 = the paper.
+    pub success_bonus: f32,
+    /// Dynamic-obstacle term or its ablation.
+    pub dynamic_penalty: DynamicPenalty,
+    /// Use `a / a_max` in the acceleration and jerk terms.
+    pub normalized_accel: bool,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            r_b: 0.05,
+            k_a: 0.01,
+            k_v: 0.1,
+            v_max: 6.0,
+            v_min: 0.5,
+            k_g: 0.002,
+            k_p: 2.0,
+            k_j: 0.05,
+            k_o: 0.2,
+            d_s: 1.0,
+            k_h: 0.2,
+            g_h: 1.0,
+            collision_penalty: 10.0,
+            success_bonus: 5.0,
+            dynamic_penalty: DynamicPenalty::Dilated,
+            normalized_accel: true,
+        }
+    }
+}
+
+impl RewardConfig {
+    /// Checks that every weight and threshold is finite and non-negative.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let fields = [
+            ("r_b", self.r_b),
+            ("k_a", self.k_a),
+            ("k_v", self.k_v),
+            ("v_max", self.v_max),
+            ("v_min", self.v_min),
+            ("k_g", self.k_g),
+            ("k_p", self.k_p),
+            ("k_j", self.k_j),
+            ("k_o", self.k_o),
+            ("d_s", self.d_s),
+            ("k_h", self.k_h),
+            ("g_h", self.g_h),
+            ("collision_penalty", self.collision_penalty),
+            ("success_bonus", self.success_bonus),
+        ];
+        for (name, v) in fields {
+            if !v.is_finite() || v < 0.0 {
+                return Err(SimError::Config(format!("reward.{name} must be finite and >= 0, got {v}")));
+            }
+        }
+        if self.v_min > self.v_max {
+            return Err(SimError::Config("reward.v_min must not exceed reward.v_max".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A dynamic obstacle as the reward sees it, in the horizontal plane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DynamicView {
+    /// Distance from the drone to the obstacle's surface, metres.
+    pub distance: f32,
+    /// Vector from the obstacle's centre to the drone.
+    pub to_drone: [f32; 2],
+    /// Obstacle velocity.
+    pub velocity: [f32; 2],
+}
+
+/// What one step of the reward needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RewardInput<'a> {
+    /// Drone velocity (horizontal), m/s.
+    pub velocity: [f32; 2],
+    /// This step's acceleration command, m/s^2.
+    pub accel: [f32; 2],
+    /// Previous step's acceleration command, m/s^2.
+    pub accel_prev: [f32; 2],
+    /// `a_max`, for the normalised acceleration terms.
+    pub a_max: f32,
+    /// Goal distance now, `g(t)`.
+    pub goal_distance: f32,
+    /// Goal distance at the previous step, `g(t-1)`.
+    pub goal_distance_prev: f32,
+    /// Distance to the closest static obstacle (or wall); `f32::INFINITY` if none.
+    pub static_distance: f32,
+    /// Dynamic obstacles.
+    pub dynamics: &'a [DynamicView],
+    /// The step ended in a collision.
+    pub collided: bool,
+    /// The step completed the success criterion.
+    pub succeeded: bool,
+}
+
+/// Every term of one step, for logging and tests.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RewardTerms {
+    /// `|a|` as used (normalised or not).
+    pub accel: f32,
+    /// `r_v = r_vmax + r_vmin`.
+    pub r_v: f32,
+    /// Goal distance `g`.
+    pub g: f32,
+    /// `r_p`.
+    pub r_p: f32,
+    /// `r_j`.
+    pub r_j: f32,
+    /// `r_o`.
+    pub r_o: f32,
+    /// `r_d`.
+    pub r_d: f32,
+    /// `r_h`.
+    pub r_h: f32,
+    /// The total reward `R` of the step.
+    pub total: f32,
+}
+
+fn norm2(v: [f32; 2]) -> f32 {
+    (v[0] * v[0] + v[1] * v[1]).sqrt()
+}
+
+/// `r_v = r_vmax + r_vmin` (eq. 5-7).
+pub fn velocity_term(speed: f32, v_min: f32, v_max: f32) -> f32 {
+    let hi = if speed > v_max { (speed - v_max).exp() - 1.0 } else { 0.0 };
+    let lo = if speed < v_min { (v_min - speed).exp() - 1.0 } else { 0.0 };
+    hi + lo
+}
+
+/// `exp(d_s - d) - 1` when `d <= d_s`, else 0 (eq. 11; also eq. 14 with `d / k`).
+pub fn proximity_term(d: f32, d_s: f32) -> f32 {
+    if d <= d_s {
+        (d_s - d).exp() - 1.0
+    } else {
+        0.0
+    }
+}
+
+/// Dilation ratio `k_i` (eq. 13) of an obstacle moving with `velocity`, `to_drone` the vector
+/// from the obstacle to the drone.
+pub fn dilation(velocity: [f32; 2], to_drone: [f32; 2]) -> f32 {
+    let speed = norm2(velocity);
+    let dist = norm2(to_drone);
+    if speed <= 0.0 || dist <= 0.0 {
+        return 1.0;
+    }
+    let cos = ((velocity[0] * to_drone[0] + velocity[1] * to_drone[1]) / (speed * dist)).clamp(-1.0, 1.0);
+    let theta = cos.acos();
+    if theta > std::f32::consts::FRAC_PI_2 {
+        return 1.0;
+    }
+    // Clearance from the drone to the line through the obstacle along its velocity.
+    let clearance = (velocity[0] * to_drone[1] - velocity[1] * to_drone[0]).abs() / speed;
+    1.0 + speed * (1.0 - 2.0 * theta / std::f32::consts::PI) * (1.0 / (1.0 + clearance)).exp()
+}
+
+/// Computes every term and the total for one step.
+pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
+    let scale = if cfg.normalized_accel && input.a_max > 0.0 { 1.0 / input.a_max } else { 1.0 };
+    let a = [input.accel[0] * scale, input.accel[1] * scale];
+    let a_prev = [input.accel_prev[0] * scale, input.accel_prev[1] * scale];
+    let accel = norm2(a);
+    let r_v = velocity_term(norm2(input.velocity), cfg.v_min, cfg.v_max);
+    let g = input.goal_distance;
+    let r_p = (g - input.goal_distance_prev).exp() - 1.0;
+    let r_j = norm2([a[0] - a_prev[0], a[1] - a_prev[1]]).exp() - 1.0;
+    let r_o = proximity_term(input.static_distance, cfg.d_s);
+    let r_d = input
+        .dynamics
+        .iter()
+        .map(|o| {
+            let k = match cfg.dynamic_penalty {
+                DynamicPenalty::Dilated => dilation(o.velocity, o.to_drone),
+                DynamicPenalty::StaticForm => 1.0,
+            };
+            proximity_term(o.distance / k, cfg.d_s)
+        })
+        .sum::<f32>();
+    let r_h = if g <= cfg.g_h { (cfg.g_h - g).exp() - 1.0 } else { 0.0 };
+    let mut total =
+        -cfg.k_a * accel - cfg.k_v * r_v - cfg.k_g * g - cfg.k_p * r_p - cfg.k_j * r_j - cfg.k_o * (r_o + r_d)
+            + cfg.k_h * r_h;
+    if input.collided {
+        total -= cfg.collision_penalty;
+    } else {
+        total += cfg.r_b;
+    }
+    if input.succeeded {
+        total += cfg.success_bonus;
+    }
+    RewardTerms { accel, r_v, g, r_p, r_j, r_o, r_d, r_h, total }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f32::consts::{E, FRAC_PI_4};
+
+    fn close(a: f32, b: f32) {
+        assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "{a} != {b}");
+    }
+
+    fn quiet() -> RewardInput<'static> {
+        RewardInput {
+            velocity: [2.0, 0.0],
+            accel: [0.0, 0.0],
+            accel_prev: [0.0, 0.0],
+            a_max: 6.0,
+            goal_distance: 5.0,
+            goal_distance_prev: 5.0,
+            static_distance: f32::INFINITY,
+            dynamics: &[],
+            collided: false,
+            succeeded: false,
+        }
+    }
+
+    #[test]
+    fn velocity_term_above_inside_and_below_the_band() {
+        close(velocity_term(7.0, 0.5, 6.0), E - 1.0);
+        close(velocity_term(3.0, 0.5, 6.0), 0.0);
+        close(velocity_term(6.0, 0.5, 6.0), 0.0);
+        close(velocity_term(0.0, 0.5, 6.0), 0.5f32.exp() - 1.0);
+    }
+
+    #[test]
+    fn progress_term() {
+        let cfg = RewardConfig::default();
+        let mut i = quiet();
+        i.goal_distance = 4.8;
+        let t = compute(&cfg, &i);
+        close(t.r_p, (-0.2f32).exp() - 1.0);
+        i.goal_distance = 5.3;
+        close(compute(&cfg, &i).r_p, 0.3f32.exp() - 1.0);
+    }
+
+    #[test]
+    fn jerk_and_accel_terms_use_normalised_commands() {
+        let cfg = RewardConfig::default();
+        let mut i = quiet();
+        i.accel = [6.0, 0.0];
+        i.accel_prev = [0.0, -6.0 * 0.75];
+        let t = compute(&cfg, &i);
+        close(t.accel, 1.0);
+        close(t.r_j, 1.25f32.exp() - 1.0); // |(1, 0.75)| = 1.25
+        let raw = RewardConfig { normalized_accel: false, ..cfg };
+        let t = compute(&raw, &i);
+        close(t.accel, 6.0);
+        close(t.r_j, 7.5f32.exp() - 1.0);
+    }
+
+    #[test]
+    fn static_obstacle_term() {
+        close(proximity_term(1.5, 1.0), 0.0);
+        close(proximity_term(1.0, 1.0), 0.0);
+        close(proximity_term(0.4, 1.0), 0.6f32.exp() - 1.0);
+        close(proximity_term(0.0, 1.0), E - 1.0);
+    }
+
+    #[test]
+    fn dilation_at_zero_quarter_and_right_angles() {
+        // theta = 0: drone straight ahead on the velocity line, c = 0.
+        close(dilation([5.0, 0.0], [3.0, 0.0]), 1.0 + 5.0 * E);
+        // theta = pi/4 with the drone at (2, 2) from the obstacle: c = 2.
+        let k = dilation([5.0, 0.0], [2.0, 2.0]);
+        close(k, 1.0 + 5.0 * 0.5 * (1.0f32 / 3.0).exp());
+        // Same angle, nearer the line (c = 0.5): larger dilation.
+        let near = dilation([5.0, 0.0], [0.5, 0.5]);
+        close(near, 1.0 + 5.0 * 0.5 * (1.0f32 / 1.5).exp());
+        assert!(near > k);
+        // theta = pi/2 exactly: (1 - 1) = 0 -> k = 1; beyond pi/2 (behind): 1.
+        close(dilation([5.0, 0.0], [0.0, 2.0]), 1.0);
+        close(dilation([5.0, 0.0], [-2.0, 0.1]), 1.0);
+        // At rest: 1.
+        close(dilation([0.0, 0.0], [1.0, 0.0]), 1.0);
+        let _ = FRAC_PI_4;
+    }
+
+    #[test]
+    fn dynamic_term_dilates_distance_and_the_ablation_does_not() {
+        let dynamics = [DynamicView { distance: 3.0, to_drone: [3.0, 0.0], velocity: [5.0, 0.0] }];
+        let mut i = quiet();
+        i.dynamics = &dynamics;
+        let cfg = RewardConfig::default();
+        let k = 1.0 + 5.0 * E;
+        let t = compute(&cfg, &i);
+        close(t.r_d, (1.0 - 3.0 / k).exp() - 1.0);
+        let abl = RewardConfig { dynamic_penalty: DynamicPenalty::StaticForm, ..cfg.clone() };
+        close(compute(&abl, &i).r_d, 0.0); // 3 m > d_s without dilation
+                                           // Two obstacles sum.
+        let two = [dynamics[0], DynamicView { distance: 0.5, to_drone: [0.0, -0.5], velocity: [0.0, 0.0] }];
+        i.dynamics = &two;
+        close(compute(&cfg, &i).r_d, (1.0 - 3.0 / k).exp() - 1.0 + 0.5f32.exp() - 1.0);
+    }
+
+    #[test]
+    fn hover_term() {
+        let cfg = RewardConfig::default();
+        let mut i = quiet();
+        i.goal_distance = 0.25;
+        i.goal_distance_prev = 0.25;
+        close(compute(&cfg, &i).r_h, 0.75f32.exp() - 1.0);
+        i.goal_distance = 1.5;
+        i.goal_distance_prev = 1.5;
+        close(compute(&cfg, &i).r_h, 0.0);
+    }
+
+    #[test]
+    fn total_combines_every_weighted_term() {
+        let cfg = RewardConfig::default();
+        let dynamics = [DynamicView { distance: 0.8, to_drone: [0.8, 0.0], velocity: [-1.0, 0.0] }];
+        let i = RewardInput {
+            velocity: [0.3, 0.0],
+            accel: [3.0, 0.0],
+            accel_prev: [0.0, 0.0],
+            a_max: 6.0,
+            goal_distance: 0.9,
+            goal_distance_prev: 1.0,
+            static_distance: 0.6,
+            dynamics: &dynamics,
+            collided: false,
+            succeeded: false,
+        };
+        let t = compute(&cfg, &i);
+        let r_v = 0.2f32.exp() - 1.0;
+        let r_p = (-0.1f32).exp() - 1.0;
+        let r_j = 0.5f32.exp() - 1.0;
+        let r_o = 0.4f32.exp() - 1.0;
+        let r_d = 0.2f32.exp() - 1.0; // moving away: k = 1
+        let r_h = 0.1f32.exp() - 1.0;
+        let want = 0.05 - 0.01 * 0.5 - 0.1 * r_v - 0.002 * 0.9 - 2.0 * r_p - 0.05 * r_j - 0.2 * (r_o + r_d) + 0.2 * r_h;
+        close(t.total, want);
+        let crash = RewardInput { collided: true, ..i.clone() };
+        close(compute(&cfg, &crash).total, want - 0.05 - 10.0);
+        let win = RewardInput { succeeded: true, ..i };
+        close(compute(&cfg, &win).total, want + 5.0);
+    }
+}
