@@ -44,14 +44,7 @@ pub struct EncoderConfig {
 
 impl Default for EncoderConfig {
     fn default() -> Self {
-        Self {
-            sectors: 36,
-            history: 36,
-            window: 2,
-            d_max: 10.0,
-            z_half_band: 1.0,
-            motion_compensation: false,
-        }
+        Self { sectors: 36, history: 36, window: 2, d_max: 10.0, z_half_band: 1.0, motion_compensation: false }
     }
 }
 
@@ -60,34 +53,19 @@ impl EncoderConfig {
     pub fn validate(&self) -> Result<(), ProtoError> {
         let bad = |what: String| Err(ProtoError::InvalidConfig(what));
         if self.sectors < 3 || self.sectors > 4096 {
-            return bad(format!(
-                "encoder.sectors must be in 3..=4096, got {}",
-                self.sectors
-            ));
+            return bad(format!("encoder.sectors must be in 3..=4096, got {}", self.sectors));
         }
         if self.history == 0 || self.history > 4096 {
-            return bad(format!(
-                "encoder.history must be in 1..=4096, got {}",
-                self.history
-            ));
+            return bad(format!("encoder.history must be in 1..=4096, got {}", self.history));
         }
         if self.window == 0 || self.window > 64 {
-            return bad(format!(
-                "encoder.window must be in 1..=64, got {}",
-                self.window
-            ));
+            return bad(format!("encoder.window must be in 1..=64, got {}", self.window));
         }
         if !(self.d_max.is_finite() && self.d_max > 0.0) {
-            return bad(format!(
-                "encoder.d_max must be a positive finite number, got {}",
-                self.d_max
-            ));
+            return bad(format!("encoder.d_max must be a positive finite number, got {}", self.d_max));
         }
         if !(self.z_half_band.is_finite() && self.z_half_band >= 0.0) {
-            return bad(format!(
-                "encoder.z_half_band must be a non-negative finite number, got {}",
-                self.z_half_band
-            ));
+            return bad(format!("encoder.z_half_band must be a non-negative finite number, got {}", self.z_half_band));
         }
         Ok(())
     }
@@ -97,12 +75,7 @@ impl EncoderConfig {
     pub fn spec_string(&self) -> String {
         format!(
             "dynav-encoder/v1 sectors={} history={} window={} d_max={:?} z_half_band={:?} motion_compensation={}",
-            self.sectors,
-            self.history,
-            self.window,
-            self.d_max,
-            self.z_half_band,
-            self.motion_compensation
+            self.sectors, self.history, self.window, self.d_max, self.z_half_band, self.motion_compensation
         )
     }
 
@@ -329,11 +302,7 @@ impl ObstacleEncoder {
         }
         debug_assert_eq!(self.current.len(), n);
         for c in &mut self.current {
-            *c = if c.is_finite() {
-                (*c * inv).min(1.0)
-            } else {
-                1.0
-            };
+            *c = if c.is_finite() { (*c * inv).min(1.0) } else { 1.0 };
         }
     }
 
@@ -361,9 +330,7 @@ fn fast_atan2(y: f32, x: f32) -> f32 {
     // Odd polynomial fit of atan on [0, 1], max error about 1e-5 rad.
     let r = a
         * (0.999_977_26
-            + s * (-0.332_623_47
-                + s * (0.193_543_46
-                    + s * (-0.116_432_87 + s * (0.052_653_32 + s * -0.011_721_2)))));
+            + s * (-0.332_623_47 + s * (0.193_543_46 + s * (-0.116_432_87 + s * (0.052_653_32 + s * -0.011_721_2)))));
     let mut r = r;
     if ay > ax {
         r = std::f32::consts::FRAC_PI_2 - r;
@@ -421,9 +388,7 @@ mod tests {
     fn single_point_sets_its_sector_only() {
         let mut e = enc();
         // 5 m at azimuth 15 deg -> sector 1 (10..20 deg), D = 0.5.
-        let o = e
-            .push(&[at(5.0, 15.0, 0.0)], &level(), &Vector3::zeros())
-            .to_vec();
+        let o = e.push(&[at(5.0, 15.0, 0.0)], &level(), &Vector3::zeros()).to_vec();
         for (s, &d) in o.iter().enumerate() {
             if s == 1 {
                 assert!((d - 0.5).abs() < 1e-6, "{d}");
@@ -479,11 +444,7 @@ mod tests {
     #[test]
     fn d_max_is_exclusive() {
         let mut e = enc();
-        let pts = [
-            at(10.0, 5.0, 0.0),
-            at(9.999, 15.0, 0.0),
-            at(25.0, 25.0, 0.0),
-        ];
+        let pts = [at(10.0, 5.0, 0.0), at(9.999, 15.0, 0.0), at(25.0, 25.0, 0.0)];
         let o = e.push(&pts, &level(), &Vector3::zeros()).to_vec();
         assert_eq!(o[0], 1.0, "exactly d_max is not counted");
         assert!((o[1] - 0.9999).abs() < 1e-5);
@@ -493,11 +454,7 @@ mod tests {
     #[test]
     fn minimum_over_points_of_a_sector() {
         let mut e = enc();
-        let pts = [
-            at(8.0, 101.0, 0.2),
-            at(3.0, 109.0, -0.5),
-            at(6.0, 105.0, 0.0),
-        ];
+        let pts = [at(8.0, 101.0, 0.2), at(3.0, 109.0, -0.5), at(6.0, 105.0, 0.0)];
         let o = e.push(&pts, &level(), &Vector3::zeros()).to_vec();
         let want = (9.0f32 + 0.25).sqrt() / 10.0;
         assert!((o[10] - want).abs() < 1e-6);
@@ -518,10 +475,7 @@ mod tests {
 
     #[test]
     fn history_shifts_newest_first() {
-        let cfg = EncoderConfig {
-            window: 1,
-            ..Default::default()
-        };
+        let cfg = EncoderConfig { window: 1, ..Default::default() };
         let mut e = ObstacleEncoder::new(cfg).unwrap();
         let z = Vector3::zeros();
         e.push(&[at(1.0, 5.0, 0.0)], &level(), &z);
@@ -535,14 +489,15 @@ mod tests {
         assert!(m[3..36].iter().all(|&d| d == 1.0));
         // Row 1 untouched.
         assert!(m[36..72].iter().all(|&d| d == 1.0));
-        // After 36 more empty frames the first reading has left the map.
-        for _ in 0..34 {
+        // After 33 more empty frames (36 in all) the first reading sits in the oldest column ...
+        for _ in 0..33 {
             e.push(&[], &level(), &z);
         }
-        assert!(
-            (e.map()[35] - 0.3).abs() < 1e-6,
-            "oldest column holds the first of the last 36"
-        );
+        assert!((e.map()[35] - 0.1).abs() < 1e-6, "oldest column holds the first of the last 36");
+        // ... one more and it has left the map; three more and the row is free again.
+        e.push(&[], &level(), &z);
+        assert!((e.map()[35] - 0.2).abs() < 1e-6);
+        e.push(&[], &level(), &z);
         e.push(&[], &level(), &z);
         assert!(e.map()[0..36].iter().all(|&d| d == 1.0));
         e.reset();
@@ -557,20 +512,15 @@ mod tests {
         for i in 0..720 {
             let az = i as f32 * 0.5 + 0.25;
             let r = 2.0 + (i % 17) as f32 * 0.4;
-            let z = -1.4 + (i % 29) as f32 * 0.1;
+            // Heights straddle the band (+-1 m) but keep clear of its edges, where rounding decides.
+            let z = -1.45 + (i % 29) as f32 * 0.1;
             world_pts.push(at(r, az, z));
         }
         let mut level_enc = enc();
-        let want = level_enc
-            .push(&world_pts, &level(), &Vector3::zeros())
-            .to_vec();
+        let want = level_enc.push(&world_pts, &level(), &Vector3::zeros()).to_vec();
         assert!(want.iter().any(|&d| d < 1.0));
-        for (roll, pitch, yaw) in [
-            (20.0f32, 0.0f32, 0.0f32),
-            (0.0, -25.0, 0.0),
-            (15.0, 10.0, 73.0),
-            (0.0, 0.0, 180.0),
-        ] {
+        for (roll, pitch, yaw) in [(20.0f32, 0.0f32, 0.0f32), (0.0, -25.0, 0.0), (15.0, 10.0, 73.0), (0.0, 0.0, 180.0)]
+        {
             let q = UnitQuaternion::from_euler_angles(roll * DEG, pitch * DEG, yaw * DEG);
             // What the lidar measures in B: p_B = R^T p_H.
             let body: Vec<[f32; 3]> = world_pts
@@ -598,26 +548,16 @@ mod tests {
         let z = Vector3::zeros();
         // A static wall point 5 m east of the origin, seen from x=0 at k=0. At k=1 the drone is at
         // x=2 and sees nothing (say, occluded). With compensation the old point is 3 m ahead.
-        let cfg = EncoderConfig {
-            motion_compensation: true,
-            ..Default::default()
-        };
+        let cfg = EncoderConfig { motion_compensation: true, ..Default::default() };
         let mut on = ObstacleEncoder::new(cfg).unwrap();
         on.push(&[[5.0, 0.0, 0.0]], &level(), &z);
-        let o = on
-            .push(&[], &level(), &Vector3::new(2.0, 0.0, 0.0))
-            .to_vec();
+        let o = on.push(&[], &level(), &Vector3::new(2.0, 0.0, 0.0)).to_vec();
         assert!((o[0] - 0.3).abs() < 1e-6, "{}", o[0]);
         // Translation can also move a point across a sector boundary and out of the z band.
-        let cfg = EncoderConfig {
-            motion_compensation: true,
-            ..Default::default()
-        };
+        let cfg = EncoderConfig { motion_compensation: true, ..Default::default() };
         let mut on = ObstacleEncoder::new(cfg).unwrap();
         on.push(&[[4.0, 0.5, 0.0], [3.0, -3.0, 0.9]], &level(), &z);
-        let o = on
-            .push(&[], &level(), &Vector3::new(0.0, 1.0, -0.2))
-            .to_vec();
+        let o = on.push(&[], &level(), &Vector3::new(0.0, 1.0, -0.2)).to_vec();
         // (4, -0.5, 0.2) -> sector 35 at sqrt(16.29); (3,-4,1.1) leaves the band.
         assert!((o[35] - 16.29f32.sqrt() / 10.0).abs() < 1e-6, "{}", o[35]);
         assert_eq!(o[0], 1.0);
@@ -625,39 +565,19 @@ mod tests {
         // Without compensation the old point stays where it was measured.
         let mut off = enc();
         off.push(&[[5.0, 0.0, 0.0]], &level(), &z);
-        let o = off
-            .push(&[], &level(), &Vector3::new(2.0, 0.0, 0.0))
-            .to_vec();
+        let o = off.push(&[], &level(), &Vector3::new(2.0, 0.0, 0.0)).to_vec();
         assert!((o[0] - 0.5).abs() < 1e-6);
     }
 
     #[test]
     fn invalid_configs_are_refused() {
         for cfg in [
-            EncoderConfig {
-                sectors: 0,
-                ..Default::default()
-            },
-            EncoderConfig {
-                history: 0,
-                ..Default::default()
-            },
-            EncoderConfig {
-                window: 0,
-                ..Default::default()
-            },
-            EncoderConfig {
-                d_max: f32::NAN,
-                ..Default::default()
-            },
-            EncoderConfig {
-                d_max: -1.0,
-                ..Default::default()
-            },
-            EncoderConfig {
-                z_half_band: -0.1,
-                ..Default::default()
-            },
+            EncoderConfig { sectors: 0, ..Default::default() },
+            EncoderConfig { history: 0, ..Default::default() },
+            EncoderConfig { window: 0, ..Default::default() },
+            EncoderConfig { d_max: f32::NAN, ..Default::default() },
+            EncoderConfig { d_max: -1.0, ..Default::default() },
+            EncoderConfig { z_half_band: -0.1, ..Default::default() },
         ] {
             assert!(ObstacleEncoder::new(cfg).is_err());
         }
@@ -667,15 +587,7 @@ mod tests {
     fn non_finite_points_are_ignored() {
         let mut e = enc();
         let o = e
-            .push(
-                &[
-                    [f32::NAN, 0.0, 0.0],
-                    [f32::INFINITY, 1.0, 0.0],
-                    [1.0, f32::NAN, 0.0],
-                ],
-                &level(),
-                &Vector3::zeros(),
-            )
+            .push(&[[f32::NAN, 0.0, 0.0], [f32::INFINITY, 1.0, 0.0], [1.0, f32::NAN, 0.0]], &level(), &Vector3::zeros())
             .to_vec();
         assert!(o.iter().all(|&d| d == 1.0));
     }

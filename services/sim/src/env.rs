@@ -123,6 +123,36 @@ pub struct Env {
     episode_return: f32,
     dyn_views: Vec<DynamicView>,
     finished: bool,
+    profile: Option<Profile>,
+}
+
+/// Time spent in each part of [`Env::step`] while profiling is on (see [`Env::set_profiling`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Profile {
+    /// Decisions profiled.
+    pub steps: u64,
+    /// Obstacle motion, ns.
+    pub motion_ns: u64,
+    /// Drone dynamics, ns.
+    pub dynamics_ns: u64,
+    /// Collision and goal checks, ns.
+    pub collision_ns: u64,
+    /// Lidar sub-scan, ns.
+    pub lidar_ns: u64,
+    /// Encoder, ns.
+    pub encoder_ns: u64,
+    /// Reward, ns.
+    pub reward_ns: u64,
+    /// Episode resets, ns (counted by the caller that resets).
+    pub reset_ns: u64,
+}
+
+fn lap(profile: &mut Option<Profile>, t: &mut Option<std::time::Instant>, f: impl FnOnce(&mut Profile) -> &mut u64) {
+    if let (Some(p), Some(t0)) = (profile.as_mut(), t.as_mut()) {
+        let now = std::time::Instant::now();
+        *f(p) += now.duration_since(*t0).as_nanos() as u64;
+        *t0 = now;
+    }
 }
 
 impl Env {
@@ -159,6 +189,7 @@ impl Env {
             episode_return: 0.0,
             dyn_views: Vec::new(),
             finished: false,
+            profile: None,
         };
         env.begin_episode();
         Ok(env)
@@ -166,6 +197,7 @@ impl Env {
 
     /// Starts the episode of `seed` (same seed, same episode).
     pub fn reset(&mut self, seed: u64) -> Result<(), SimError> {
+        let t0 = self.profile.is_some().then(std::time::Instant::now);
         self.seed = seed;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         let layout = scenario::generate(self.scenario, &self.cfg, &mut self.rng)?;
@@ -174,6 +206,9 @@ impl Env {
         self.start = layout.start;
         self.goal = layout.goal;
         self.begin_episode();
+        if let (Some(p), Some(t0)) = (self.profile.as_mut(), t0) {
+            p.reset_ns += t0.elapsed().as_nanos() as u64;
+        }
         Ok(())
     }
 
@@ -221,13 +256,33 @@ impl Env {
     }
 
     fn sense(&mut self) {
+        let mut t = self.profile.is_some().then(std::time::Instant::now);
         if self.lidar.pattern() == LidarPattern::Mid360 {
             self.world.sync_colliders();
         }
         let att = self.drone.attitude();
         self.lidar.scan(&self.world, self.drone.pos, &att, self.noise, &mut self.rng, &mut self.points);
+        lap(&mut self.profile, &mut t, |p| &mut p.lidar_ns);
         let pos = Vector3::new(self.drone.pos[0], self.drone.pos[1], self.drone.pos[2]);
         self.encoder.push(&self.points, &att, &pos);
+        lap(&mut self.profile, &mut t, |p| &mut p.encoder_ns);
+    }
+
+    /// Takes a sub-scan of the current state with another lidar (fidelity measurements).
+    pub fn scan_with<R: Rng>(&mut self, lidar: &mut Lidar, rng: &mut R, out: &mut Vec<[f32; 3]>) {
+        self.world.sync_colliders();
+        let att = self.drone.attitude();
+        lidar.scan(&self.world, self.drone.pos, &att, self.noise, rng, out);
+    }
+
+    /// Turns per-part timing of [`Env::step`] on (zeroed) or off.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.profile = on.then(Profile::default);
+    }
+
+    /// Per-part timing collected since profiling was turned on.
+    pub fn profile(&self) -> Option<Profile> {
+        self.profile
     }
 
     /// Applies `action` (network output, clipped to [-1, 1] per axis) for one decision.
@@ -238,11 +293,14 @@ impl Env {
         let dt = 1.0 / self.cfg.timing.physics_hz;
         let mut collided = false;
         let mut succeeded = false;
+        let mut t = self.profile.is_some().then(std::time::Instant::now);
         for _ in 0..self.cfg.substeps() {
             let before = self.drone.pos;
             self.drone.step(cmd, dt);
+            lap(&mut self.profile, &mut t, |p| &mut p.dynamics_ns);
             let drone_xy = [self.drone.pos[0], self.drone.pos[1]];
             scenario::advance_dynamics(&mut self.world, &self.motion, dt, drone_xy, &mut self.rng);
+            lap(&mut self.profile, &mut t, |p| &mut p.motion_ns);
             self.time += dt;
             self.path += ((self.drone.pos[0] - before[0]).powi(2) + (self.drone.pos[1] - before[1]).powi(2)).sqrt();
             let clearance = self.clearance();
@@ -264,11 +322,14 @@ impl Env {
                 self.reached_at = None;
                 self.hold = 0.0;
             }
+            lap(&mut self.profile, &mut t, |p| &mut p.collision_ns);
         }
+        lap(&mut self.profile, &mut t, |p| &mut p.collision_ns);
         self.steps += 1;
         if !collided {
             self.sense();
         }
+        let mut t = self.profile.is_some().then(std::time::Instant::now);
         let p = [self.drone.pos[0], self.drone.pos[1]];
         let z = self.drone.pos[2];
         self.dyn_views.clear();
@@ -328,6 +389,10 @@ impl Env {
                 episode_return: self.episode_return,
             }
         });
+        lap(&mut self.profile, &mut t, |p| &mut p.reward_ns);
+        if let Some(p) = self.profile.as_mut() {
+            p.steps += 1;
+        }
         StepInfo { reward: terms.total, terms, terminated, truncated, metrics }
     }
 

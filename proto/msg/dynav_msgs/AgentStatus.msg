@@ -1,0 +1,25 @@
+# Episode and safety state of one agent (simulated or real), published on dynav/agent/{id}/status.
+uint8 EVENT_RUNNING=0
+uint8 EVENT_SUCCESS=1
+uint8 EVENT_COLLISION=2
+uint8 EVENT_TIMEOUT=3
+uint8 EVENT_RESET=4
+uint8 MODE_NOMINAL=0
+uint8 MODE_FAILSAFE_HOVER=1
+uint8 MODE_DISARMED=2
+std_msgs/Header header
+uint32 agent_id
+uint32 episode
+uint8 event
+uint8 mode
+string scenario
+uint64 seed
+uint32 steps
+float32 episode_time
+float32 path_length
+float32 average_speed
+float32 path_ratio
+float32 goal_distance
+float32 min_clearance
+float32 episode_return
+string detail

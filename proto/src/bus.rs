@@ -1,0 +1,125 @@
+//! Zenoh session settings shared by every dynav service: one place for the defaults that are safe
+//! on a laptop, in a cluster and on a robot.
+//!
+//! Zenoh's own defaults listen on every interface and scout by multicast; dynav never does. A
+//! peer listens on loopback (a free port) unless told otherwise, scouting is off, and every link is
+//! an explicit endpoint. This module holds only data (no Zenoh dependency, so the drone-side crates
+//! stay small); services turn [`BusConfig::json5_entries`] into a `zenoh::Config` with
+//! `insert_json5`.
+
+use serde::{Deserialize, Serialize};
+
+/// Errors of a bus configuration.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum BusError {
+    /// The mode is not `peer` or `client`.
+    #[error("zenoh mode must be \"peer\" or \"client\", got {0:?}")]
+    Mode(String),
+    /// An endpoint is not `proto/address:port`.
+    #[error("zenoh endpoint {0:?} is not of the form tcp/HOST:PORT")]
+    Endpoint(String),
+    /// A client without anything to connect to.
+    #[error("client mode needs at least one --connect endpoint (a zenohd router)")]
+    ClientWithoutConnect,
+}
+
+/// How a service joins the bus.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BusConfig {
+    /// `peer` (embedded default, no router) or `client` (through a zenohd router).
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (peers or routers).
+    pub connect: Vec<String>,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        Self::loopback_peer()
+    }
+}
+
+impl BusConfig {
+    /// A peer on a free loopback port, connecting to nothing.
+    pub fn loopback_peer() -> Self {
+        Self { mode: "peer".into(), listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![] }
+    }
+
+    /// A peer listening on `listen` and connecting to `connect`.
+    pub fn peer(listen: Vec<String>, connect: Vec<String>) -> Self {
+        Self { mode: "peer".into(), listen, connect }
+    }
+
+    /// Checks the mode and the endpoints' syntax.
+    pub fn validate(&self) -> Result<(), BusError> {
+        if self.mode != "peer" && self.mode != "client" {
+            return Err(BusError::Mode(self.mode.clone()));
+        }
+        for e in self.listen.iter().chain(&self.connect) {
+            let ok = e.split_once('/').is_some_and(|(proto, rest)| {
+                !proto.is_empty()
+                    && proto.chars().all(|c| c.is_ascii_alphanumeric())
+                    && rest.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
+            });
+            if !ok {
+                return Err(BusError::Endpoint(e.clone()));
+            }
+        }
+        if self.mode == "client" && self.connect.is_empty() {
+            return Err(BusError::ClientWithoutConnect);
+        }
+        Ok(())
+    }
+
+    /// `(key, json5 value)` pairs for `zenoh::Config::insert_json5`, scouting off.
+    pub fn json5_entries(&self) -> Result<Vec<(&'static str, String)>, BusError> {
+        self.validate()?;
+        let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
+        let mut out = vec![
+            ("mode", format!("{:?}", self.mode)),
+            ("scouting/multicast/enabled", "false".to_string()),
+            ("connect/endpoints", list(&self.connect)),
+        ];
+        if self.mode == "peer" || !self.listen.is_empty() {
+            out.push(("listen/endpoints", list(&self.listen)));
+        }
+        Ok(out)
+    }
+}
+
+/// A free TCP port on 127.0.0.1 (for tests and embedded setups that must know the port).
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(l.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_loopback_without_scouting() {
+        let e = BusConfig::default().json5_entries().expect("valid");
+        assert!(e.contains(&("mode", "\"peer\"".into())));
+        assert!(e.contains(&("scouting/multicast/enabled", "false".into())));
+        assert!(e.contains(&("listen/endpoints", "[\"tcp/127.0.0.1:0\"]".into())));
+        assert!(e.contains(&("connect/endpoints", "[]".into())));
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        assert_eq!(
+            BusConfig { mode: "router".into(), ..Default::default() }.validate(),
+            Err(BusError::Mode("router".into()))
+        );
+        assert!(BusConfig::peer(vec!["127.0.0.1:7447".into()], vec![]).validate().is_err());
+        assert!(BusConfig::peer(vec![], vec!["tcp/localhost:99999".into()]).validate().is_err());
+        let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec![] };
+        assert_eq!(c.validate(), Err(BusError::ClientWithoutConnect));
+        let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec!["tcp/127.0.0.1:7447".into()] };
+        assert!(c.validate().is_ok());
+        assert!(!c.json5_entries().expect("valid").iter().any(|(k, _)| *k == "listen/endpoints"));
+    }
+}

@@ -1,0 +1,25 @@
+//! `std_msgs`: [`Header`].
+
+use super::builtin_interfaces::Time;
+use serde::{Deserialize, Serialize};
+
+/// `std_msgs/msg/Header`: timestamp and coordinate frame of stamped data.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Header {
+    /// When the data was acquired (or, for commands, issued).
+    pub stamp: Time,
+    /// Frame the data is expressed in, e.g. `"world"`, `"base_link"`, `"livox_frame"`.
+    pub frame_id: String,
+}
+
+impl Header {
+    /// A header stamped `stamp_ns` nanoseconds after the clock's epoch, in frame `frame_id`.
+    pub fn new(stamp_ns: u64, frame_id: impl Into<String>) -> Self {
+        Header { stamp: Time::from_nanos(stamp_ns), frame_id: frame_id.into() }
+    }
+
+    /// The stamp in nanoseconds (0 for stamps before the epoch).
+    pub fn stamp_ns(&self) -> u64 {
+        self.stamp.to_nanos()
+    }
+}

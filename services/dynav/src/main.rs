@@ -1,0 +1,206 @@
+//! `dynav`: the one command line of the dynav services. It only wires the libraries together.
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use dynav_sim::config::SimConfig;
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(name = "dynav", version, about = "Learned quadrotor flight among fast-moving obstacles, as Zenoh services")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// The main job: fly a few agents through benchmark scenario 1 over the bus and print the metrics.
+    Demo(DemoArgs),
+    /// Run K simulated agents as a Zenoh service.
+    Sim(SimArgs),
+    /// Benchmarks that print a table.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchWhat {
+    /// Simulator throughput, per-part breakdown, encoder time, thread scaling, lidar fidelity.
+    Sim {
+        /// Decisions for the single-thread throughput figure.
+        #[arg(long, default_value_t = 20_000)]
+        steps: u64,
+        /// Frames for the training-lidar fidelity comparison.
+        #[arg(long, default_value_t = 10_000)]
+        fidelity_frames: u64,
+        /// Simulator config (TOML); default: the embedded one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+#[derive(Args, Debug, Clone)]
+struct ZenohArgs {
+    /// Zenoh endpoints to listen on (default: a free loopback port).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to (peers or a zenohd router).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Zenoh session mode.
+    #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
+    mode: String,
+}
+
+impl ZenohArgs {
+    fn to_bus(&self) -> dynav_proto::bus::BusConfig {
+        dynav_proto::bus::BusConfig {
+            mode: self.mode.clone(),
+            listen: if self.listen.is_empty() && self.mode == "peer" {
+                vec!["tcp/127.0.0.1:0".into()]
+            } else {
+                self.listen.clone()
+            },
+            connect: self.connect.clone(),
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+struct SimArgs {
+    /// Number of simulated agents.
+    #[arg(long, default_value_t = 4)]
+    agents: u32,
+    /// Scenario: train, or 1..5 (Table III).
+    #[arg(long, default_value = "1")]
+    scenario: String,
+    /// Ask this policy (dynav/policy/{name}/act) for actions; default: the built-in straight-to-goal controller.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop after this many episodes in total (default: run until Ctrl-C).
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Real-time factor: 1 = wall-clock pace, 0 = as fast as possible.
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Deadline of one policy query, milliseconds (the agents brake when it passes).
+    #[arg(long, default_value_t = 500)]
+    policy_timeout_ms: u64,
+    /// Lidar pattern published on points: mid360 or training (overrides the config).
+    #[arg(long)]
+    lidar: Option<String>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+#[derive(Args, Debug)]
+struct DemoArgs {
+    /// Number of simulated agents.
+    #[arg(long, default_value_t = 4)]
+    agents: u32,
+    /// Episodes to fly in total.
+    #[arg(long, default_value_t = 8)]
+    episodes: u64,
+    /// Real-time factor (0 = as fast as possible).
+    #[arg(long, default_value_t = 0.0)]
+    rate: f64,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
+    match path {
+        Some(p) => SimConfig::from_file(p).with_context(|| format!("loading {}", p.display())),
+        None => Ok(SimConfig::default()),
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    init_tracing();
+    match cli.command {
+        Command::Bench { what: BenchWhat::Sim { steps, fidelity_frames, config } } => {
+            let cfg = load_config(&config)?;
+            let opts = dynav_sim::bench::Options { steps, fidelity_frames, ..Default::default() };
+            let rows = dynav_sim::bench::run(&cfg, &opts, |stage| eprintln!("bench: {stage} ..."))?;
+            print!("{}", dynav_sim::bench::format_table(&rows));
+            Ok(())
+        }
+        Command::Sim(args) => run_sim(args),
+        Command::Demo(args) => run_demo(args),
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")
+}
+
+fn run_sim(args: SimArgs) -> Result<()> {
+    let mut cfg = load_config(&args.config)?;
+    if let Some(l) = &args.lidar {
+        cfg.lidar.pattern = match l.as_str() {
+            "mid360" => dynav_sim::config::LidarPattern::Mid360,
+            "training" => dynav_sim::config::LidarPattern::Training,
+            other => anyhow::bail!("unknown --lidar {other:?}: expected mid360 or training"),
+        };
+    }
+    let scenario = args.scenario.parse().context("--scenario")?;
+    let service = dynav_sim::service::ServiceConfig {
+        sim: cfg,
+        scenario,
+        agents: args.agents,
+        seed: args.seed,
+        policy: args.policy,
+        episodes: args.episodes,
+        rate: args.rate,
+        bus: args.zenoh.to_bus(),
+        policy_timeout: std::time::Duration::from_millis(args.policy_timeout_ms),
+    };
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let stop = dynav_sim::service::StopSignal::new();
+        let s2 = stop.clone();
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                tracing::info!("interrupted: finishing");
+                s2.stop();
+            }
+        });
+        let summary = dynav_sim::service::run(service, stop).await?;
+        print!("{}", summary.format_table());
+        anyhow::Ok(())
+    })
+}
+
+fn run_demo(args: DemoArgs) -> Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let bus = ZenohArgs { listen: vec![], connect: vec![], mode: "peer".into() }.to_bus();
+        eprintln!(
+            "dynav demo: {} agents, benchmark scenario 1 (10 dynamic + 10 static obstacles), straight-to-goal controller,\n            embedded Zenoh peer on loopback; {} episodes",
+            args.agents, args.episodes
+        );
+        let summary = dynav_sim::service::demo(bus, args.agents, args.episodes, args.seed, args.rate).await?;
+        print!("{}", summary.format_table());
+        anyhow::Ok(())
+    })
+}

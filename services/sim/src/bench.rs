@@ -1,0 +1,315 @@
+//! `dynav bench sim`: throughput of the training world and the fidelity of the training lidar.
+//!
+//! Every figure is measured in the same run, and the speed-ups are ratios against baselines of
+//! that run (rapier's own query pipeline for rays; one thread for scaling), so the table means
+//! the same on a loaded or a quiet machine.
+
+use crate::config::{LidarConfig, LidarPattern, SimConfig};
+use crate::controller::GoalSeeker;
+use crate::env::Env;
+use crate::lidar::Lidar;
+use crate::scenario::Scenario;
+use crate::vec_env::VecEnv;
+use crate::SimError;
+use dynav_proto::encoder::ObstacleEncoder;
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One line of the benchmark table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// What was measured.
+    pub name: String,
+    /// The figure.
+    pub value: f64,
+    /// Its unit.
+    pub unit: &'static str,
+    /// Target or baseline it is held against.
+    pub note: String,
+}
+
+fn row(name: impl Into<String>, value: f64, unit: &'static str, note: impl Into<String>) -> Row {
+    Row { name: name.into(), value, unit, note: note.into() }
+}
+
+/// Benchmark options.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Decisions per single-thread throughput measurement.
+    pub steps: u64,
+    /// Frames of the lidar fidelity comparison.
+    pub fidelity_frames: u64,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self { steps: 20_000, fidelity_frames: 10_000, seed: 1 }
+    }
+}
+
+fn actions(t: u64, i: usize) -> [f32; 2] {
+    // A deterministic, varied pilot: tracks the goal with a weave, so episodes are long enough to
+    // be representative and still end now and then.
+    let w = (t as f32 * 0.05 + i as f32).sin() * 0.4;
+    [w, -w]
+}
+
+/// Single-thread decisions per second on `scenario` with `pattern`, and the per-part profile.
+pub fn env_throughput(
+    cfg: &SimConfig,
+    scenario: Scenario,
+    pattern: LidarPattern,
+    steps: u64,
+    seed: u64,
+) -> Result<(f64, crate::env::Profile), SimError> {
+    let mut cfg = cfg.clone();
+    cfg.lidar.pattern = pattern;
+    let cfg = Arc::new(cfg);
+    let ctl = GoalSeeker::default();
+    let (mut map, mut state, mut cmd) = (vec![0.0; cfg.encoder.map_len()], [0.0; 4], [0.0; 2]);
+    let mut run = |profile: bool, steps: u64| -> Result<(f64, Option<crate::env::Profile>), SimError> {
+        let mut env = Env::new(cfg.clone(), scenario, seed)?;
+        env.set_profiling(profile);
+        let mut episode = 0;
+        let t0 = Instant::now();
+        for t in 0..steps {
+            env.observe(&mut map, &mut state, &mut cmd);
+            let mut a = ctl.act(&state, &cmd, cfg.drone.a_max);
+            let w = actions(t, 0);
+            a = [(a[0] + w[0]).clamp(-1.0, 1.0), (a[1] + w[1]).clamp(-1.0, 1.0)];
+            if env.step(a).done() {
+                episode += 1;
+                env.reset(crate::vec_env::episode_seed(seed, 0, episode))?;
+            }
+        }
+        Ok((steps as f64 / t0.elapsed().as_secs_f64(), env.profile()))
+    };
+    let (rate, _) = run(false, steps)?;
+    let (_, profile) = run(true, steps.min(5_000))?;
+    Ok((rate, profile.unwrap_or_default()))
+}
+
+/// Encoder time for one sub-scan of `n` points (microseconds), median of `reps`.
+pub fn encoder_time(n: usize, reps: usize) -> Result<f64, SimError> {
+    let mut enc = ObstacleEncoder::new(Default::default()).map_err(|e| SimError::Config(e.to_string()))?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let pts: Vec<[f32; 3]> = (0..n)
+        .map(|_| {
+            let az = rng.random_range(0.0..std::f32::consts::TAU);
+            let el = rng.random_range(-7f32.to_radians()..52f32.to_radians());
+            let r = rng.random_range(0.5..25.0f32);
+            [r * el.cos() * az.cos(), r * el.cos() * az.sin(), r * el.sin()]
+        })
+        .collect();
+    let att = UnitQuaternion::from_euler_angles(0.1, -0.2, 0.7);
+    let pos = Vector3::zeros();
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        std::hint::black_box(enc.push(std::hint::black_box(&pts), &att, &pos));
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+/// Rays per second: our culled parry path vs rapier's query pipeline over the same world.
+pub fn ray_rates(cfg: &SimConfig, seed: u64, rays: usize) -> Result<(f64, f64), SimError> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut layout = crate::scenario::generate(Scenario::Benchmark(3), cfg, &mut rng)?;
+    let origin = [layout.start[0], layout.start[1], cfg.drone.altitude];
+    let att = UnitQuaternion::identity();
+    let lidar_cfg =
+        LidarConfig { points_per_second: (rays as f32 * cfg.timing.control_hz) as u32, ..cfg.lidar.clone() };
+    let mut lidar = Lidar::new(&lidar_cfg, LidarPattern::Mid360, cfg.timing.control_hz, cfg.encoder.sectors);
+    let mut out = Vec::new();
+    let t0 = Instant::now();
+    lidar.scan(&layout.world, origin, &att, 0.0, &mut rng, &mut out);
+    let ours = rays as f64 / t0.elapsed().as_secs_f64();
+    let dirs: Vec<[f32; 3]> = (0..rays)
+        .map(|_| {
+            let az = rng.random_range(0.0..std::f32::consts::TAU);
+            let el = rng.random_range(-7f32.to_radians()..52f32.to_radians());
+            [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+        })
+        .collect();
+    layout.world.cast_ray_rapier(origin, dirs[0], 40.0);
+    let t0 = Instant::now();
+    for d in &dirs {
+        std::hint::black_box(layout.world.cast_ray_rapier(origin, *d, 40.0));
+    }
+    let rapier = rays as f64 / t0.elapsed().as_secs_f64();
+    Ok((ours, rapier))
+}
+
+/// VecEnv decisions per second with `threads` threads over `envs` envs.
+pub fn vec_throughput(cfg: &SimConfig, envs: usize, threads: usize, steps: u64, seed: u64) -> Result<f64, SimError> {
+    let mut v = VecEnv::new(Arc::new(cfg.clone()), Scenario::Benchmark(3), envs, seed, threads)?;
+    let t0 = Instant::now();
+    for t in 0..steps {
+        let a: Vec<[f32; 2]> = (0..envs).map(|i| actions(t, i)).collect();
+        v.step(&a)?;
+    }
+    Ok((steps * envs as u64) as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// How close the training lidar's maps are to the full Mid-360 pattern's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fidelity {
+    /// Frames compared.
+    pub frames: u64,
+    /// Mean |D_train - D_mid360| over all sectors and frames.
+    pub mean_abs_diff: f64,
+    /// Of the sectors where the Mid-360 map has an obstacle within 5 m, the fraction where the
+    /// training map has none within 5 m.
+    pub missed_within_5m: f64,
+    /// Sectors with a Mid-360 obstacle within 5 m.
+    pub sectors_within_5m: u64,
+}
+
+/// Flies scenario 3 with the goal seeker and encodes both patterns from the same states.
+pub fn lidar_fidelity(cfg: &SimConfig, frames: u64, seed: u64) -> Result<Fidelity, SimError> {
+    let mut tcfg = cfg.clone();
+    tcfg.lidar.pattern = LidarPattern::Training;
+    let tcfg = Arc::new(tcfg);
+    let ctl = GoalSeeker::default();
+    let mut full = Lidar::new(&cfg.lidar, LidarPattern::Mid360, cfg.timing.control_hz, cfg.encoder.sectors);
+    let new_encoder = || ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| SimError::Config(e.to_string()));
+    let mut enc_full = new_encoder()?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xF1DE);
+    let mut pts = Vec::new();
+    let (mut map, mut state, mut cmd) = (vec![0.0; tcfg.encoder.map_len()], [0.0; 4], [0.0; 2]);
+    let mut env = Env::new(tcfg.clone(), Scenario::Benchmark(3), seed)?;
+    let (mut sum, mut count, mut near, mut missed) = (0.0f64, 0u64, 0u64, 0u64);
+    let mut episode = 0;
+    let mut frame = 0;
+    while frame < frames {
+        env.observe(&mut map, &mut state, &mut cmd);
+        let a = ctl.act(&state, &cmd, tcfg.drone.a_max);
+        let done = env.step(a).done();
+        if !done {
+            env.scan_with(&mut full, &mut rng, &mut pts);
+            let d = env.drone();
+            let pos = Vector3::new(d.pos[0], d.pos[1], d.pos[2]);
+            let o_full = enc_full.push(&pts, &d.attitude(), &pos).to_vec();
+            // Compare once both windows hold only this episode's scans.
+            if env.steps() as usize >= cfg.encoder.window {
+                let o_train = env.map();
+                let m = cfg.encoder.history;
+                for (s, &df) in o_full.iter().enumerate() {
+                    let dt = o_train[s * m];
+                    sum += (dt - df).abs() as f64;
+                    count += 1;
+                    if df * cfg.encoder.d_max < 5.0 {
+                        near += 1;
+                        if dt * cfg.encoder.d_max >= 5.0 {
+                            missed += 1;
+                        }
+                    }
+                }
+                frame += 1;
+            }
+        } else {
+            episode += 1;
+            env.reset(crate::vec_env::episode_seed(seed, 0, episode))?;
+            enc_full.reset();
+        }
+    }
+    Ok(Fidelity {
+        frames,
+        mean_abs_diff: sum / count.max(1) as f64,
+        missed_within_5m: missed as f64 / near.max(1) as f64,
+        sectors_within_5m: near,
+    })
+}
+
+/// Runs the whole benchmark and returns the table.
+pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> Result<Vec<Row>, SimError> {
+    let mut rows = Vec::new();
+    progress("env throughput, training lidar");
+    let (train_rate, p) = env_throughput(cfg, Scenario::Benchmark(3), LidarPattern::Training, opts.steps, opts.seed)?;
+    rows.push(row("scenario 3 env steps/s, training lidar, 1 thread", train_rate, "steps/s", "target >= 10000"));
+    let per = |ns: u64| ns as f64 / p.steps.max(1) as f64 / 1e3;
+    for (name, ns) in [
+        ("  obstacle motion (5 ticks)", p.motion_ns),
+        ("  drone dynamics (5 ticks)", p.dynamics_ns),
+        ("  collision + goal checks (5 ticks)", p.collision_ns),
+        ("  lidar sub-scan (training)", p.lidar_ns),
+        ("  encoder", p.encoder_ns),
+        ("  reward", p.reward_ns),
+        ("  episode resets (amortised)", p.reset_ns),
+    ] {
+        rows.push(row(name, per(ns), "us/step", "profiled run"));
+    }
+    progress("env throughput, Mid-360 pattern");
+    let mid_steps = (opts.steps / 10).max(200);
+    let (mid_rate, pm) = env_throughput(cfg, Scenario::Benchmark(3), LidarPattern::Mid360, mid_steps, opts.seed)?;
+    rows.push(row("scenario 3 env steps/s, Mid-360 pattern, 1 thread", mid_rate, "steps/s", ""));
+    rows.push(row("  real-time factor (steps/s / 20 Hz)", mid_rate / cfg.timing.control_hz as f64, "x", "target >= 5"));
+    rows.push(row(
+        "  lidar sub-scan (Mid-360, 10k rays)",
+        pm.lidar_ns as f64 / pm.steps.max(1) as f64 / 1e3,
+        "us/step",
+        "profiled run",
+    ));
+    progress("encoder");
+    rows.push(row("encoder, one 10k-point sub-scan", encoder_time(10_000, 401)?, "us", "target <= 20"));
+    progress("ray casting");
+    let (ours, rapier) = ray_rates(cfg, opts.seed, 50_000)?;
+    rows.push(row("rays/s, culled parry path (Mid-360 scan)", ours, "rays/s", ""));
+    rows.push(row("rays/s, rapier QueryPipeline::cast_ray", rapier, "rays/s", "baseline"));
+    rows.push(row("  speed-up over rapier's pipeline", ours / rapier, "x", "same rays, same world"));
+    progress("thread scaling");
+    let vec_steps = (opts.steps / 16).max(50);
+    let one = vec_throughput(cfg, 16, 1, vec_steps, opts.seed)?;
+    let two = vec_throughput(cfg, 16, 2, vec_steps, opts.seed)?;
+    rows.push(row("VecEnv 16 envs, 1 thread", one, "steps/s", "baseline"));
+    rows.push(row("VecEnv 16 envs, 2 threads", two, "steps/s", ""));
+    rows.push(row("  scaling 1 -> 2 threads", two / one, "x", "ideal 2.0"));
+    progress("training lidar fidelity vs Mid-360");
+    let f = lidar_fidelity(cfg, opts.fidelity_frames, opts.seed)?;
+    rows.push(row(
+        format!("fidelity: mean |dD| over {} frames, scenario 3", f.frames),
+        f.mean_abs_diff,
+        "",
+        "training vs Mid-360 maps",
+    ));
+    rows.push(row(
+        format!("fidelity: obstacles within 5 m missed ({} sectors)", f.sectors_within_5m),
+        f.missed_within_5m * 100.0,
+        "%",
+        "",
+    ));
+    Ok(rows)
+}
+
+/// Formats the table for a terminal.
+pub fn format_table(rows: &[Row]) -> String {
+    let w = rows.iter().map(|r| r.name.len()).max().unwrap_or(10);
+    let mut s = format!("{:<w$}  {:>14}  {:<8}  {}\n", "measurement", "value", "unit", "note", w = w);
+    s.push_str(&format!("{}\n", "-".repeat(w + 40)));
+    for r in rows {
+        let v = if r.value.abs() >= 100.0 { format!("{:.0}", r.value) } else { format!("{:.3}", r.value) };
+        s.push_str(&format!("{:<w$}  {:>14}  {:<8}  {}\n", r.name, v, r.unit, r.note, w = w));
+    }
+    s
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fidelity_is_measured_and_plausible() {
+        let f = lidar_fidelity(&SimConfig::default(), 200, 2).unwrap();
+        assert_eq!(f.frames, 200);
+        assert!(f.sectors_within_5m > 100);
+        assert!(f.mean_abs_diff > 0.0 && f.mean_abs_diff < 0.2, "{f:?}");
+        assert!(f.missed_within_5m < 0.5, "{f:?}");
+    }
+}
