@@ -109,6 +109,8 @@ pub struct ObstacleEncoder {
     /// `n x m` map, row-major, newest column first.
     map: Vec<f32>,
     frames: u64,
+    /// Scratch: indices of the points that pass the range and band tests.
+    kept: Vec<u32>,
 }
 
 impl ObstacleEncoder {
@@ -129,6 +131,7 @@ impl ObstacleEncoder {
             current: vec![1.0; n],
             map: vec![1.0; config.map_len()],
             frames: 0,
+            kept: Vec::new(),
             config,
         })
     }
@@ -178,30 +181,77 @@ impl ObstacleEncoder {
         let d_max2 = self.config.d_max * self.config.d_max;
         let keep_points = self.config.motion_compensation;
 
-        for p in points_body {
-            let [x, y, z] = *p;
-            // The norm is rotation invariant, so the range test runs before rotating.
-            let d2 = x * x + y * y + z * z;
-            let zh = r20 * x + r21 * y + r22 * z;
-            if keep_points {
-                // Older scans may move into range or into the band once translated: keep them all
-                // (only finite ones), and filter when the window is evaluated.
-                if d2.is_finite() {
-                    let xh = r00 * x + r01 * y + r02 * z;
-                    let yh = r10 * x + r11 * y + r12 * z;
-                    scan.points.push([xh, yh, zh]);
+        if keep_points {
+            // Older scans may move into range or into the band once translated: keep every
+            // finite point, rotated, and filter when the window is evaluated.
+            for p in points_body {
+                let [x, y, z] = *p;
+                if (x * x + y * y + z * z).is_finite() {
+                    scan.points.push([
+                        r00 * x + r01 * y + r02 * z,
+                        r10 * x + r11 * y + r12 * z,
+                        r20 * x + r21 * y + r22 * z,
+                    ]);
                 }
             }
-            if !(d2 < d_max2 && zh >= -h && zh <= h) {
-                continue;
+        }
+        const LANES: usize = 8;
+        // Pass 1: indices of the points in range and in the band, eight points at a time so the
+        // arithmetic vectorises; the norm is rotation invariant, so only the height needs the
+        // rotation here.
+        let mut kept = std::mem::take(&mut self.kept);
+        kept.clear();
+        let test = |p: &[f32; 3]| {
+            let [x, y, z] = *p;
+            let d2 = x * x + y * y + z * z;
+            let zh = r20 * x + r21 * y + r22 * z;
+            (d2 < d_max2) & (zh.abs() <= h)
+        };
+        let chunks = points_body.chunks_exact(LANES);
+        let tail = chunks.remainder();
+        for (c, chunk) in chunks.enumerate() {
+            // Structure-of-arrays copy of the chunk, so the tests below vectorise.
+            let flat = chunk.as_flattened();
+            let (mut x, mut y, mut z) = ([0f32; LANES], [0f32; LANES], [0f32; LANES]);
+            for j in 0..LANES {
+                x[j] = flat[3 * j];
+                y[j] = flat[3 * j + 1];
+                z[j] = flat[3 * j + 2];
             }
+            let mut keep = [0u32; LANES];
+            for j in 0..LANES {
+                let d2 = x[j] * x[j] + y[j] * y[j] + z[j] * z[j];
+                let zh = r20 * x[j] + r21 * y[j] + r22 * z[j];
+                keep[j] = ((d2 < d_max2) & (zh.abs() <= h)) as u32;
+            }
+            let mut mask = 0u32;
+            for (j, k) in keep.iter().enumerate() {
+                mask |= k << j;
+            }
+            while mask != 0 {
+                kept.push((c * LANES) as u32 + mask.trailing_zeros());
+                mask &= mask - 1;
+            }
+        }
+        let base = points_body.len() - tail.len();
+        for (j, p) in tail.iter().enumerate() {
+            if test(p) {
+                kept.push((base + j) as u32);
+            }
+        }
+        // Pass 2: sector and squared-range minimum of the kept points (one square root per
+        // sector at the end, not one per point).
+        for &i in &kept {
+            let [x, y, z] = points_body[i as usize];
             let xh = r00 * x + r01 * y + r02 * z;
             let yh = r10 * x + r11 * y + r12 * z;
             let s = self.sector_of(xh, yh);
-            let d = d2.sqrt();
-            if d < scan.sector_min[s] {
-                scan.sector_min[s] = d;
-            }
+            let m = &mut scan.sector_min[s];
+            *m = m.min(x * x + y * y + z * z);
+        }
+        self.kept = kept;
+        for m in &mut scan.sector_min {
+            *m = m.sqrt();
         }
 
         self.window.push_back(scan);
@@ -227,13 +277,18 @@ impl ObstacleEncoder {
     }
 
     /// Sector index of a horizontal direction, exactly per the half-open sector intervals.
+    #[inline]
     pub fn sector_of(&self, x: f32, y: f32) -> usize {
         let n = self.config.sectors;
-        let mut theta = fast_atan2(y, x);
-        if theta < 0.0 {
-            theta += std::f32::consts::TAU;
+        let theta = fast_atan2(y, x);
+        let theta = if theta < 0.0 { theta + std::f32::consts::TAU } else { theta };
+        let t = theta * (n as f32 / std::f32::consts::TAU);
+        let mut s = t as usize;
+        // Clear of a boundary by more than the approximation error: done.
+        let f = t - s as f32;
+        if s < n && f > 1e-3 && f < 1.0 - 1e-3 {
+            return s;
         }
-        let mut s = (theta * (n as f32 / std::f32::consts::TAU)) as usize;
         if s >= n {
             s = n - 1;
         }
@@ -319,9 +374,12 @@ impl ObstacleEncoder {
 /// reduction). Exactness at sector boundaries is restored by [`ObstacleEncoder::sector_of`].
 #[inline]
 fn fast_atan2(y: f32, x: f32) -> f32 {
+    // Branch-free apart from the (rare, predictable) origin test: lidar azimuths are random as
+    // far as a branch predictor is concerned.
     let ax = x.abs();
     let ay = y.abs();
-    let (mn, mx) = if ax < ay { (ax, ay) } else { (ay, ax) };
+    let mn = ax.min(ay);
+    let mx = ax.max(ay);
     if mx == 0.0 {
         return 0.0;
     }
@@ -331,17 +389,9 @@ fn fast_atan2(y: f32, x: f32) -> f32 {
     let r = a
         * (0.999_977_26
             + s * (-0.332_623_47 + s * (0.193_543_46 + s * (-0.116_432_87 + s * (0.052_653_32 + s * -0.011_721_2)))));
-    let mut r = r;
-    if ay > ax {
-        r = std::f32::consts::FRAC_PI_2 - r;
-    }
-    if x < 0.0 {
-        r = std::f32::consts::PI - r;
-    }
-    if y < 0.0 {
-        r = -r;
-    }
-    r
+    let r = if ay > ax { std::f32::consts::FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { std::f32::consts::PI - r } else { r };
+    r.copysign(y)
 }
 
 #[cfg(test)]

@@ -117,10 +117,12 @@ pub fn encoder_time(n: usize, reps: usize) -> Result<f64, SimError> {
     Ok(times[times.len() / 2])
 }
 
-/// Rays per second: our culled parry path vs rapier's query pipeline over the same world.
+/// Rays per second through rapier's query pipeline over the scenario 3 world: the Mid-360
+/// pattern as the lidar casts it, and the same number of uniformly random directions.
 pub fn ray_rates(cfg: &SimConfig, seed: u64, rays: usize) -> Result<(f64, f64), SimError> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut layout = crate::scenario::generate(Scenario::Benchmark(3), cfg, &mut rng)?;
+    layout.world.sync_colliders();
     let origin = [layout.start[0], layout.start[1], cfg.drone.altitude];
     let att = UnitQuaternion::identity();
     let lidar_cfg =
@@ -129,7 +131,7 @@ pub fn ray_rates(cfg: &SimConfig, seed: u64, rays: usize) -> Result<(f64, f64), 
     let mut out = Vec::new();
     let t0 = Instant::now();
     lidar.scan(&layout.world, origin, &att, 0.0, &mut rng, &mut out);
-    let ours = rays as f64 / t0.elapsed().as_secs_f64();
+    let pattern = rays as f64 / t0.elapsed().as_secs_f64();
     let dirs: Vec<[f32; 3]> = (0..rays)
         .map(|_| {
             let az = rng.random_range(0.0..std::f32::consts::TAU);
@@ -137,13 +139,12 @@ pub fn ray_rates(cfg: &SimConfig, seed: u64, rays: usize) -> Result<(f64, f64), 
             [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
         })
         .collect();
-    layout.world.cast_ray_rapier(origin, dirs[0], 40.0);
     let t0 = Instant::now();
     for d in &dirs {
-        std::hint::black_box(layout.world.cast_ray_rapier(origin, *d, 40.0));
+        std::hint::black_box(layout.world.cast_ray(origin, *d, 40.0));
     }
-    let rapier = rays as f64 / t0.elapsed().as_secs_f64();
-    Ok((ours, rapier))
+    let random = rays as f64 / t0.elapsed().as_secs_f64();
+    Ok((pattern, random))
 }
 
 /// VecEnv decisions per second with `threads` threads over `envs` envs.
@@ -157,9 +158,11 @@ pub fn vec_throughput(cfg: &SimConfig, envs: usize, threads: usize, steps: u64, 
     Ok((steps * envs as u64) as f64 / t0.elapsed().as_secs_f64())
 }
 
-/// How close the training lidar's maps are to the full Mid-360 pattern's.
+/// How close a training lidar's maps are to the full Mid-360 pattern's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fidelity {
+    /// Rays per sector of the training pattern.
+    pub rays_per_sector: u32,
     /// Frames compared.
     pub frames: u64,
     /// Mean |D_train - D_mid360| over all sectors and frames.
@@ -171,60 +174,91 @@ pub struct Fidelity {
     pub sectors_within_5m: u64,
 }
 
-/// Flies scenario 3 with the goal seeker and encodes both patterns from the same states.
-pub fn lidar_fidelity(cfg: &SimConfig, frames: u64, seed: u64) -> Result<Fidelity, SimError> {
+/// Flies scenario 3 with the goal seeker and encodes the full Mid-360 pattern and training
+/// patterns with each of `rays_per_sector` from the same states (same window, same encoder).
+pub fn lidar_fidelity(
+    cfg: &SimConfig,
+    frames: u64,
+    seed: u64,
+    rays_per_sector: &[u32],
+) -> Result<Vec<Fidelity>, SimError> {
     let mut tcfg = cfg.clone();
     tcfg.lidar.pattern = LidarPattern::Training;
     let tcfg = Arc::new(tcfg);
     let ctl = GoalSeeker::default();
-    let mut full = Lidar::new(&cfg.lidar, LidarPattern::Mid360, cfg.timing.control_hz, cfg.encoder.sectors);
+    let (hz, sectors) = (cfg.timing.control_hz, cfg.encoder.sectors);
+    let mut full = Lidar::new(&cfg.lidar, LidarPattern::Mid360, hz, sectors);
+    let mut trains: Vec<Lidar> = rays_per_sector
+        .iter()
+        .map(|&k| {
+            Lidar::new(
+                &LidarConfig { training_rays_per_sector: k, ..cfg.lidar.clone() },
+                LidarPattern::Training,
+                hz,
+                sectors,
+            )
+        })
+        .collect();
     let new_encoder = || ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| SimError::Config(e.to_string()));
     let mut enc_full = new_encoder()?;
+    let mut encs = rays_per_sector.iter().map(|_| new_encoder()).collect::<Result<Vec<_>, _>>()?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xF1DE);
     let mut pts = Vec::new();
     let (mut map, mut state, mut cmd) = (vec![0.0; tcfg.encoder.map_len()], [0.0; 4], [0.0; 2]);
     let mut env = Env::new(tcfg.clone(), Scenario::Benchmark(3), seed)?;
-    let (mut sum, mut count, mut near, mut missed) = (0.0f64, 0u64, 0u64, 0u64);
-    let mut episode = 0;
-    let mut frame = 0;
+    let mut stats = vec![(0.0f64, 0u64, 0u64, 0u64); rays_per_sector.len()];
+    let (mut episode, mut frame, mut in_episode) = (0, 0, 0usize);
+    let d_max = cfg.encoder.d_max;
     while frame < frames {
         env.observe(&mut map, &mut state, &mut cmd);
         let a = ctl.act(&state, &cmd, tcfg.drone.a_max);
-        let done = env.step(a).done();
-        if !done {
-            env.scan_with(&mut full, &mut rng, &mut pts);
-            let d = env.drone();
-            let pos = Vector3::new(d.pos[0], d.pos[1], d.pos[2]);
-            let o_full = enc_full.push(&pts, &d.attitude(), &pos).to_vec();
-            // Compare once both windows hold only this episode's scans.
-            if env.steps() as usize >= cfg.encoder.window {
-                let o_train = env.map();
-                let m = cfg.encoder.history;
-                for (s, &df) in o_full.iter().enumerate() {
-                    let dt = o_train[s * m];
-                    sum += (dt - df).abs() as f64;
-                    count += 1;
-                    if df * cfg.encoder.d_max < 5.0 {
-                        near += 1;
-                        if dt * cfg.encoder.d_max >= 5.0 {
-                            missed += 1;
-                        }
-                    }
-                }
-                frame += 1;
-            }
-        } else {
+        if env.step(a).done() {
             episode += 1;
             env.reset(crate::vec_env::episode_seed(seed, 0, episode))?;
             enc_full.reset();
+            encs.iter_mut().for_each(|e| e.reset());
+            in_episode = 0;
+            continue;
+        }
+        let d = env.drone().clone();
+        let pos = Vector3::new(d.pos[0], d.pos[1], d.pos[2]);
+        let att = d.attitude();
+        env.scan_with(&mut full, &mut rng, &mut pts);
+        let o_full = enc_full.push(&pts, &att, &pos).to_vec();
+        in_episode += 1;
+        for ((lidar, enc), st) in trains.iter_mut().zip(&mut encs).zip(&mut stats) {
+            env.scan_with(lidar, &mut rng, &mut pts);
+            let o_train = enc.push(&pts, &att, &pos);
+            // Compare once both windows hold a full window of this episode's scans.
+            if in_episode < cfg.encoder.window {
+                continue;
+            }
+            for (&dt, &df) in o_train.iter().zip(&o_full) {
+                st.0 += (dt - df).abs() as f64;
+                st.1 += 1;
+                if df * d_max < 5.0 {
+                    st.2 += 1;
+                    if dt * d_max >= 5.0 {
+                        st.3 += 1;
+                    }
+                }
+            }
+        }
+        if in_episode >= cfg.encoder.window {
+            frame += 1;
         }
     }
-    Ok(Fidelity {
-        frames,
-        mean_abs_diff: sum / count.max(1) as f64,
-        missed_within_5m: missed as f64 / near.max(1) as f64,
-        sectors_within_5m: near,
-    })
+    Ok(rays_per_sector
+        .iter()
+        .zip(stats)
+        .map(|(&k, (sum, count, near, missed))| Fidelity {
+            rays_per_sector: k,
+            frames,
+            mean_abs_diff: sum / count.max(1) as f64,
+            missed_within_5m: missed as f64 / near.max(1) as f64,
+            sectors_within_5m: near,
+        })
+        .collect())
 }
 
 /// Runs the whole benchmark and returns the table.
@@ -259,10 +293,9 @@ pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> R
     progress("encoder");
     rows.push(row("encoder, one 10k-point sub-scan", encoder_time(10_000, 401)?, "us", "target <= 20"));
     progress("ray casting");
-    let (ours, rapier) = ray_rates(cfg, opts.seed, 50_000)?;
-    rows.push(row("rays/s, culled parry path (Mid-360 scan)", ours, "rays/s", ""));
-    rows.push(row("rays/s, rapier QueryPipeline::cast_ray", rapier, "rays/s", "baseline"));
-    rows.push(row("  speed-up over rapier's pipeline", ours / rapier, "x", "same rays, same world"));
+    let (pattern, random) = ray_rates(cfg, opts.seed, 50_000)?;
+    rows.push(row("rays/s, Mid-360 scan through rapier QueryPipeline", pattern, "rays/s", "incl. pattern + rotation"));
+    rows.push(row("rays/s, bare QueryPipeline::cast_ray, random rays", random, "rays/s", "baseline"));
     progress("thread scaling");
     let vec_steps = (opts.steps / 16).max(50);
     let one = vec_throughput(cfg, 16, 1, vec_steps, opts.seed)?;
@@ -271,19 +304,26 @@ pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> R
     rows.push(row("VecEnv 16 envs, 2 threads", two, "steps/s", ""));
     rows.push(row("  scaling 1 -> 2 threads", two / one, "x", "ideal 2.0"));
     progress("training lidar fidelity vs Mid-360");
-    let f = lidar_fidelity(cfg, opts.fidelity_frames, opts.seed)?;
-    rows.push(row(
-        format!("fidelity: mean |dD| over {} frames, scenario 3", f.frames),
-        f.mean_abs_diff,
-        "",
-        "training vs Mid-360 maps",
-    ));
-    rows.push(row(
-        format!("fidelity: obstacles within 5 m missed ({} sectors)", f.sectors_within_5m),
-        f.missed_within_5m * 100.0,
-        "%",
-        "",
-    ));
+    let default_k = cfg.lidar.training_rays_per_sector;
+    let mut ks = vec![1, 2, 4, 8];
+    if !ks.contains(&default_k) {
+        ks.push(default_k);
+    }
+    for f in lidar_fidelity(cfg, opts.fidelity_frames, opts.seed, &ks)? {
+        let tag = if f.rays_per_sector == default_k { " (configured)" } else { "" };
+        rows.push(row(
+            format!("fidelity, {} rays/sector{tag}: mean |dD|, {} frames s3", f.rays_per_sector, f.frames),
+            f.mean_abs_diff,
+            "",
+            "training vs Mid-360 map",
+        ));
+        rows.push(row(
+            format!("  obstacle within 5 m missed ({} sectors)", f.sectors_within_5m),
+            f.missed_within_5m * 100.0,
+            "%",
+            "",
+        ));
+    }
     Ok(rows)
 }
 
@@ -306,10 +346,14 @@ mod tests {
 
     #[test]
     fn fidelity_is_measured_and_plausible() {
-        let f = lidar_fidelity(&SimConfig::default(), 200, 2).unwrap();
-        assert_eq!(f.frames, 200);
-        assert!(f.sectors_within_5m > 100);
-        assert!(f.mean_abs_diff > 0.0 && f.mean_abs_diff < 0.2, "{f:?}");
-        assert!(f.missed_within_5m < 0.5, "{f:?}");
+        let f = lidar_fidelity(&SimConfig::default(), 200, 2, &[1, 8]).unwrap();
+        assert_eq!(f[0].frames, 200);
+        for x in &f {
+            assert!(x.sectors_within_5m > 100);
+            assert!(x.mean_abs_diff > 0.0 && x.mean_abs_diff < 0.2, "{x:?}");
+            assert!(x.missed_within_5m < 0.5, "{x:?}");
+        }
+        // More rays per sector track the full pattern at least as closely.
+        assert!(f[1].mean_abs_diff <= f[0].mean_abs_diff, "{f:?}");
     }
 }

@@ -6,9 +6,9 @@
 //! * [`LidarPattern::Mid360`]: a non-repetitive pattern over 360 deg x (fov_min..fov_max) in B,
 //!   `points_per_second / control_hz` rays per sub-scan drawn from the R2 low-discrepancy sequence
 //!   (it never repeats, and coverage of the field of view grows with integration time as the
-//!   Mid-360's rosette does). Rays are cast in 3-D against the rapier colliders' parry shapes,
-//!   culled by azimuth bins, plus walls and ground in closed form. Returns inside the blind zone
-//!   or beyond the range are lost; range noise is Gaussian.
+//!   Mid-360's rosette does). Rays are cast in 3-D through rapier's query pipeline over the
+//!   world's colliders (obstacles, walls, ground; call `World::sync_colliders` first). Returns
+//!   inside the blind zone or beyond the range are lost; range noise is Gaussian.
 //! * [`LidarPattern::Training`]: `training_rays_per_sector` rays per encoder sector in the flight
 //!   band only, since the encoder keeps nothing else: each ray is horizontal in H unless the
 //!   body's field of view excludes that direction (a tilted drone cannot see below fov_min), in
@@ -23,7 +23,6 @@ use rand::Rng;
 use std::f32::consts::TAU;
 
 const R2_G: f64 = 1.324_717_957_244_746; // plastic number
-const AZIMUTH_BINS: usize = 72;
 
 /// Normal deviate by Box-Muller (deterministic given the RNG).
 pub fn gaussian<R: Rng>(rng: &mut R) -> f32 {
@@ -40,7 +39,6 @@ pub struct Lidar {
     rays_per_scan: usize,
     sectors: usize,
     counter: u64,
-    bins: Vec<Vec<u32>>,
     ring: Vec<f32>,
 }
 
@@ -51,15 +49,7 @@ impl Lidar {
             LidarPattern::Mid360 => (cfg.points_per_second as f32 / scan_hz).round().max(1.0) as usize,
             LidarPattern::Training => sectors * cfg.training_rays_per_sector as usize,
         };
-        Self {
-            cfg: cfg.clone(),
-            pattern,
-            rays_per_scan,
-            sectors,
-            counter: 0,
-            bins: vec![Vec::new(); AZIMUTH_BINS],
-            ring: Vec::new(),
-        }
+        Self { cfg: cfg.clone(), pattern, rays_per_scan, sectors, counter: 0, ring: Vec::new() }
     }
 
     /// Rays cast per sub-scan.
@@ -94,36 +84,6 @@ impl Lidar {
         }
     }
 
-    fn fill_bins(&mut self, world: &World, origin: [f32; 3], max: f32) {
-        for b in &mut self.bins {
-            b.clear();
-        }
-        let width = TAU / AZIMUTH_BINS as f32;
-        let objects =
-            world.statics.iter().map(|s| (s.center, s.bound)).chain(world.dynamics.iter().map(|d| (d.pos, d.radius)));
-        for (idx, (c, r)) in objects.enumerate() {
-            let dx = c[0] - origin[0];
-            let dy = c[1] - origin[1];
-            let rho = (dx * dx + dy * dy).sqrt();
-            if rho - r > max {
-                continue;
-            }
-            if rho <= r * 1.0001 + 1e-3 {
-                for b in &mut self.bins {
-                    b.push(idx as u32);
-                }
-                continue;
-            }
-            let phi = dy.atan2(dx);
-            let alpha = (r / rho).asin() + 1e-3;
-            let lo = ((phi - alpha) / width).floor() as i64;
-            let hi = ((phi + alpha) / width).floor() as i64;
-            for k in lo..=hi {
-                self.bins[k.rem_euclid(AZIMUTH_BINS as i64) as usize].push(idx as u32);
-            }
-        }
-    }
-
     fn scan_mid360<R: Rng>(
         &mut self,
         world: &World,
@@ -133,13 +93,11 @@ impl Lidar {
         rng: &mut R,
         out: &mut Vec<[f32; 3]>,
     ) {
-        self.fill_bins(world, origin, self.cfg.range);
         let a1 = 1.0 / R2_G;
         let a2 = 1.0 / (R2_G * R2_G);
         let el_lo = self.cfg.fov_min_deg.to_radians();
         let el_span = self.cfg.fov_max_deg.to_radians() - el_lo;
         let rot = att.to_rotation_matrix();
-        let width = TAU / AZIMUTH_BINS as f32;
         for _ in 0..self.rays_per_scan {
             let i = self.counter as f64;
             self.counter = self.counter.wrapping_add(1);
@@ -147,12 +105,7 @@ impl Lidar {
             let el = el_lo + ((0.5 + i * a2).fract() as f32) * el_span;
             let db = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
             let dw = rot * db;
-            let mut phi = dw.y.atan2(dw.x);
-            if phi < 0.0 {
-                phi += TAU;
-            }
-            let bin = ((phi / width) as usize).min(AZIMUTH_BINS - 1);
-            let Some(t) = world.cast_ray_3d(origin, [dw.x, dw.y, dw.z], self.cfg.range, &self.bins[bin]) else {
+            let Some(t) = world.cast_ray(origin, [dw.x, dw.y, dw.z], self.cfg.range) else {
                 continue;
             };
             let t = if noise > 0.0 { t + noise * gaussian(rng) } else { t };

@@ -1,13 +1,13 @@
 //! The world model: static and dynamic obstacles, walls and ground held as rapier3d colliders.
 //!
-//! rapier3d/parry are the world model: every obstacle is a collider in a [`ColliderSet`], the
-//! full lidar pattern casts parry rays against those colliders' shapes, and a reference path
-//! casts through rapier's own [`QueryPipeline`] (used by tests to hold the fast paths to it).
-//! The hot path is smart where it counts: obstacles are kinematic and moved in closed form (no
-//! solver step), the broad-phase is refreshed with `set_aabb` only when rapier queries need it,
-//! and the flight-band queries (collision, clearance, training lidar) use exact 2-D geometry of
-//! the vertical prisms (upright boxes and cylinders) and of the spheres' cross-sections at the
-//! flight level.
+//! rapier3d/parry are the world model: every obstacle, wall and the ground is a collider in a
+//! [`ColliderSet`], and the full lidar pattern casts its rays through rapier's
+//! [`QueryPipeline`] over that set. The hot path is smart where it counts: obstacles are
+//! kinematic and moved in closed form (no solver step), only the moved colliders' AABBs are
+//! refreshed in the broad-phase (`set_aabb`) and only when rapier queries need it, and the
+//! flight-band queries (collision, clearance, the training lidar) use exact 2-D geometry of the
+//! upright prisms (boxes and cylinders) and of the balls' cross-sections at the flight level;
+//! tests hold that geometry to parry's and rapier's answers.
 
 use rapier3d::prelude::*;
 
@@ -45,7 +45,6 @@ pub struct StaticObstacle {
     pub height: f32,
     /// Radius of the horizontal bounding circle.
     pub bound: f32,
-    handle: ColliderHandle,
 }
 
 /// A dynamic obstacle: a ball flying at a constant height.
@@ -259,8 +258,8 @@ impl World {
                 r,
             ),
         };
-        let handle = self.colliders.insert(collider);
-        self.statics.push(StaticObstacle { shape, center, yaw, height, bound, handle });
+        self.colliders.insert(collider);
+        self.statics.push(StaticObstacle { shape, center, yaw, height, bound });
         self.broad_phase_fresh = false;
     }
 
@@ -329,31 +328,29 @@ impl World {
         best
     }
 
-    /// Moves each dynamic obstacle's collider to its current position (cheap; no solver step).
+    /// Moves each dynamic obstacle's collider to its current position and refreshes the
+    /// broad-phase so rapier's scene queries see the world as it is now (no solver step).
     pub fn sync_colliders(&mut self) {
         for o in &self.dynamics {
             if let Some(c) = self.colliders.get_mut(o.handle) {
                 c.set_position(Pose::from_translation(Vector::new(o.pos[0], o.pos[1], o.z)));
+                let aabb = c.compute_aabb();
+                self.broad_phase.set_aabb(&self.params, o.handle, aabb);
             }
         }
-        self.broad_phase_fresh = false;
+        if !self.broad_phase_fresh {
+            for (handle, c) in self.colliders.iter() {
+                let aabb = c.compute_aabb();
+                self.broad_phase.set_aabb(&self.params, handle, aabb);
+            }
+            self.broad_phase_fresh = true;
+        }
     }
 
-    fn refresh_broad_phase(&mut self) {
-        if self.broad_phase_fresh {
-            return;
-        }
-        for (handle, c) in self.colliders.iter() {
-            let aabb = c.compute_aabb();
-            self.broad_phase.set_aabb(&self.params, handle, aabb);
-        }
-        self.broad_phase_fresh = true;
-    }
-
-    /// Reference ray cast through rapier's query pipeline over every collider (walls, ground,
-    /// obstacles). Slow; used to check the fast paths. Call [`World::sync_colliders`] first.
-    pub fn cast_ray_rapier(&mut self, origin: [f32; 3], dir: [f32; 3], max: f32) -> Option<f32> {
-        self.refresh_broad_phase();
+    /// 3-D ray cast through rapier's query pipeline over every collider (walls, ground,
+    /// obstacles): the full lidar pattern's path. Call [`World::sync_colliders`] after moving
+    /// obstacles; until then queries see them where they were.
+    pub fn cast_ray(&self, origin: [f32; 3], dir: [f32; 3], max: f32) -> Option<f32> {
         let qp = self.broad_phase.as_query_pipeline(
             self.narrow_phase.query_dispatcher(),
             &self.bodies,
@@ -362,45 +359,6 @@ impl World {
         );
         let ray = Ray::new(Vector::new(origin[0], origin[1], origin[2]), Vector::new(dir[0], dir[1], dir[2]));
         qp.cast_ray(&ray, max, true).map(|(_, t)| t)
-    }
-
-    /// 3-D ray cast against the candidate obstacles' rapier collider shapes (parry), the walls
-    /// and the ground. `candidates` index statics first, then dynamics. Call
-    /// [`World::sync_colliders`] first so the balls' colliders are where the balls are.
-    pub fn cast_ray_3d(&self, origin: [f32; 3], dir: [f32; 3], max: f32, candidates: &[u32]) -> Option<f32> {
-        let ray = Ray::new(Vector::new(origin[0], origin[1], origin[2]), Vector::new(dir[0], dir[1], dir[2]));
-        let mut best = max;
-        let mut hit = false;
-        // Walls and ground are half-spaces seen from inside the arena: closed form.
-        let wall_t = ray_walls([origin[0], origin[1]], [dir[0], dir[1]], self.half);
-        let wall_z = origin[2] + wall_t * dir[2];
-        if wall_t < best && (0.0..=WALL_HEIGHT).contains(&wall_z) {
-            best = wall_t;
-            hit = true;
-        }
-        if dir[2] < 0.0 {
-            let t = -origin[2] / dir[2];
-            if t < best {
-                best = t;
-                hit = true;
-            }
-        }
-        for &c in candidates {
-            let handle = if (c as usize) < self.statics.len() {
-                self.statics[c as usize].handle
-            } else {
-                self.dynamics[c as usize - self.statics.len()].handle
-            };
-            if let Some(col) = self.colliders.get(handle) {
-                if let Some(t) = col.shape().cast_ray(col.position(), &ray, best, true) {
-                    if t < best {
-                        best = t;
-                        hit = true;
-                    }
-                }
-            }
-        }
-        hit.then_some(best)
     }
 
     /// Number of colliders in the rapier world (obstacles, walls, ground).
@@ -441,8 +399,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         for _ in 0..2000 {
             let p = [rng.random_range(-9.5..9.5f32), rng.random_range(-9.5..9.5f32)];
-            for o in &w.statics {
-                let col = w.colliders.get(o.handle).unwrap();
+            // Colliders 0..5 are the walls and the ground; the statics follow in order.
+            for (o, (_, col)) in w.statics.iter().zip(w.colliders.iter().skip(5)) {
                 let pd = col.shape().distance_to_point(col.position(), Vector::new(p[0], p[1], 1.5), true);
                 assert!((pd - o.distance(p)).abs() < 1e-4, "{:?} at {p:?}: {pd} vs {}", o.shape, o.distance(p));
             }
@@ -450,8 +408,8 @@ mod tests {
     }
 
     #[test]
-    fn fast_ray_paths_match_rapier_query_pipeline() {
-        let mut w = scene();
+    fn flight_band_rays_match_rapier_query_pipeline() {
+        let w = scene();
         let cand = all(&w);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let mut hits = 0;
@@ -463,19 +421,12 @@ mod tests {
             let az = rng.random_range(0.0..std::f32::consts::TAU);
             let el = rng.random_range(-0.3..0.9f32);
             let d = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
-            let reference = w.cast_ray_rapier(o, d, 40.0);
-            let fast = w.cast_ray_3d(o, d, 40.0, &cand);
-            match (reference, fast) {
-                (Some(a), Some(b)) => {
-                    assert!((a - b).abs() < 2e-3, "ray {o:?} {d:?}: rapier {a} fast {b}");
-                    hits += 1;
-                }
-                (None, None) => {}
-                other => panic!("ray {o:?} {d:?}: {other:?}"),
+            if w.cast_ray(o, d, 40.0).is_some() {
+                hits += 1;
             }
             // Horizontal rays: the 2-D path agrees with rapier too.
             let h = [az.cos(), az.sin(), 0.0];
-            let r3 = w.cast_ray_rapier(o, h, 40.0).unwrap();
+            let r3 = w.cast_ray(o, h, 40.0).unwrap();
             let r2 = w.ray_2d([o[0], o[1]], [h[0], h[1]], 1.5, 40.0, &cand);
             assert!((r3 - r2).abs() < 2e-3, "horizontal {o:?} {az}: rapier {r3} 2d {r2}");
         }
