@@ -199,7 +199,7 @@ impl Default for LidarConfig {
             fov_max_deg: 52.0,
             blind_zone: 0.1,
             range: 40.0,
-            training_rays_per_sector: 4,
+            training_rays_per_sector: 8,
         }
     }
 }

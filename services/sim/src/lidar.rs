@@ -274,11 +274,11 @@ mod tests {
         let w = world();
         let cfg = LidarConfig::default();
         let mut l = Lidar::new(&cfg, LidarPattern::Training, 20.0, 36);
-        assert_eq!(l.rays_per_scan(), 144);
+        assert_eq!(l.rays_per_scan(), 288);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         let mut pts = Vec::new();
         l.scan(&w, [0.0, 0.0, 1.5], &UnitQuaternion::identity(), 0.0, &mut rng, &mut pts);
-        assert_eq!(pts.len(), 144, "every horizontal ray meets the walls");
+        assert_eq!(pts.len(), 288, "every horizontal ray meets the walls");
         let min_east =
             pts.iter().filter(|p| p[1].abs() < 0.5 && p[0] > 0.0).map(|p| p[0]).fold(f32::INFINITY, f32::min);
         assert!(min_east > 3.49 && min_east < 3.6, "{min_east}");

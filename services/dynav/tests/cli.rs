@@ -1,0 +1,61 @@
+//! The `dynav` binary as a user runs it: the README's demo, `dynav sim`, and clear errors.
+
+use std::process::Command;
+
+fn dynav() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_dynav"));
+    c.env("RUST_LOG", "warn");
+    c
+}
+
+#[test]
+fn demo_flies_scenario_one_over_the_bus_and_prints_metrics() {
+    let out = dynav().args(["demo", "--episodes", "4", "--agents", "2"]).output().expect("run dynav demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "demo failed: {}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("outcome"), "{stdout}");
+    assert!(stdout.contains("episodes 4 "), "{stdout}");
+    let rows = stdout.lines().filter(|l| l.contains(" s1 ")).count();
+    assert_eq!(rows, 4, "{stdout}");
+}
+
+#[test]
+fn sim_runs_a_bounded_session_with_the_goal_seeker() {
+    let out = dynav()
+        .args(["sim", "--agents", "2", "--episodes", "3", "--rate", "0", "--scenario", "4", "--lidar", "mid360"])
+        .output()
+        .expect("run dynav sim");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("episodes 3 "), "{stdout}");
+    assert!(stdout.contains(" s4 "), "{stdout}");
+}
+
+#[test]
+fn bad_arguments_get_clear_errors() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["sim", "--scenario", "9", "--episodes", "1"], "unknown scenario"),
+        (&["sim", "--lidar", "velodyne", "--episodes", "1"], "unknown --lidar"),
+        (&["sim", "--listen", "127.0.0.1:7447", "--episodes", "1"], "not of the form"),
+        (&["sim", "--config", "/nonexistent/sim.toml"], "cannot read /nonexistent/sim.toml"),
+    ];
+    for (args, want) in cases {
+        let out = dynav().args(args).output().expect("run dynav");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(stderr.contains(want), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let dir = std::env::temp_dir().join(format!("dynav-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("sim.toml");
+    std::fs::write(&path, "[reward]\nk_p = -1.0\n").expect("write config");
+    let out = dynav().args(["sim", "--episodes", "1", "--config"]).arg(&path).output().expect("run dynav");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("reward.k_p"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
