@@ -156,11 +156,16 @@ pub enum PolicyTopic {
     Info,
     /// `update`: new model (ONNX bytes + version), learner -> servers.
     Update,
+    /// `status`: server events (loaded, refused, ...), `PolicyStatus`.
+    Status,
+    /// `exchange`: copies of answered act queries, `ActExchange`, for recording.
+    Exchange,
 }
 
 impl PolicyTopic {
     /// Every policy topic.
-    pub const ALL: [PolicyTopic; 3] = [PolicyTopic::Act, PolicyTopic::Info, PolicyTopic::Update];
+    pub const ALL: [PolicyTopic; 5] =
+        [PolicyTopic::Act, PolicyTopic::Info, PolicyTopic::Update, PolicyTopic::Status, PolicyTopic::Exchange];
 
     /// The key chunk.
     pub const fn as_str(self) -> &'static str {
@@ -168,6 +173,8 @@ impl PolicyTopic {
             PolicyTopic::Act => "act",
             PolicyTopic::Info => "info",
             PolicyTopic::Update => "update",
+            PolicyTopic::Status => "status",
+            PolicyTopic::Exchange => "exchange",
         }
     }
 
@@ -267,7 +274,7 @@ impl Key {
             }
             ["policy", name, topic] => {
                 let topic = PolicyTopic::from_chunk(topic)
-                    .ok_or_else(|| not("unknown policy topic (expected act, info or update)"))?;
+                    .ok_or_else(|| not("unknown policy topic (expected act, info, update, status or exchange)"))?;
                 Key::policy(*name, topic)
             }
             ["train", "rollout", worker] => Key::rollout(*worker),
@@ -285,13 +292,19 @@ impl Key {
     }
 
     /// ROS 2 type name of the payload put or published on this key (for a queryable, the
-    /// query's payload), or `None` where dynav has no `.msg` type for it yet (`info`,
-    /// `update`, rollout chunks, training stats).
+    /// query's payload), or `None` where there is none (`info` queries carry nothing) or dynav
+    /// has no `.msg` type for it yet (rollout chunks, training stats).
     pub fn ros_type(&self) -> Option<&'static str> {
         match self {
             Key::Agent { topic, .. } => Some(topic.ros_type()),
-            Key::Policy { topic: PolicyTopic::Act, .. } => Some(dynav_msgs::ActRequest::TYPE_NAME),
-            Key::Policy { .. } | Key::Rollout { .. } | Key::TrainStats => None,
+            Key::Policy { topic, .. } => Some(match topic {
+                PolicyTopic::Act => dynav_msgs::ActRequest::TYPE_NAME,
+                PolicyTopic::Info => return None,
+                PolicyTopic::Update => dynav_msgs::PolicyUpdate::TYPE_NAME,
+                PolicyTopic::Status => dynav_msgs::PolicyStatus::TYPE_NAME,
+                PolicyTopic::Exchange => dynav_msgs::ActExchange::TYPE_NAME,
+            }),
+            Key::Rollout { .. } | Key::TrainStats => None,
         }
     }
 
@@ -299,6 +312,7 @@ impl Key {
     pub fn reply_ros_type(&self) -> Option<&'static str> {
         match self {
             Key::Policy { topic: PolicyTopic::Act, .. } => Some(dynav_msgs::ActReply::TYPE_NAME),
+            Key::Policy { topic: PolicyTopic::Info, .. } => Some(dynav_msgs::PolicyInfo::TYPE_NAME),
             _ => None,
         }
     }
@@ -437,6 +451,22 @@ pub fn policy_info(name: &str) -> Result<String, KeyError> {
 /// [`KeyError`] if `name` is not a valid chunk.
 pub fn policy_update(name: &str) -> Result<String, KeyError> {
     policy(name, PolicyTopic::Update)
+}
+
+/// `dynav/policy/{name}/status`.
+///
+/// # Errors
+/// [`KeyError`] if `name` is not a valid chunk.
+pub fn policy_status(name: &str) -> Result<String, KeyError> {
+    policy(name, PolicyTopic::Status)
+}
+
+/// `dynav/policy/{name}/exchange`.
+///
+/// # Errors
+/// [`KeyError`] if `name` is not a valid chunk.
+pub fn policy_exchange(name: &str) -> Result<String, KeyError> {
+    policy(name, PolicyTopic::Exchange)
 }
 
 /// `dynav/train/rollout/{worker}`.

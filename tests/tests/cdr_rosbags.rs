@@ -12,7 +12,9 @@
 
 use dynav_proto::cdr::{self, Endianness};
 use dynav_proto::msg::builtin_interfaces::{Duration, Time};
-use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, AgentStatus, OBS_MAP_LEN};
+use dynav_proto::msg::dynav_msgs::{
+    ActExchange, ActReply, ActRequest, AgentStatus, PolicyInfo, PolicyStatus, PolicyUpdate, OBS_MAP_LEN,
+};
 use dynav_proto::msg::geometry_msgs::{
     Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Twist, TwistWithCovariance,
     Vector3, Vector3Stamped,
@@ -226,7 +228,64 @@ fn cases() -> Vec<Case> {
                 detail: "hit dynamic obstacle 4".into(),
             },
         ),
-        case("act_request", act),
+        case("act_request", act.clone()),
+        case(
+            "act_exchange",
+            ActExchange {
+                request: act,
+                reply: ActReply {
+                    header: header(5, "w"),
+                    policy: "p".into(),
+                    policy_version: 3,
+                    batch: 1,
+                    agent_ids: vec![9],
+                    accel: vec![0.5, -0.25],
+                    log_prob: vec![-0.7],
+                    value: vec![3.5],
+                    queue_ns: 1,
+                    inference_ns: 2,
+                    ..Default::default()
+                },
+            },
+        ),
+        case(
+            "policy_update",
+            PolicyUpdate {
+                header: header(77, "learner"),
+                policy: "dynav-default".into(),
+                version: 42,
+                sha256: "ab".repeat(32),
+                onnx: vec![8, 7, 18, 3, 0, 255, 1],
+            },
+        ),
+        case(
+            "policy_info",
+            PolicyInfo {
+                header: header(78, ""),
+                policy: "paper".into(),
+                version: 7,
+                preset: "paper".into(),
+                a_max: 6.0,
+                obs_spec: "dynav-obs/v1 ...".into(),
+                obs_spec_hash: "0123456789abcdef".into(),
+                onnx_sha256: "cd".repeat(32),
+                input_names: vec!["obstacle_map".into(), "state".into(), "command".into()],
+                output_names: vec!["accel_mean".into(), "log_std".into(), "value".into()],
+                max_batch: 1024,
+                served_requests: 5,
+                served_observations: 333,
+            },
+        ),
+        case(
+            "policy_status",
+            PolicyStatus {
+                header: header(79, ""),
+                policy: "paper".into(),
+                event: PolicyStatus::EVENT_REFUSED,
+                version: 8,
+                detail: "obs-spec hash mismatch".into(),
+            },
+        ),
         case(
             "act_reply_ok",
             ActReply {

@@ -438,3 +438,89 @@ mod tests {
         assert!(ActReply { status: 9, ..ok }.validate().is_err());
     }
 }
+
+/// `dynav_msgs/msg/ActExchange`: a copy of one answered act query, published by the policy
+/// server on `dynav/policy/{name}/exchange` for recording and replay.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ActExchange {
+    /// The request as the server received it.
+    pub request: ActRequest,
+    /// The reply it sent.
+    pub reply: ActReply,
+}
+
+/// `dynav_msgs/msg/PolicyUpdate`: a new model (ONNX bytes) for the policy servers, on
+/// `dynav/policy/{name}/update`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyUpdate {
+    /// Stamp of the update.
+    pub header: Header,
+    /// Policy name (the `{name}` of the key).
+    pub policy: String,
+    /// Version of the model; servers refuse versions that are not newer than the one served.
+    pub version: u64,
+    /// Lower-case hex SHA-256 of `onnx`.
+    pub sha256: String,
+    /// The ONNX model file.
+    #[serde(with = "serde_bytes")]
+    pub onnx: Vec<u8>,
+}
+
+/// `dynav_msgs/msg/PolicyInfo`: metadata of a served policy, the reply of
+/// `dynav/policy/{name}/info`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyInfo {
+    /// Stamp of the reply.
+    pub header: Header,
+    /// Policy name.
+    pub policy: String,
+    /// Version being served.
+    pub version: u64,
+    /// Network preset the model was built with.
+    pub preset: String,
+    /// Acceleration that an output of 1 maps to, m/s^2.
+    pub a_max: f32,
+    /// Canonical text of the observation spec the model expects.
+    pub obs_spec: String,
+    /// Hash of `obs_spec` (hex).
+    pub obs_spec_hash: String,
+    /// SHA-256 of the ONNX file (hex).
+    pub onnx_sha256: String,
+    /// ONNX input names.
+    pub input_names: Vec<String>,
+    /// ONNX output names.
+    pub output_names: Vec<String>,
+    /// Largest batch the server accepts in one request.
+    pub max_batch: u32,
+    /// Requests answered so far.
+    pub served_requests: u64,
+    /// Observations answered so far.
+    pub served_observations: u64,
+}
+
+/// `dynav_msgs/msg/PolicyStatus`: events of a policy server for one policy, on
+/// `dynav/policy/{name}/status`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyStatus {
+    /// Stamp of the event.
+    pub header: Header,
+    /// Policy name.
+    pub policy: String,
+    /// One of the `EVENT_*` constants.
+    pub event: u8,
+    /// Version concerned (the one now serving, or the one refused).
+    pub version: u64,
+    /// What happened, for people.
+    pub detail: String,
+}
+
+impl PolicyStatus {
+    /// The server is serving `version`.
+    pub const EVENT_SERVING: u8 = 0;
+    /// A new version was loaded and swapped in.
+    pub const EVENT_LOADED: u8 = 1;
+    /// A model (file or update) was refused; the old version keeps serving.
+    pub const EVENT_REFUSED: u8 = 2;
+    /// The server stopped serving the policy.
+    pub const EVENT_STOPPED: u8 = 3;
+}

@@ -12,7 +12,7 @@
 //! | `geometry_msgs/msg/*` | [`geometry_msgs`] |
 //! | `sensor_msgs/msg/PointField`, `PointCloud2`, `Image` | [`sensor_msgs`] |
 //! | `nav_msgs/msg/Odometry` | [`nav_msgs::Odometry`] |
-//! | `dynav_msgs/msg/AgentStatus`, `ActRequest`, `ActReply` | [`dynav_msgs`] |
+//! | `dynav_msgs/msg/AgentStatus`, `ActRequest`, `ActReply`, `ActExchange`, `PolicyUpdate`, `PolicyInfo`, `PolicyStatus` | [`dynav_msgs`] |
 
 pub mod builtin_interfaces;
 pub mod dynav_msgs;
@@ -88,6 +88,10 @@ ros_message! {
     dynav_msgs::AgentStatus => "dynav_msgs/msg/AgentStatus",
     dynav_msgs::ActRequest => "dynav_msgs/msg/ActRequest",
     dynav_msgs::ActReply => "dynav_msgs/msg/ActReply",
+    dynav_msgs::ActExchange => "dynav_msgs/msg/ActExchange",
+    dynav_msgs::PolicyUpdate => "dynav_msgs/msg/PolicyUpdate",
+    dynav_msgs::PolicyInfo => "dynav_msgs/msg/PolicyInfo",
+    dynav_msgs::PolicyStatus => "dynav_msgs/msg/PolicyStatus",
 }
 
 macro_rules! definitions {
@@ -121,6 +125,10 @@ definitions! {
     "dynav_msgs"/"AgentStatus",
     "dynav_msgs"/"ActRequest",
     "dynav_msgs"/"ActReply",
+    "dynav_msgs"/"ActExchange",
+    "dynav_msgs"/"PolicyUpdate",
+    "dynav_msgs"/"PolicyInfo",
+    "dynav_msgs"/"PolicyStatus",
 }
 
 /// Line that separates the definitions in a rosbag2 / MCAP `ros2msg` schema: 80 `=`.
