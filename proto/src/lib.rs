@@ -41,6 +41,7 @@ pub mod cdr;
 pub mod encoder;
 pub mod keys;
 pub mod msg;
+pub mod obs;
 
 pub use cdr::CdrError;
 pub use keys::KeyError;

@@ -237,6 +237,32 @@ impl Drop for TempDir {
     }
 }
 
+/// Writes ONNX policy models with the independent Python writer
+/// (`tests/python/make_policy_models.py`, onnx.helper + numpy) into `dir`. `specs` is its JSON
+/// list of models (see the script). Panics with the script's output if it fails.
+pub fn make_policy_models(dir: &Path, specs: &serde_json::Value) {
+    let spec_file = dir.join(format!("models-{}.json", std::process::id()));
+    std::fs::create_dir_all(dir).expect("model dir");
+    std::fs::write(&spec_file, serde_json::to_vec(specs).expect("json")).expect("write model specs");
+    let out = Command::new(python())
+        .arg(workspace_root().join("tests/python/make_policy_models.py"))
+        .arg(dir)
+        .arg(&spec_file)
+        .output()
+        .expect("run make_policy_models.py");
+    assert!(
+        out.status.success(),
+        "make_policy_models.py failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The canonical observation spec text of the default encoder (what models must declare).
+pub fn default_obs_spec() -> String {
+    dynav_proto::obs::obs_spec(&Default::default())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
