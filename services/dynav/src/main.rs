@@ -5,6 +5,8 @@ use clap::{Args, Parser, Subcommand};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
+mod serve_cmd;
+
 #[derive(Parser, Debug)]
 #[command(name = "dynav", version, about = "Learned quadrotor flight among fast-moving obstacles, as Zenoh services")]
 struct Cli {
@@ -18,6 +20,13 @@ enum Command {
     Demo(DemoArgs),
     /// Run K simulated agents as a Zenoh service.
     Sim(SimArgs),
+    /// Serve ONNX policies on dynav/policy/{name}/act with dynamic batching and hot reload.
+    Serve(serve_cmd::ServeArgs),
+    /// Policy models: the contract an ONNX file must meet.
+    Policy {
+        #[command(subcommand)]
+        what: PolicyWhat,
+    },
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -26,7 +35,19 @@ enum Command {
 }
 
 #[derive(Subcommand, Debug)]
+enum PolicyWhat {
+    /// Print the inputs, outputs and metadata (with the observation spec and its hash) a model needs.
+    Contract {
+        /// Simulator config (TOML) whose encoder defines the observation; default: the embedded one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 enum BenchWhat {
+    /// Policy server: act round trip over Zenoh vs bare ONNX Runtime, batched throughput.
+    Policy(serve_cmd::BenchPolicyArgs),
     /// Simulator throughput, per-part breakdown, encoder time, thread scaling, lidar fidelity.
     Sim {
         /// Decisions for the single-thread throughput figure.
@@ -42,7 +63,7 @@ enum BenchWhat {
 }
 
 #[derive(Args, Debug, Clone)]
-struct ZenohArgs {
+pub(crate) struct ZenohArgs {
     /// Zenoh endpoints to listen on (default: a free loopback port).
     #[arg(long = "listen", value_name = "ENDPOINT")]
     listen: Vec<String>,
@@ -55,7 +76,7 @@ struct ZenohArgs {
 }
 
 impl ZenohArgs {
-    fn to_bus(&self) -> dynav_proto::bus::BusConfig {
+    pub(crate) fn to_bus(&self) -> dynav_proto::bus::BusConfig {
         dynav_proto::bus::BusConfig {
             mode: self.mode.clone(),
             listen: if self.listen.is_empty() && self.mode == "peer" {
@@ -142,6 +163,12 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Sim(args) => run_sim(args),
+        Command::Serve(args) => serve_cmd::run(args, runtime()?),
+        Command::Policy { what: PolicyWhat::Contract { config } } => {
+            serve_cmd::print_contract(&load_config(&config)?);
+            Ok(())
+        }
+        Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Demo(args) => run_demo(args),
     }
 }

@@ -10,6 +10,8 @@ pub mod sampling;
 pub mod spec;
 
 #[cfg(feature = "runtime")]
+pub mod bench;
+#[cfg(feature = "runtime")]
 pub mod model;
 #[cfg(feature = "runtime")]
 pub mod runtime;

@@ -16,10 +16,11 @@ use crate::env::{EpisodeMetrics, Outcome, COMMAND_LEN, STATE_LEN};
 use crate::scenario::Scenario;
 use crate::vec_env::VecEnv;
 use crate::SimError;
+use dynav_policy::PolicyClient;
 use dynav_proto::bus::BusConfig;
 use dynav_proto::cdr;
 use dynav_proto::keys;
-use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, AgentStatus};
+use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{
     Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Twist, TwistWithCovariance,
     Vector3 as RosVector3,
@@ -270,36 +271,18 @@ fn status_of(
     s
 }
 
-/// Asks the policy for one action per agent; `None` when it fails (the caller brakes).
-async fn ask_policy(
-    session: &zenoh::Session,
-    key: &str,
-    name: &str,
-    batch: &crate::vec_env::Batch,
-    stamp: u64,
-    timeout: Duration,
-) -> Result<Vec<[f32; 2]>, String> {
+/// Asks the policy for one action per agent (m/s^2); the error says why it failed.
+async fn ask_policy(client: &PolicyClient, batch: &crate::vec_env::Batch, stamp: u64) -> Result<Vec<[f32; 2]>, String> {
     let n = batch.rewards.len();
     let map_len = batch.maps.len() / n;
-    let mut req = ActRequest::new(Header::new(stamp, WORLD_FRAME), name, ActRequest::MODE_DETERMINISTIC, 0);
+    let mut req = ActRequest::new(Header::new(stamp, WORLD_FRAME), client.name(), ActRequest::MODE_DETERMINISTIC, 0);
     for i in 0..n {
         let s = &batch.states[i * STATE_LEN..(i + 1) * STATE_LEN];
         let c = &batch.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN];
         req.push(i as u32, &batch.maps[i * map_len..(i + 1) * map_len], [s[0], s[1], s[2], s[3]], [c[0], c[1]])
             .map_err(|e| e.to_string())?;
     }
-    let bytes = cdr::encode(&req).map_err(|e| e.to_string())?;
-    let replies = session.get(key).payload(bytes).timeout(timeout).await.map_err(|e| e.to_string())?;
-    let reply = replies.recv_async().await.map_err(|_| format!("no reply from {key} within {timeout:?}"))?;
-    let sample = reply.result().map_err(|e| format!("error reply from {key}: {:?}", e.payload().to_bytes()))?;
-    let rep: ActReply = cdr::decode(&sample.payload().to_bytes()).map_err(|e| format!("bad reply from {key}: {e}"))?;
-    rep.validate().map_err(|e| e.to_string())?;
-    if !rep.is_ok() {
-        return Err(format!("{key}: {} {}", ActReply::status_name(rep.status), rep.error));
-    }
-    if rep.batch as usize != n {
-        return Err(format!("{key} answered {} actions for {n} observations", rep.batch));
-    }
+    let rep = client.act(&req).await.map_err(|e| e.to_string())?;
     Ok((0..n).filter_map(|i| rep.accel_of(i)).collect())
 }
 
@@ -331,8 +314,11 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: StopSign
             status: publisher(session, keys::agent_status(id), true).await?,
         });
     }
-    let act_key = match &cfg.policy {
-        Some(p) => Some(keys::policy_act(p).map_err(|e| SimError::Config(format!("--policy: {e}")))?),
+    let client = match &cfg.policy {
+        Some(p) => Some(
+            PolicyClient::new(session, p, cfg.policy_timeout)
+                .map_err(|e| SimError::Config(format!("--policy: {e}")))?,
+        ),
         None => None,
     };
     tracing::info!(
@@ -355,21 +341,16 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: StopSign
         publish_start(p, &venv, i, 0, stamp, cfg.scenario, &mut summary).await?;
     }
     while !stop.is_stopped() && cfg.episodes.is_none_or(|max| (summary.episodes.len() as u64) < max) {
-        let actions: Vec<[f32; 2]> = match &act_key {
-            Some(key) => {
-                let name = cfg.policy.as_deref().unwrap_or_default();
-                match ask_policy(session, key, name, venv.batch(), stamp, cfg.policy_timeout).await {
-                    Ok(acc) => acc.iter().map(|a| [a[0] / a_max, a[1] / a_max]).collect(),
-                    Err(e) => {
-                        summary.policy_failures += 1;
-                        tracing::warn!("policy query failed, braking this decision: {e}");
-                        let b = venv.batch();
-                        (0..n)
-                            .map(|i| [-b.states[i * STATE_LEN] / a_max, -b.states[i * STATE_LEN + 1] / a_max])
-                            .collect()
-                    }
+        let actions: Vec<[f32; 2]> = match &client {
+            Some(client) => match ask_policy(client, venv.batch(), stamp).await {
+                Ok(acc) => acc.iter().map(|a| [a[0] / a_max, a[1] / a_max]).collect(),
+                Err(e) => {
+                    summary.policy_failures += 1;
+                    tracing::warn!("policy query failed, braking this decision: {e}");
+                    let b = venv.batch();
+                    (0..n).map(|i| [-b.states[i * STATE_LEN] / a_max, -b.states[i * STATE_LEN + 1] / a_max]).collect()
                 }
-            }
+            },
             None => {
                 let b = venv.batch();
                 (0..n)

@@ -1,0 +1,210 @@
+//! `dynav bench policy`: the policy server's cost over bare ONNX Runtime, in one run.
+//!
+//! Per model and intra-op thread count: bare ort inference at batch 1 (p50/p99), the act round
+//! trip over Zenoh loopback at batch 1 through [`PolicyClient`] (p50/p99, and its overhead over
+//! bare inference), ort's raw batched throughput at batch = agents, and the samples/s the server
+//! sustains for that many concurrent agents asking one observation each (as a ratio of raw).
+
+use crate::client::PolicyClient;
+use crate::model::{ModelError, ModelOptions, PolicyModel};
+use crate::server::{self, ModelSource, ServerConfig, ServerError};
+use dynav_proto::bus::{free_loopback_port, BusConfig};
+use dynav_proto::msg::dynav_msgs::{ActRequest, OBS_MAP_LEN};
+use dynav_proto::msg::std_msgs::Header;
+use rand::{Rng, SeedableRng};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Errors of the benchmark.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// A model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The server failed.
+    #[error(transparent)]
+    Server(#[from] ServerError),
+    /// A request failed.
+    #[error("request failed: {0}")]
+    Client(#[from] crate::client::ClientError),
+    /// The bus failed.
+    #[error("bus: {0}")]
+    Bus(String),
+}
+
+/// Benchmark settings.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Round trips per latency figure.
+    pub requests: usize,
+    /// Concurrent agents of the throughput figure.
+    pub agents: usize,
+    /// Time per throughput figure.
+    pub duration: Duration,
+}
+
+/// One line of the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// What.
+    pub name: String,
+    /// Value.
+    pub value: f64,
+    /// Unit.
+    pub unit: &'static str,
+    /// Target or baseline.
+    pub note: String,
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let i = ((v.len() as f64 - 1.0) * p).round() as usize;
+    v.get(i).copied().unwrap_or(f64::NAN)
+}
+
+fn observations(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let maps = (0..n * OBS_MAP_LEN).map(|_| rng.random_range(0.0..1.0f32)).collect();
+    let states = (0..n * 4).map(|_| rng.random_range(-3.0..3.0f32)).collect();
+    let cmds = (0..n * 2).map(|_| rng.random_range(-8.0..8.0f32)).collect();
+    (maps, states, cmds)
+}
+
+async fn open(bus: &BusConfig) -> Result<zenoh::Session, BenchError> {
+    let mut config = zenoh::Config::default();
+    for (k, v) in bus.json5_entries().map_err(|e| BenchError::Bus(e.to_string()))? {
+        config.insert_json5(k, &v).map_err(|e| BenchError::Bus(e.to_string()))?;
+    }
+    zenoh::open(config).await.map_err(|e| BenchError::Bus(e.to_string()))
+}
+
+/// Measures every model with 1 and 2 intra-op threads.
+pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&str)) -> Result<Vec<Row>, BenchError> {
+    let mut rows = Vec::new();
+    let row = |name: String, value: f64, unit: &'static str, note: &str| Row { name, value, unit, note: note.into() };
+    for path in models {
+        let label = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_string();
+        for threads in [1usize, 2] {
+            progress(&format!("{label}, {threads} intra-op thread(s)"));
+            let mopts = ModelOptions { intra_threads: threads, ..Default::default() };
+            let tag = format!("{label} t={threads}");
+            // Bare inference, batch 1.
+            let mut model = PolicyModel::from_file(path, &mopts)?;
+            let (m1, s1, c1) = observations(1, 1);
+            for _ in 0..50 {
+                model.run(1, &m1, &s1, &c1)?;
+            }
+            let mut bare: Vec<f64> = Vec::with_capacity(opts.requests);
+            for _ in 0..opts.requests {
+                let t0 = Instant::now();
+                model.run(1, &m1, &s1, &c1)?;
+                bare.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+            let bare_p50 = percentile(&mut bare, 0.5);
+            rows.push(row(format!("{tag}: bare ort b=1 p50"), bare_p50, "us", "baseline"));
+            rows.push(row(format!("{tag}: bare ort b=1 p99"), percentile(&mut bare, 0.99), "us", ""));
+            // Raw batched throughput.
+            let n = opts.agents.max(1);
+            let (mb, sb, cb) = observations(n, 2);
+            model.run(n, &mb, &sb, &cb)?;
+            let t0 = Instant::now();
+            let mut runs = 0u64;
+            while t0.elapsed() < opts.duration {
+                model.run(n, &mb, &sb, &cb)?;
+                runs += 1;
+            }
+            let raw = (runs * n as u64) as f64 / t0.elapsed().as_secs_f64();
+            drop(model);
+            rows.push(row(format!("{tag}: bare ort b={n} throughput"), raw, "samples/s", "baseline"));
+
+            // The server, in this process, on loopback.
+            let port = free_loopback_port().map_err(|e| BenchError::Bus(e.to_string()))?;
+            let ep = format!("tcp/127.0.0.1:{port}");
+            let srv_session = open(&BusConfig::peer(vec![ep.clone()], vec![])).await?;
+            let cli_session = open(&BusConfig::peer(vec![], vec![ep])).await?;
+            let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
+            cfg.options = mopts.clone();
+            cfg.watch = None;
+            cfg.max_batch = n.max(256);
+            let srv = server::start(&srv_session, cfg).await?;
+            let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
+            let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+            req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]])
+                .map_err(|e| BenchError::Bus(e.to_string()))?;
+            // Wait for the peers to connect, then warm up.
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while client.act(&req).await.is_err() {
+                if Instant::now() > deadline {
+                    return Err(BenchError::Bus("the bench client never reached the server".into()));
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            for _ in 0..50 {
+                client.act(&req).await?;
+            }
+            let mut rt: Vec<f64> = Vec::with_capacity(opts.requests);
+            for _ in 0..opts.requests {
+                let t0 = Instant::now();
+                client.act(&req).await?;
+                rt.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+            let rt_p50 = percentile(&mut rt, 0.5);
+            rows.push(row(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
+            rows.push(row(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
+            rows.push(row(format!("{tag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
+            // Concurrent agents, one observation each.
+            let served = Arc::new(AtomicU64::new(0));
+            let failed = Arc::new(AtomicU64::new(0));
+            let stop_at = Instant::now() + opts.duration;
+            let t0 = Instant::now();
+            let mut tasks = Vec::new();
+            for a in 0..n {
+                let client = client.clone();
+                let mut r = req.clone();
+                r.agent_ids = vec![a as u32];
+                let (served, failed) = (served.clone(), failed.clone());
+                tasks.push(tokio::spawn(async move {
+                    while Instant::now() < stop_at {
+                        match client.act(&r).await {
+                            Ok(_) => served.fetch_add(1, Ordering::Relaxed),
+                            Err(_) => failed.fetch_add(1, Ordering::Relaxed),
+                        };
+                    }
+                }));
+            }
+            for t in tasks {
+                let _ = t.await;
+            }
+            let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
+            let stats = srv.stats("bench");
+            let batches = stats.as_ref().map(|s| s.batches.load(Ordering::Relaxed)).unwrap_or(0);
+            let obs = stats.as_ref().map(|s| s.observations.load(Ordering::Relaxed)).unwrap_or(0);
+            rows.push(row(format!("{tag}: served, {n} concurrent agents b=1"), rate, "samples/s", ""));
+            rows.push(row(format!("{tag}:   ratio to bare b={n} throughput"), rate / raw, "x", "target >= 0.9"));
+            rows.push(row(
+                format!("{tag}:   mean batch formed / failed requests"),
+                obs as f64 / batches.max(1) as f64,
+                "obs",
+                &format!("{} failed", failed.load(Ordering::Relaxed)),
+            ));
+            srv.shutdown().await;
+            let _ = cli_session.close().await;
+            let _ = srv_session.close().await;
+        }
+    }
+    Ok(rows)
+}
+
+/// Formats the table for a terminal.
+pub fn format_table(rows: &[Row]) -> String {
+    let w = rows.iter().map(|r| r.name.len()).max().unwrap_or(10);
+    let mut s = format!("{:<w$}  {:>12}  {:<10}  {}\n", "measurement", "value", "unit", "note");
+    s.push_str(&format!("{}\n", "-".repeat(w + 40)));
+    for r in rows {
+        let v = if r.value.abs() >= 100.0 { format!("{:.0}", r.value) } else { format!("{:.3}", r.value) };
+        s.push_str(&format!("{:<w$}  {:>12}  {:<10}  {}\n", r.name, v, r.unit, r.note));
+    }
+    s
+}

@@ -1,0 +1,178 @@
+//! Hot reload under load: four clients keep asking while the model is swapped 20 times by
+//! `PolicyUpdate`s and once more by rewriting its file. Every request succeeds and every reply
+//! comes from one whole model version (its actions are exactly that version's actions for the
+//! request's observations). Bad updates — not ONNX, a SHA-256 that does not match, another
+//! observation spec, an older version, a broken input name — are refused on `status` and the
+//! old model keeps serving.
+
+use dynav_policy::model::{ModelOptions, PolicyModel};
+use dynav_policy::server::{self, ModelSource, ServerConfig};
+use dynav_policy::PolicyClient;
+use dynav_proto::bus::{free_loopback_port, BusConfig};
+use dynav_proto::cdr;
+use dynav_proto::msg::dynav_msgs::{ActRequest, PolicyStatus, PolicyUpdate};
+use dynav_proto::msg::std_msgs::Header;
+use serde_json::json;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+async fn open(bus: BusConfig) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    for (k, v) in bus.json5_entries().expect("bus") {
+        c.insert_json5(k, &v).expect("config");
+    }
+    zenoh::open(c).await.expect("open")
+}
+
+#[test]
+fn twenty_swaps_under_load_lose_nothing_and_never_mix_versions() {
+    let dir = dynav_tests::TempDir::new("policy-reload");
+    let obs = dynav_tests::default_obs_spec();
+    let mut specs: Vec<_> = (1..=22)
+        .map(|v| json!({"file": format!("v{v}.onnx"), "preset": "small", "name": "live", "version": v, "obs_spec": obs, "seed": v}))
+        .collect();
+    specs.push(json!({"file": "other_obs.onnx", "preset": "small", "name": "live", "version": 50, "obs_spec": obs, "seed": 50, "break": "other_obs"}));
+    specs.push(json!({"file": "wrong_name.onnx", "preset": "small", "name": "live", "version": 51, "obs_spec": obs, "seed": 51, "break": "wrong_input_name"}));
+    specs.push(json!({"file": "corrupt.onnx", "break": "corrupt"}));
+    dynav_tests::make_policy_models(dir.path(), &serde_json::Value::Array(specs));
+    let live = dir.path().join("live.onnx");
+    std::fs::copy(dir.path().join("v1.onnx"), &live).expect("copy");
+
+    // The observation every client sends, and what each version answers to it.
+    let mut req = ActRequest::new(Header::default(), "live", ActRequest::MODE_DETERMINISTIC, 0);
+    let map: Vec<f32> = (0..1296).map(|i| ((i * 37) % 100) as f32 / 100.0).collect();
+    for a in 0..3 {
+        req.push(a, &map, [0.5 * a as f32, -1.0, 0.2, 0.0], [4.0, -3.0 + a as f32]).expect("push");
+    }
+    let mut expected: HashMap<u64, Vec<f32>> = HashMap::new();
+    for v in 1..=22u64 {
+        let mut m =
+            PolicyModel::from_file(&dir.path().join(format!("v{v}.onnx")), &ModelOptions::default()).expect("model");
+        let out = m.run(3, &req.obstacle_map, &req.state, &req.command).expect("run");
+        expected.insert(v, out.accel_mean.iter().map(|a| a * 6.0).collect());
+    }
+    assert_ne!(expected[&1], expected[&2], "versions must be distinguishable");
+
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    rt.block_on(async {
+        let ep = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
+        let srv_session = open(BusConfig::peer(vec![ep.clone()], vec![])).await;
+        let mut cfg = ServerConfig::new(vec![ModelSource { name: "live".into(), path: live.clone() }]);
+        cfg.watch = Some(Duration::from_millis(50));
+        let srv = server::start(&srv_session, cfg).await.expect("server");
+        let cli = open(BusConfig::peer(vec![], vec![ep])).await;
+        let events: Arc<Mutex<Vec<PolicyStatus>>> = Arc::default();
+        let sub = cli.declare_subscriber("dynav/policy/live/status").await.expect("sub");
+        let ev = events.clone();
+        let watcher = tokio::spawn(async move {
+            while let Ok(s) = sub.recv_async().await {
+                if let Ok(st) = cdr::decode::<PolicyStatus>(&s.payload().to_bytes()) {
+                    ev.lock().expect("lock").push(st);
+                }
+            }
+        });
+        let client = PolicyClient::new(&cli, "live", Duration::from_secs(2)).expect("client");
+        while client.act(&req).await.is_err() {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut loaders = Vec::new();
+        for _ in 0..4 {
+            let (client, req, stop, expected) = (client.clone(), req.clone(), stop.clone(), expected.clone());
+            loaders.push(tokio::spawn(async move {
+                let (mut n, mut last) = (0u64, 0u64);
+                while !stop.load(Ordering::SeqCst) {
+                    let rep = client.act(&req).await.expect("no request may fail during swaps");
+                    let want = &expected[&rep.policy_version];
+                    for (got, want) in rep.accel.iter().zip(want) {
+                        assert!(
+                            (got - want).abs() < 1e-5,
+                            "reply mixes versions: v{} {got} vs {want}",
+                            rep.policy_version
+                        );
+                    }
+                    assert!(rep.policy_version >= last, "versions go forward");
+                    last = rep.policy_version;
+                    n += 1;
+                }
+                (n, last)
+            }));
+        }
+        let publisher = cli.declare_publisher("dynav/policy/live/update").await.expect("pub");
+        let update = |v: u64, bytes: Vec<u8>, sha: Option<String>| PolicyUpdate {
+            header: Header::default(),
+            policy: "live".into(),
+            version: v,
+            sha256: sha.unwrap_or_else(|| dynav_policy::runtime::sha256_bytes(&bytes)),
+            onnx: bytes,
+        };
+        let read = |f: &str| std::fs::read(dir.path().join(f)).expect("read model");
+        let wait_version = |v: u64| {
+            let srv = &srv;
+            async move {
+                for _ in 0..200 {
+                    if srv.version("live") == Some(v) {
+                        return;
+                    }
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                panic!("version {v} never served (serving {:?})", srv.version("live"));
+            }
+        };
+        for v in 2..=21u64 {
+            let msg = update(v, read(&format!("v{v}.onnx")), None);
+            publisher.put(cdr::encode(&msg).expect("encode")).await.expect("put");
+            wait_version(v).await;
+        }
+        // Bad updates: each refused, v21 keeps serving.
+        let bad = [
+            update(30, read("corrupt.onnx"), None),
+            update(31, read("v22.onnx"), Some("00".repeat(32))),
+            update(50, read("other_obs.onnx"), None),
+            update(51, read("wrong_name.onnx"), None),
+            update(5, read("v5.onnx"), None),
+            update(23, read("v22.onnx"), None),
+        ];
+        for msg in &bad {
+            publisher.put(cdr::encode(msg).expect("encode")).await.expect("put");
+        }
+        publisher.put(vec![1u8, 2, 3]).await.expect("put garbage");
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        assert_eq!(srv.version("live"), Some(21));
+        // A rewritten file is picked up too.
+        std::fs::copy(dir.path().join("v22.onnx"), &live).expect("rewrite");
+        wait_version(22).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        stop.store(true, Ordering::SeqCst);
+        let mut total = 0;
+        for l in loaders {
+            let (n, last) = l.await.expect("loader");
+            assert_eq!(last, 22);
+            total += n;
+        }
+        assert!(total > 100, "{total} requests during the swaps");
+        let stats = srv.stats("live").expect("stats");
+        assert_eq!(stats.swaps.load(Ordering::SeqCst), 21);
+        assert_eq!(stats.errors.load(Ordering::SeqCst), 0);
+        let ev = events.lock().expect("lock").clone();
+        let refused: Vec<&PolicyStatus> = ev.iter().filter(|e| e.event == PolicyStatus::EVENT_REFUSED).collect();
+        assert_eq!(refused.len(), 7, "{:#?}", refused);
+        for needle in [
+            "ONNX Runtime cannot load",
+            "SHA-256",
+            "observation spec",
+            "\"state\" is missing",
+            "not newer",
+            "says version",
+            "not a PolicyUpdate",
+        ] {
+            assert!(refused.iter().any(|e| e.detail.contains(needle)), "no refusal mentions {needle:?}: {refused:#?}");
+        }
+        let loaded = ev.iter().filter(|e| e.event == PolicyStatus::EVENT_LOADED).count();
+        assert_eq!(loaded, 21);
+        watcher.abort();
+        srv.shutdown().await;
+    });
+}
