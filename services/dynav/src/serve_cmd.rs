@@ -97,6 +97,9 @@ pub struct BenchPolicyArgs {
     /// Seconds per throughput figure.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
+    /// The server's max wait for more requests in the concurrent-agents figure, microseconds.
+    #[arg(long, default_value_t = 0)]
+    pub max_wait_us: u64,
     /// ONNX Runtime library to load.
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
@@ -109,6 +112,7 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         requests: args.requests,
         agents: args.agents,
         duration: Duration::from_secs_f64(args.seconds),
+        max_wait: Duration::from_micros(args.max_wait_us),
     };
     let rows = rt.block_on(dynav_policy::bench::run(&args.models, &opts, |s| eprintln!("bench: {s} ...")))?;
     print!("{}", dynav_policy::bench::format_table(&rows));

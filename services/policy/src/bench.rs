@@ -43,6 +43,8 @@ pub struct Options {
     pub agents: usize,
     /// Time per throughput figure.
     pub duration: Duration,
+    /// The server's `max_wait` for the concurrent-agents figure (0 = greedy batching).
+    pub max_wait: Duration,
 }
 
 /// One line of the table.
@@ -127,7 +129,8 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
             cfg.options = mopts.clone();
             cfg.watch = None;
-            cfg.max_batch = n.max(256);
+            cfg.max_batch = n;
+            cfg.max_wait = opts.max_wait;
             let srv = server::start(&srv_session, cfg).await?;
             let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
             let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
@@ -154,41 +157,66 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             rows.push(row(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
             rows.push(row(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
             rows.push(row(format!("{tag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
-            // Concurrent agents, one observation each.
-            let served = Arc::new(AtomicU64::new(0));
-            let failed = Arc::new(AtomicU64::new(0));
-            let stop_at = Instant::now() + opts.duration;
-            let t0 = Instant::now();
-            let mut tasks = Vec::new();
-            for a in 0..n {
-                let client = client.clone();
-                let mut r = req.clone();
-                r.agent_ids = vec![a as u32];
-                let (served, failed) = (served.clone(), failed.clone());
-                tasks.push(tokio::spawn(async move {
-                    while Instant::now() < stop_at {
-                        match client.act(&r).await {
-                            Ok(_) => served.fetch_add(1, Ordering::Relaxed),
-                            Err(_) => failed.fetch_add(1, Ordering::Relaxed),
-                        };
+            // Concurrent agents: one observation per request, then the same agents as 4 rollout
+            // workers of n/4 observations per request (how SEED-style workers ask).
+            for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
+                let served = Arc::new(AtomicU64::new(0));
+                let failed = Arc::new(AtomicU64::new(0));
+                let before = srv
+                    .stats("bench")
+                    .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
+                let stop_at = Instant::now() + opts.duration;
+                let t0 = Instant::now();
+                let mut tasks = Vec::new();
+                let (mp, sp, cp) = observations(per, 3);
+                for c in 0..clients {
+                    let client = client.clone();
+                    let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+                    for i in 0..per {
+                        r.push(
+                            (c * per + i) as u32,
+                            &mp[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN],
+                            [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
+                            [cp[2 * i], cp[2 * i + 1]],
+                        )
+                        .map_err(|e| BenchError::Bus(e.to_string()))?;
                     }
-                }));
+                    let (served, failed) = (served.clone(), failed.clone());
+                    tasks.push(tokio::spawn(async move {
+                        while Instant::now() < stop_at {
+                            match client.act(&r).await {
+                                Ok(_) => served.fetch_add(per as u64, Ordering::Relaxed),
+                                Err(_) => failed.fetch_add(1, Ordering::Relaxed),
+                            };
+                        }
+                    }));
+                }
+                for t in tasks {
+                    let _ = t.await;
+                }
+                let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
+                let after = srv
+                    .stats("bench")
+                    .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
+                let (batches, obs) = match (before, after) {
+                    (Some(b), Some(a)) => (a.0 - b.0, a.1 - b.1),
+                    _ => (0, 0),
+                };
+                let what = format!("{clients} clients x b={per}");
+                rows.push(row(
+                    format!("{tag}: served, {what}"),
+                    rate,
+                    "samples/s",
+                    &format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
+                ));
+                rows.push(row(format!("{tag}:   ratio to bare b={n} throughput"), rate / raw, "x", "target >= 0.9"));
+                rows.push(row(
+                    format!("{tag}:   mean batch formed"),
+                    obs as f64 / batches.max(1) as f64,
+                    "obs",
+                    &format!("{} failed requests", failed.load(Ordering::Relaxed)),
+                ));
             }
-            for t in tasks {
-                let _ = t.await;
-            }
-            let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
-            let stats = srv.stats("bench");
-            let batches = stats.as_ref().map(|s| s.batches.load(Ordering::Relaxed)).unwrap_or(0);
-            let obs = stats.as_ref().map(|s| s.observations.load(Ordering::Relaxed)).unwrap_or(0);
-            rows.push(row(format!("{tag}: served, {n} concurrent agents b=1"), rate, "samples/s", ""));
-            rows.push(row(format!("{tag}:   ratio to bare b={n} throughput"), rate / raw, "x", "target >= 0.9"));
-            rows.push(row(
-                format!("{tag}:   mean batch formed / failed requests"),
-                obs as f64 / batches.max(1) as f64,
-                "obs",
-                &format!("{} failed", failed.load(Ordering::Relaxed)),
-            ));
             srv.shutdown().await;
             let _ = cli_session.close().await;
             let _ = srv_session.close().await;

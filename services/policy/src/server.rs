@@ -4,8 +4,9 @@
 //! * `dynav/policy/{name}/act` (queryable): `ActRequest` -> `ActReply`. Queries are decoded and
 //!   checked on a Zenoh-facing task and queued; a dedicated inference thread per policy takes
 //!   everything queued (up to `max_batch` observations, waiting at most `max_wait` for more after
-//!   the first), runs one batch and answers every request from it. Between batches the thread
-//!   swaps in a new model if one is ready, so each reply comes from one whole model version.
+//!   the first) and runs one batch; a replier thread answers every request of that batch while
+//!   the next one runs. Between batches the inference thread swaps in a new model if one is
+//!   ready, so each reply comes from one whole model version.
 //! * `dynav/policy/{name}/info` (queryable): `PolicyInfo`.
 //! * `dynav/policy/{name}/update` (subscribed): `PolicyUpdate` with new ONNX bytes; checked and
 //!   swapped in, or refused with the reason on `dynav/policy/{name}/status`.
@@ -288,6 +289,7 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
         let (swap_tx, swap_rx) = mpsc::channel();
         let stats = Arc::new(PolicyStats::default());
+        let (done_tx, done_rx) = mpsc::channel();
         let worker = Worker {
             name: src.name.clone(),
             model,
@@ -295,10 +297,17 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
             swaps: swap_rx,
             stats: stats.clone(),
             info: info.clone(),
-            exchange,
+            done: done_tx,
             max_batch: cfg.max_batch,
             max_wait: cfg.max_wait,
         };
+        let replier = Replier { name: src.name.clone(), done: done_rx, stats: stats.clone(), exchange };
+        threads.push(
+            std::thread::Builder::new()
+                .name(format!("dynav-reply-{}", src.name))
+                .spawn(move || replier.run())
+                .map_err(|e| ServerError::Config(format!("cannot start the reply thread: {e}")))?,
+        );
         threads.push(
             std::thread::Builder::new()
                 .name(format!("dynav-infer-{}", src.name))
@@ -536,17 +545,70 @@ struct Worker {
     swaps: Receiver<PolicyModel>,
     stats: Arc<PolicyStats>,
     info: Arc<Mutex<PolicyInfo>>,
-    exchange: zenoh::pubsub::Publisher<'static>,
+    done: mpsc::Sender<Done>,
     max_batch: usize,
     max_wait: Duration,
+}
+
+/// One finished batch, handed from the inference thread to the replier thread so that the next
+/// batch's inference overlaps with encoding and sending this one's replies.
+struct Done {
+    jobs: Vec<Job>,
+    result: Result<Outputs, String>,
+    version: u64,
+    a_max: f32,
+    started: Instant,
+    inference_ns: u64,
+}
+
+struct Replier {
+    name: String,
+    done: Receiver<Done>,
+    stats: Arc<PolicyStats>,
+    exchange: zenoh::pubsub::Publisher<'static>,
+}
+
+impl Replier {
+    fn run(self) {
+        let mut exchange_check = Instant::now() - Duration::from_secs(1);
+        let mut recording = false;
+        while let Ok(d) = self.done.recv() {
+            if exchange_check.elapsed() > Duration::from_millis(200) {
+                recording = self.exchange.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
+                exchange_check = Instant::now();
+            }
+            let mut offset = 0usize;
+            for job in d.jobs {
+                let k = job.request.batch as usize;
+                let reply = match &d.result {
+                    Ok(out) => {
+                        self.stats.requests.fetch_add(1, Ordering::Relaxed);
+                        self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
+                        let r = reply_for(&self.name, d.version, d.a_max, &job, out, offset, d.started, d.inference_ns);
+                        offset += k;
+                        r
+                    }
+                    Err(e) => {
+                        self.stats.errors.fetch_add(1, Ordering::Relaxed);
+                        ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.clone())
+                    }
+                };
+                if let Err(e) = job.query.reply(job.query.key_expr().clone(), encode(&reply)).wait() {
+                    tracing::debug!("reply failed (client gone?): {e}");
+                }
+                if recording {
+                    let ex = ActExchange { request: job.request, reply };
+                    let _ = self.exchange.put(encode(&ex)).wait();
+                }
+            }
+        }
+    }
 }
 
 impl Worker {
     fn run(mut self) {
         let mut carry: Option<Job> = None;
         let (mut maps, mut states, mut commands) = (Vec::new(), Vec::new(), Vec::new());
-        let mut exchange_check = Instant::now() - Duration::from_secs(1);
-        let mut recording = false;
         loop {
             let first = match carry.take() {
                 Some(j) => j,
@@ -590,11 +652,7 @@ impl Worker {
                 self.stats.swaps.fetch_add(1, Ordering::Relaxed);
                 tracing::debug!(policy = %self.name, version, "swapped in");
             }
-            if exchange_check.elapsed() > Duration::from_millis(200) {
-                recording = self.exchange.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
-                exchange_check = Instant::now();
-            }
-            self.serve(batch, n, &mut maps, &mut states, &mut commands, recording);
+            self.serve(batch, n, &mut maps, &mut states, &mut commands);
         }
     }
 
@@ -605,7 +663,6 @@ impl Worker {
         maps: &mut Vec<f32>,
         states: &mut Vec<f32>,
         commands: &mut Vec<f32>,
-        recording: bool,
     ) {
         maps.clear();
         states.clear();
@@ -616,36 +673,18 @@ impl Worker {
             commands.extend_from_slice(&j.request.command);
         }
         let started = Instant::now();
-        let result = self.model.run(n, maps, states, commands);
+        let result = self.model.run(n, maps, states, commands).map_err(|e| e.to_string());
         let inference_ns = started.elapsed().as_nanos() as u64;
         let meta = self.model.meta();
-        let (version, a_max) = (meta.version, meta.a_max);
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
-        let mut offset = 0usize;
-        for job in batch {
-            let k = job.request.batch as usize;
-            let reply = match &result {
-                Ok(out) => {
-                    self.stats.requests.fetch_add(1, Ordering::Relaxed);
-                    self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
-                    let r = reply_for(&self.name, version, a_max, &job, out, offset, started, inference_ns);
-                    offset += k;
-                    r
-                }
-                Err(e) => {
-                    self.stats.errors.fetch_add(1, Ordering::Relaxed);
-                    ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.to_string())
-                }
-            };
-            let bytes = encode(&reply);
-            if let Err(e) = job.query.reply(job.query.key_expr().clone(), bytes).wait() {
-                tracing::debug!("reply failed (client gone?): {e}");
-            }
-            if recording {
-                let ex = ActExchange { request: job.request, reply };
-                let _ = self.exchange.put(encode(&ex)).wait();
-            }
-        }
+        let _ = self.done.send(Done {
+            jobs: batch,
+            result,
+            version: meta.version,
+            a_max: meta.a_max,
+            started,
+            inference_ns,
+        });
     }
 }
 
