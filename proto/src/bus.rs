@@ -89,6 +89,48 @@ impl BusConfig {
     }
 }
 
+/// Errors of opening a session.
+#[cfg(feature = "zenoh")]
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The settings are invalid.
+    #[error(transparent)]
+    Config(#[from] BusError),
+    /// Zenoh refused a setting.
+    #[error("zenoh config {key}={value}: {detail}")]
+    Insert {
+        /// Key.
+        key: &'static str,
+        /// Value.
+        value: String,
+        /// Zenoh's message.
+        detail: String,
+    },
+    /// The session could not be opened.
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+}
+
+/// The `zenoh::Config` of these settings (dynav's defaults, scouting off).
+#[cfg(feature = "zenoh")]
+pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
+    let mut config = zenoh::Config::default();
+    for (key, value) in bus.json5_entries()? {
+        config.insert_json5(key, &value).map_err(|e| OpenError::Insert {
+            key,
+            detail: e.to_string(),
+            value: value.clone(),
+        })?;
+    }
+    Ok(config)
+}
+
+/// Opens a Zenoh session with these settings.
+#[cfg(feature = "zenoh")]
+pub async fn open(bus: &BusConfig) -> Result<zenoh::Session, OpenError> {
+    zenoh::open(zenoh_config(bus)?).await.map_err(|e| OpenError::Open(e.to_string()))
+}
+
 /// A free TCP port on 127.0.0.1 (for tests and embedded setups that must know the port).
 pub fn free_loopback_port() -> std::io::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;

@@ -42,6 +42,7 @@ pub mod encoder;
 pub mod keys;
 pub mod msg;
 pub mod obs;
+pub mod table;
 
 pub use cdr::CdrError;
 pub use keys::KeyError;

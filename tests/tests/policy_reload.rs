@@ -19,11 +19,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 async fn open(bus: BusConfig) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    for (k, v) in bus.json5_entries().expect("bus") {
-        c.insert_json5(k, &v).expect("config");
-    }
-    zenoh::open(c).await.expect("open")
+    dynav_proto::bus::open(&bus).await.expect("open a zenoh session")
 }
 
 #[test]

@@ -57,11 +57,7 @@ fn a_faulty_policy_server_is_survived_and_its_good_replies_used() {
     let (summary, served_n) = rt.block_on(async {
         let task = tokio::spawn(service::run(config("flaky", &endpoint), stop.clone()));
         // The faulty server joins the simulator's session as a peer.
-        let mut zc = zenoh::Config::default();
-        for (k, v) in BusConfig::peer(vec![], vec![endpoint.clone()]).json5_entries().expect("bus") {
-            zc.insert_json5(k, &v).expect("config");
-        }
-        let session = zenoh::open(zc).await.expect("open");
+        let session = dynav_proto::bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await.expect("open");
         let q = session.declare_queryable("dynav/policy/flaky/act").await.expect("queryable");
         let served2 = served.clone();
         let server = tokio::spawn(async move {

@@ -47,18 +47,7 @@ pub struct Options {
     pub max_wait: Duration,
 }
 
-/// One line of the table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Row {
-    /// What.
-    pub name: String,
-    /// Value.
-    pub value: f64,
-    /// Unit.
-    pub unit: &'static str,
-    /// Target or baseline.
-    pub note: String,
-}
+pub use dynav_proto::table::{format as format_table, Row};
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -75,17 +64,13 @@ fn observations(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
 }
 
 async fn open(bus: &BusConfig) -> Result<zenoh::Session, BenchError> {
-    let mut config = zenoh::Config::default();
-    for (k, v) in bus.json5_entries().map_err(|e| BenchError::Bus(e.to_string()))? {
-        config.insert_json5(k, &v).map_err(|e| BenchError::Bus(e.to_string()))?;
-    }
-    zenoh::open(config).await.map_err(|e| BenchError::Bus(e.to_string()))
+    dynav_proto::bus::open(bus).await.map_err(|e| BenchError::Bus(e.to_string()))
 }
 
 /// Measures every model with 1 and 2 intra-op threads.
 pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&str)) -> Result<Vec<Row>, BenchError> {
     let mut rows = Vec::new();
-    let row = |name: String, value: f64, unit: &'static str, note: &str| Row { name, value, unit, note: note.into() };
+    let row = |name: String, value: f64, unit: &'static str, note: &str| Row::new(name, value, unit, note);
     for path in models {
         let label = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_string();
         for threads in [1usize, 2] {
@@ -223,16 +208,4 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
         }
     }
     Ok(rows)
-}
-
-/// Formats the table for a terminal.
-pub fn format_table(rows: &[Row]) -> String {
-    let w = rows.iter().map(|r| r.name.len()).max().unwrap_or(10);
-    let mut s = format!("{:<w$}  {:>12}  {:<10}  {}\n", "measurement", "value", "unit", "note");
-    s.push_str(&format!("{}\n", "-".repeat(w + 40)));
-    for r in rows {
-        let v = if r.value.abs() >= 100.0 { format!("{:.0}", r.value) } else { format!("{:.3}", r.value) };
-        s.push_str(&format!("{:<w$}  {:>12}  {:<10}  {}\n", r.name, v, r.unit, r.note));
-    }
-    s
 }

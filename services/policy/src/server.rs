@@ -732,12 +732,7 @@ fn reply_for(
 
 /// Opens a session and serves until `shutdown` resolves.
 pub async fn run(cfg: ServerConfig, shutdown: impl std::future::Future<Output = ()>) -> Result<(), ServerError> {
-    let mut config = zenoh::Config::default();
-    for (k, v) in cfg.bus.json5_entries().map_err(|e| ServerError::Bus(e.to_string()))? {
-        config.insert_json5(k, &v).map_err(|e| ServerError::Bus(format!("zenoh config {k}={v}: {e}")))?;
-    }
-    let session =
-        zenoh::open(config).await.map_err(|e| ServerError::Bus(format!("cannot open the zenoh session: {e}")))?;
+    let session = dynav_proto::bus::open(&cfg.bus).await.map_err(|e| ServerError::Bus(e.to_string()))?;
     let names: Vec<String> = cfg.models.iter().map(|m| m.name.clone()).collect();
     let server = start(&session, cfg).await?;
     tracing::info!(policies = ?names, "dynav serve ready");

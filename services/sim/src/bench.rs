@@ -17,21 +17,10 @@ use rand::{Rng, SeedableRng};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// One line of the benchmark table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Row {
-    /// What was measured.
-    pub name: String,
-    /// The figure.
-    pub value: f64,
-    /// Its unit.
-    pub unit: &'static str,
-    /// Target or baseline it is held against.
-    pub note: String,
-}
+pub use dynav_proto::table::{format as format_table, Row};
 
 fn row(name: impl Into<String>, value: f64, unit: &'static str, note: impl Into<String>) -> Row {
-    Row { name: name.into(), value, unit, note: note.into() }
+    Row::new(name, value, unit, note)
 }
 
 /// Benchmark options.
@@ -325,18 +314,6 @@ pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> R
         ));
     }
     Ok(rows)
-}
-
-/// Formats the table for a terminal.
-pub fn format_table(rows: &[Row]) -> String {
-    let w = rows.iter().map(|r| r.name.len()).max().unwrap_or(10);
-    let mut s = format!("{:<w$}  {:>14}  {:<8}  {}\n", "measurement", "value", "unit", "note", w = w);
-    s.push_str(&format!("{}\n", "-".repeat(w + 40)));
-    for r in rows {
-        let v = if r.value.abs() >= 100.0 { format!("{:.0}", r.value) } else { format!("{:.3}", r.value) };
-        s.push_str(&format!("{:<w$}  {:>14}  {:<8}  {}\n", r.name, v, r.unit, r.note, w = w));
-    }
-    s
 }
 
 #[cfg(test)]

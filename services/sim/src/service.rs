@@ -199,11 +199,7 @@ impl Summary {
 
 /// Opens a Zenoh session with dynav's bus settings.
 pub async fn open_session(bus: &BusConfig) -> Result<zenoh::Session, SimError> {
-    let mut config = zenoh::Config::default();
-    for (k, v) in bus.json5_entries().map_err(|e| SimError::Bus(e.to_string()))? {
-        config.insert_json5(k, &v).map_err(|e| SimError::Bus(format!("zenoh config {k}={v}: {e}")))?;
-    }
-    zenoh::open(config).await.map_err(|e| SimError::Bus(format!("cannot open the zenoh session: {e}")))
+    dynav_proto::bus::open(bus).await.map_err(|e| SimError::Bus(e.to_string()))
 }
 
 fn quaternion(q: &nalgebra::UnitQuaternion<f32>) -> Quaternion {
