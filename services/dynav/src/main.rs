@@ -5,6 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
+mod record_cmd;
 mod serve_cmd;
 
 #[derive(Parser, Debug)]
@@ -27,6 +28,12 @@ enum Command {
         #[command(subcommand)]
         what: PolicyWhat,
     },
+    /// Record every sample on the bus to MCAP (ros2 profile) until Ctrl-C or SIGTERM.
+    Record(record_cmd::RecordArgs),
+    /// Republish a recording on the bus with its original timing (or scaled).
+    Replay(record_cmd::ReplayArgs),
+    /// Summarise a recording: duration, channels, metadata, problems; --recover repairs it.
+    Inspect(record_cmd::InspectArgs),
     /// Benchmarks that print a table.
     Bench {
         #[command(subcommand)]
@@ -46,6 +53,8 @@ enum PolicyWhat {
 
 #[derive(Subcommand, Debug)]
 enum BenchWhat {
+    /// Recorder: write path vs the mcap crate, sustained record rate over Zenoh, replay timing.
+    Record(record_cmd::BenchRecordArgs),
     /// Policy server: act round trip over Zenoh vs bare ONNX Runtime, batched throughput.
     Policy(serve_cmd::BenchPolicyArgs),
     /// Simulator throughput, per-part breakdown, encoder time, thread scaling, lidar fidelity.
@@ -170,6 +179,10 @@ fn main() -> Result<()> {
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Demo(args) => run_demo(args),
+        Command::Record(args) => record_cmd::record(args),
+        Command::Replay(args) => record_cmd::replay(args),
+        Command::Inspect(args) => record_cmd::inspect(args),
+        Command::Bench { what: BenchWhat::Record(args) } => record_cmd::bench(args),
     }
 }
 
