@@ -81,6 +81,29 @@ pub struct ReplayArgs {
     /// Wait up to this long for a subscriber before the first message.
     #[arg(long, default_value = "2s")]
     settle: String,
+    /// Do not republish: send every recorded observation (the requests of the recorded
+    /// dynav/policy/*/exchange messages) to this policy instead — a server's NAME on the bus, or
+    /// an ONNX FILE — and report how its actions differ from the recorded ones.
+    #[arg(long, value_name = "NAME|FILE.onnx")]
+    against: Option<String>,
+    /// With --against: ask for mean actions, whatever mode was recorded.
+    #[arg(long)]
+    deterministic: bool,
+    /// With --against: the SVG plot of |da| over time (default: <recording>-vs-<policy>.svg here).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// With --against: write no plot.
+    #[arg(long)]
+    no_plot: bool,
+    /// With --against: how many of the most divergent observations to list.
+    #[arg(long, default_value_t = 10)]
+    top: usize,
+    /// With --against: |da| above which an observation counts as diverging, m/s^2.
+    #[arg(long, default_value_t = 0.5)]
+    threshold: f32,
+    /// With --against: deadline of one request, milliseconds.
+    #[arg(long, default_value_t = 2000)]
+    timeout_ms: u64,
     #[command(flatten)]
     zenoh: crate::ZenohArgs,
 }
@@ -212,8 +235,44 @@ pub fn record(args: RecordArgs) -> Result<()> {
     Ok(())
 }
 
+fn against(args: ReplayArgs, policy: &str) -> Result<()> {
+    use dynav_recorder::against::{self, Against, AgainstConfig};
+    let target = Against::parse(policy);
+    let mut cfg = AgainstConfig::new(&args.file, target.clone());
+    cfg.bus = args.zenoh.to_bus();
+    cfg.deterministic = args.deterministic;
+    cfg.keys = args.keys;
+    cfg.start = args.start.as_deref().map(dynav_recorder::parse_duration).transpose().context("--start")?;
+    cfg.end = args.end.as_deref().map(dynav_recorder::parse_duration).transpose().context("--end")?;
+    cfg.top = args.top;
+    cfg.threshold = args.threshold;
+    cfg.timeout = std::time::Duration::from_millis(args.timeout_ms);
+    cfg.plot = if args.no_plot {
+        None
+    } else {
+        Some(args.plot.unwrap_or_else(|| {
+            let stem =
+                |p: &std::path::Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let other = match &target {
+                Against::Server(name) => name.clone(),
+                Against::Onnx(path) => stem(path),
+            };
+            PathBuf::from(format!("{}-vs-{other}.svg", stem(&args.file)))
+        }))
+    };
+    let report = against::run(cfg, stop_on_signals())?;
+    print!("{}", report.format());
+    Ok(())
+}
+
 /// `dynav replay`.
 pub fn replay(args: ReplayArgs) -> Result<()> {
+    if let Some(policy) = args.against.clone() {
+        return against(args, &policy);
+    }
+    if args.deterministic || args.plot.is_some() || args.no_plot {
+        bail!("--deterministic, --plot and --no-plot only apply with --against");
+    }
     let mut cfg = ReplayConfig::new(&args.file);
     cfg.rate = args.rate;
     cfg.looped = args.looped;

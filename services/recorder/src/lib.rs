@@ -26,9 +26,15 @@
 //! [`recover::recover`] rewrites it into a valid indexed MCAP. A stop request ([`Stop`])
 //! finishes the file (summary, indexes, footer, fsync).
 //!
+//! Replaying against another policy ([`against::run`]) sends every recorded observation (the
+//! requests of the recorded exchanges) to a policy server by name or to an ONNX file, through
+//! `dynav-policy`'s client and server, and reports how the actions differ.
+//!
 //! Entry points (each blocking; call from a plain thread, not from inside an async task):
-//! [`record::run`], [`replay::run`], [`inspect::inspect`], [`recover::recover`], [`bench::run`].
+//! [`record::run`], [`replay::run`], [`against::run`], [`inspect::inspect`],
+//! [`recover::recover`], [`bench::run`].
 
+pub mod against;
 pub mod bagmeta;
 pub mod bench;
 pub mod bus;
