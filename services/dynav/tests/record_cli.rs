@@ -183,8 +183,14 @@ fn recorder_cli_errors_are_clear() {
         (vec!["inspect".into(), "/nonexistent/x.mcap".into()], "/nonexistent/x.mcap"),
         (vec!["inspect".into(), existing.display().to_string()], "not an MCAP file"),
         (vec!["replay".into(), existing.display().to_string(), "--rate=-2".into()], "--rate"),
-        (vec!["replay".into(), existing.display().to_string(), "--plot".into(), "x.svg".into()], "only apply with --against"),
-        (vec!["replay".into(), "/nonexistent/x.mcap".into(), "--against".into(), "paper".into()], "/nonexistent/x.mcap"),
+        (
+            vec!["replay".into(), existing.display().to_string(), "--plot".into(), "x.svg".into()],
+            "only apply with --against",
+        ),
+        (
+            vec!["replay".into(), "/nonexistent/x.mcap".into(), "--against".into(), "paper".into()],
+            "/nonexistent/x.mcap",
+        ),
     ];
     for (args, want) in cases {
         let out = dynav().args(&args).output().expect("run dynav");
