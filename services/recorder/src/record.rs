@@ -24,6 +24,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
+use zenoh::key_expr::KeyExpr;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
 
@@ -345,14 +346,23 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
     let session = crate::bus::open_session(&cfg.bus)?;
     let queue = Arc::new(Queue::new(cfg.queue_bytes.max(1 << 20)));
     let mut subscribers = Vec::new();
+    let mut earlier: Vec<KeyExpr<'static>> = Vec::new();
     for k in &cfg.keys {
         let q = queue.clone();
+        // A sample matching several key expressions reaches several subscribers: only the
+        // first of them records it.
+        let before = earlier.clone();
         let sub = session
             .declare_subscriber(k.clone())
-            .callback(move |sample| q.push(Item { log_ns: crate::unix_now_ns(), sample }))
+            .callback(move |sample| {
+                if !before.iter().any(|ke| ke.intersects(sample.key_expr())) {
+                    q.push(Item { log_ns: crate::unix_now_ns(), sample });
+                }
+            })
             .wait()
             .map_err(|e| RecorderError::Bus(format!("subscribe to {k}: {e}")))?;
         subscribers.push(sub);
+        earlier.push(KeyExpr::try_from(k.clone()).map_err(|e| RecorderError::Config(format!("--keys {k:?}: {e}")))?);
     }
     tracing::info!(keys = %cfg.keys.join(" "), out = %cfg.out.display(), "recording");
     let started = Instant::now();

@@ -121,6 +121,37 @@ fn replay_republishes_every_message_with_the_recorded_timing() {
 }
 
 #[test]
+fn loop_replays_the_file_again_as_one_stream_until_stopped() {
+    let dir = std::env::temp_dir().join(format!("dynav-replay-loop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("r.mcap");
+    recording(&file);
+    let port = free_loopback_port().expect("port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (session, sub, got) = subscriber(&endpoint);
+    // 0.98 s of recording at rate 10: a pass takes ~0.1 s; stop after ~0.35 s.
+    let mut cfg = ReplayConfig::new(&file);
+    cfg.rate = 10.0;
+    cfg.looped = true;
+    cfg.keys = vec!["dynav/agent/0/odom".into()];
+    cfg.bus = BusConfig::peer(vec![], vec![endpoint]);
+    let stop = Stop::new();
+    let s2 = stop.clone();
+    let t = std::thread::spawn(move || replay::run(cfg, s2));
+    wait_for(&got, 50);
+    std::thread::sleep(Duration::from_millis(250));
+    stop.stop();
+    let report = t.join().expect("thread").expect("replay");
+    assert!(report.loops >= 3, "{report:?}");
+    assert!(report.published >= 150 && report.published < 50 * (report.loops + 1), "{report:?}");
+    // One continuous schedule: no pass waits for the previous pass's duration again.
+    assert!(report.timing.p99_us < 20_000.0, "{:?}", report.timing);
+    drop(sub);
+    let _ = session.close().wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_replay_settings_are_refused() {
     let mut cfg = ReplayConfig::new("/nonexistent/x.mcap");
     assert!(replay::run(cfg.clone(), Stop::new()).is_err());
