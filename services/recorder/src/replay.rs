@@ -1,6 +1,7 @@
 //! `dynav replay FILE`: republishes a recording on the bus with its original timing ([`run`]).
 //!
-//! Each message goes out on its channel's topic (the Zenoh key it was recorded from) at
+//! Each message goes out on its channel's topic (the Zenoh key it was recorded from; a ROS
+//! topic from another recorder without its leading `/`, as zenoh-bridge-ros2dds maps it) at
 //! `start + (log_time - first_log_time) / rate`; `rate = 0` publishes as fast as possible.
 //! Publishers block rather than drop (a replay is for looking at, so nothing is lost on the way
 //! out), commands and status at high priority as the services publish them. The scheduling
@@ -121,6 +122,8 @@ pub struct ReplayReport {
     pub problems: Vec<String>,
     /// No subscriber matched within the settle time.
     pub no_subscriber: bool,
+    /// Topics that are not Zenoh keys (even without a leading `/`), left out.
+    pub unreplayable_topics: Vec<String>,
 }
 
 impl ReplayReport {
@@ -145,6 +148,9 @@ impl ReplayReport {
         }
         if self.no_subscriber {
             s.push_str("note: no subscriber matched before the first message\n");
+        }
+        for t in &self.unreplayable_topics {
+            s.push_str(&format!("not replayed (not a Zenoh key): {t}\n"));
         }
         for p in &self.problems {
             s.push_str(&format!("file problem: {p}\n"));
@@ -176,14 +182,19 @@ const MAX_TIMING_SAMPLES: usize = 10_000_000;
 
 impl Player<'_> {
     fn publisher_for(&mut self, c: &Channel) -> Result<(), RecorderError> {
-        let wanted = self.filters.is_empty()
-            || KeyExpr::try_from(c.topic.as_str()).is_ok_and(|k| self.filters.iter().any(|f| f.includes(&k)));
+        // A ROS topic (`/lidar/points`, from another recorder) goes out on the key that
+        // zenoh-bridge-ros2dds uses for it: the name without its leading slash.
+        let Ok(key) = KeyExpr::try_from(c.topic.trim_start_matches('/').to_owned()) else {
+            tracing::warn!(topic = c.topic.as_str(), "not replayed: the topic is not a valid Zenoh key");
+            self.report.unreplayable_topics.push(c.topic.clone());
+            self.publishers.insert(c.id, None);
+            return Ok(());
+        };
+        let wanted = self.filters.is_empty() || self.filters.iter().any(|f| f.includes(&key));
         if !wanted {
             self.publishers.insert(c.id, None);
             return Ok(());
         }
-        let key = KeyExpr::try_from(c.topic.clone())
-            .map_err(|e| RecorderError::Config(format!("topic {:?} is not a Zenoh key: {e}", c.topic)))?;
         let best_effort = c.metadata.get("offered_qos_profiles").is_some_and(|q| q.contains("reliability: 2"))
             || Reliability::of_key(&c.topic) == Reliability::BestEffort;
         let b = self.session.declare_publisher(key).congestion_control(CongestionControl::Block);
@@ -193,7 +204,7 @@ impl Player<'_> {
             b.priority(Priority::InteractiveHigh).express(true)
         };
         let p = b.wait().map_err(|e| RecorderError::Bus(format!("declare publisher {}: {e}", c.topic)))?;
-        self.publishers.insert(c.id, Some((c.topic.clone(), p)));
+        self.publishers.insert(c.id, Some((p.key_expr().to_string(), p)));
         Ok(())
     }
 

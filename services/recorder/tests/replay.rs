@@ -152,6 +152,36 @@ fn loop_replays_the_file_again_as_one_stream_until_stopped() {
 }
 
 #[test]
+fn ros_topics_go_out_without_their_slash_and_non_keys_are_reported() {
+    let dir = std::env::temp_dir().join(format!("dynav-replay-ros-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("ros.mcap");
+    let mut sink = McapSink::new(&file, WriterOptions::default(), &[], BTreeMap::new()).expect("sink");
+    for i in 0..3u64 {
+        sink.write("/ros/chatter", T0 + i, &[0, 1, 0, 0, i as u8], None).expect("write");
+        sink.write("x//y", T0 + i, b"nope", None).expect("write");
+    }
+    sink.finish(BTreeMap::new()).expect("finish");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
+    let (session, sub, got) = subscriber(&endpoint);
+    let mut cfg = ReplayConfig::new(&file);
+    cfg.rate = 0.0;
+    cfg.bus = BusConfig::peer(vec![], vec![endpoint]);
+    let report = replay::run(cfg, Stop::new()).expect("replay");
+    wait_for(&got, 3);
+    assert_eq!(report.published, 3);
+    assert_eq!(report.unreplayable_topics, ["x//y"]);
+    assert!(report.format().contains("not replayed (not a Zenoh key): x//y"));
+    let m = got.lock().expect("lock");
+    assert_eq!(m.keys().collect::<Vec<_>>(), ["ros/chatter"]);
+    assert_eq!(m["ros/chatter"].iter().map(|(_, p)| p[4]).collect::<Vec<_>>(), [0, 1, 2]);
+    drop(m);
+    drop(sub);
+    let _ = session.close().wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_replay_settings_are_refused() {
     let mut cfg = ReplayConfig::new("/nonexistent/x.mcap");
     assert!(replay::run(cfg.clone(), Stop::new()).is_err());
