@@ -498,22 +498,42 @@ fn run_in(opts: &Options, dir: &Path, progress: &mut impl FnMut(&str)) -> Result
         ),
     ));
     let _ = std::fs::remove_file(&max_file);
-    progress("replay of the stream recording, real time");
-    let (r, received) = replay_timing(&stream_file)?;
-    rows.push(Row::new(
-        "replay timing error p99",
-        r.timing.p99_us,
-        "us",
-        format!(
-            "p50 {:.0} us, max {:.0} us over {} messages at {:.0} msg/s; a subscriber received {} of {}",
-            r.timing.p50_us,
-            r.timing.max_us,
-            r.timing.samples,
-            r.published as f64 / r.wall_s.max(1e-9),
-            received,
-            r.published
-        ),
-    ));
+    // Replay: an evenly spaced schedule of the same mix (the replayer's own precision), then the
+    // stream's recording (its receive times include the bursts in which Zenoh delivered it).
+    let even = dir.join("even.mcap");
+    {
+        let w = WriterOptions { overwrite: true, sync: false, ..opts.writer.clone() };
+        let mut sink = McapSink::new(&even, w, &[], BTreeMap::new())?;
+        let period = 1e9 / opts.clouds_hz;
+        let gap = period / (per_cloud + 1) as f64;
+        let n = (opts.stream_s * opts.clouds_hz) as usize;
+        for (k, (key, payload)) in
+            std::iter::repeat_with(|| mix.iter(per_cloud)).flatten().take(n * (per_cloud + 1)).enumerate()
+        {
+            let (i, j) = (k / (per_cloud + 1), k % (per_cloud + 1));
+            let t = 1_000_000_000 + (i as f64 * period + j as f64 * gap) as u64;
+            sink.write(key, t, payload, None)?;
+        }
+        sink.finish(BTreeMap::new())?;
+    }
+    for (what, file) in [("evenly spaced schedule", &even), ("the stream's recording", &stream_file)] {
+        progress(&format!("replay in real time: {what}"));
+        let (r, received) = replay_timing(file)?;
+        rows.push(Row::new(
+            format!("replay timing error p99, {what}"),
+            r.timing.p99_us,
+            "us",
+            format!(
+                "p50 {:.0} us, max {:.0} us over {} messages at {:.0} msg/s; a subscriber received {} of {}",
+                r.timing.p50_us,
+                r.timing.max_us,
+                r.timing.samples,
+                r.published as f64 / r.wall_s.max(1e-9),
+                received,
+                r.published
+            ),
+        ));
+    }
     Ok(rows)
 }
 
