@@ -230,7 +230,21 @@ pub fn record(args: RecordArgs) -> Result<()> {
     cfg.extra_metadata.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
     let stop = stop_on_signals();
     eprintln!("dynav record: {} -> {} (Ctrl-C or SIGTERM finishes the file)", cfg.keys.join(" "), cfg.out.display());
-    let report = dynav_recorder::record::run(cfg, stop)?;
+    // A progress line every 10 s while recording.
+    let (progress, done) = (cfg.progress.clone(), Stop::new());
+    let d2 = done.clone();
+    let ticker = std::thread::spawn(move || {
+        let started = std::time::Instant::now();
+        while !d2.wait_timeout(std::time::Duration::from_secs(10)) {
+            let (n, b) = (progress.messages(), progress.bytes());
+            let mb_s = b as f64 / 1e6 / started.elapsed().as_secs_f64();
+            tracing::info!("recording: {n} messages, {} ({mb_s:.2} MB/s)", dynav_recorder::format_bytes(b));
+        }
+    });
+    let result = dynav_recorder::record::run(cfg, stop);
+    done.stop();
+    let _ = ticker.join();
+    let report = result?;
     print!("{}", report.format());
     Ok(())
 }
