@@ -1,0 +1,295 @@
+//! The network's configuration: a named preset, optionally with its sizes overridden.
+//!
+//! In TOML (`[network]` of a learner config, or a file of its own):
+//!
+//! ```toml
+//! preset = "small"        # paper | small | tiny; the sizes below default to the preset's
+//! # channels = [8, 16, 16] # output channels of each IMPALA stack
+//! # blocks = 1             # residual blocks per stack
+//! # dense = 128            # width of the dense layer after the encoder
+//! # mlp = [128, 128]       # hidden widths of the MLP after the concatenation
+//! # init_log_std = 0.0     # initial value of the learned log-std
+//! # actor_gain = 0.01      # scale of the actor head's initial weights
+//! ```
+//!
+//! A configuration whose sizes differ from its preset's is labelled `custom` (that label is
+//! what the exported model's `dynav.preset` says).
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// Errors of a network configuration.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// An unknown preset name.
+    #[error("unknown network preset {0:?} (expected one of paper, small, tiny)")]
+    UnknownPreset(String),
+    /// A size or value out of range, with the key and why.
+    #[error("network.{key}: {why}")]
+    Invalid {
+        /// The offending key.
+        key: &'static str,
+        /// What is wrong.
+        why: String,
+    },
+    /// The TOML text could not be parsed.
+    #[error("network config: {0}")]
+    Toml(String),
+}
+
+/// The named network sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// The paper's network: channels [16, 32, 32], 2 residual blocks, dense 256, MLP 256-256.
+    Paper,
+    /// channels [8, 16, 16], 1 block, dense 128, MLP 128-128.
+    Small,
+    /// channels [4, 8, 8], 1 block, dense 64, MLP 64-64.
+    Tiny,
+}
+
+impl Preset {
+    /// Every preset, largest first.
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Small, Preset::Tiny];
+
+    /// The preset's name as written in configs and model metadata.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+            Preset::Tiny => "tiny",
+        }
+    }
+
+    /// `(channels, blocks, dense, mlp)` of the preset.
+    fn sizes(self) -> (Vec<usize>, usize, usize, Vec<usize>) {
+        match self {
+            Preset::Paper => (vec![16, 32, 32], 2, 256, vec![256, 256]),
+            Preset::Small => (vec![8, 16, 16], 1, 128, vec![128, 128]),
+            Preset::Tiny => (vec![4, 8, 8], 1, 64, vec![64, 64]),
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| ConfigError::UnknownPreset(s.to_string()))
+    }
+}
+
+/// The default preset.
+///
+/// `small` for now: issue 4 asks for the largest preset that meets the training-time target
+/// (90 % success on scenario 1 within 2 h on 2 cores), and that is to be confirmed by
+/// training-time measurements once PPO runs.
+pub const DEFAULT_PRESET: Preset = Preset::Small;
+
+/// Sizes and initialisation of the policy network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawNetConfig", into = "RawNetConfig")]
+pub struct NetConfig {
+    /// The preset these sizes come from; `None` when they were overridden (label `custom`).
+    pub preset: Option<Preset>,
+    /// Output channels of each IMPALA stack (conv3x3 -> maxpool 3x3/2 -> residual blocks).
+    pub channels: Vec<usize>,
+    /// Residual blocks per stack.
+    pub blocks: usize,
+    /// Width of the dense layer after the encoder.
+    pub dense: usize,
+    /// Hidden widths of the MLP after the concatenation with state and command.
+    pub mlp: Vec<usize>,
+    /// Initial value of the learned log-std (both action components).
+    pub init_log_std: f32,
+    /// Scale of the actor head's initial weights (small, so the initial policy is near zero mean).
+    pub actor_gain: f32,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self::preset(DEFAULT_PRESET)
+    }
+}
+
+impl NetConfig {
+    /// The configuration of a preset.
+    pub fn preset(p: Preset) -> Self {
+        let (channels, blocks, dense, mlp) = p.sizes();
+        Self { preset: Some(p), channels, blocks, dense, mlp, init_log_std: 0.0, actor_gain: 0.01 }
+    }
+
+    /// The label written to the model's `dynav.preset`: the preset's name, or `custom`.
+    pub fn label(&self) -> &'static str {
+        self.preset.map_or("custom", Preset::name)
+    }
+
+    /// Parses a TOML table (see the module docs).
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Toml(e.to_string()))
+    }
+
+    /// Checks every size.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key, why: &str| Err(ConfigError::Invalid { key, why: why.to_string() });
+        if self.channels.is_empty() || self.channels.len() > 6 {
+            return bad("channels", "needs 1 to 6 stacks");
+        }
+        if self.channels.iter().any(|&c| c == 0 || c > 1024) {
+            return bad("channels", "each must be in 1..=1024");
+        }
+        if self.blocks > 16 {
+            return bad("blocks", "must be at most 16");
+        }
+        if self.dense == 0 || self.dense > 65536 {
+            return bad("dense", "must be in 1..=65536");
+        }
+        if self.mlp.is_empty() || self.mlp.len() > 8 || self.mlp.iter().any(|&w| w == 0 || w > 65536) {
+            return bad("mlp", "needs 1 to 8 layers, each of width 1..=65536");
+        }
+        if !(self.init_log_std.is_finite() && (-10.0..=2.0).contains(&self.init_log_std)) {
+            return bad("init_log_std", "must be in [-10, 2]");
+        }
+        if !(self.actor_gain.is_finite() && self.actor_gain > 0.0 && self.actor_gain <= 10.0) {
+            return bad("actor_gain", "must be in (0, 10]");
+        }
+        Ok(())
+    }
+
+    /// Side of the map after each stack's max-pool (3x3, stride 2, padding 1): 36 -> 18 -> 9 -> 5.
+    pub fn spatial_sides(&self, side: usize) -> Vec<usize> {
+        let mut s = side;
+        self.channels
+            .iter()
+            .map(|_| {
+                s = (s + 2 - 3) / 2 + 1;
+                s
+            })
+            .collect()
+    }
+}
+
+/// The TOML form: a preset name and optional overrides.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNetConfig {
+    #[serde(default)]
+    preset: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    channels: Option<Vec<usize>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    blocks: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dense: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mlp: Option<Vec<usize>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    init_log_std: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    actor_gain: Option<f32>,
+}
+
+impl TryFrom<RawNetConfig> for NetConfig {
+    type Error = ConfigError;
+    fn try_from(r: RawNetConfig) -> Result<Self, ConfigError> {
+        let base = match r.preset.as_deref() {
+            None => DEFAULT_PRESET,
+            // A written-out custom config names its base preset `custom`: start from the default.
+            Some("custom") => DEFAULT_PRESET,
+            Some(name) => name.parse()?,
+        };
+        let mut c = NetConfig::preset(base);
+        if let Some(v) = r.channels {
+            c.channels = v;
+        }
+        if let Some(v) = r.blocks {
+            c.blocks = v;
+        }
+        if let Some(v) = r.dense {
+            c.dense = v;
+        }
+        if let Some(v) = r.mlp {
+            c.mlp = v;
+        }
+        if let Some(v) = r.init_log_std {
+            c.init_log_std = v;
+        }
+        if let Some(v) = r.actor_gain {
+            c.actor_gain = v;
+        }
+        let p = NetConfig::preset(base);
+        if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
+            || r.preset.as_deref() == Some("custom")
+        {
+            c.preset = None;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+impl From<NetConfig> for RawNetConfig {
+    fn from(c: NetConfig) -> Self {
+        RawNetConfig {
+            preset: Some(c.label().to_string()),
+            channels: Some(c.channels),
+            blocks: Some(c.blocks),
+            dense: Some(c.dense),
+            mlp: Some(c.mlp),
+            init_log_std: Some(c.init_log_std),
+            actor_gain: Some(c.actor_gain),
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_have_the_documented_sizes() {
+        let p = NetConfig::preset(Preset::Paper);
+        assert_eq!(
+            (p.channels.as_slice(), p.blocks, p.dense, p.mlp.as_slice()),
+            (&[16, 32, 32][..], 2, 256, &[256, 256][..])
+        );
+        let s = NetConfig::preset(Preset::Small);
+        assert_eq!(
+            (s.channels.as_slice(), s.blocks, s.dense, s.mlp.as_slice()),
+            (&[8, 16, 16][..], 1, 128, &[128, 128][..])
+        );
+        let t = NetConfig::preset(Preset::Tiny);
+        assert_eq!(
+            (t.channels.as_slice(), t.blocks, t.dense, t.mlp.as_slice()),
+            (&[4, 8, 8][..], 1, 64, &[64, 64][..])
+        );
+        assert_eq!(NetConfig::default(), s);
+        assert_eq!(p.spatial_sides(36), vec![18, 9, 5]);
+    }
+
+    #[test]
+    fn toml_presets_overrides_and_errors() {
+        assert_eq!(NetConfig::from_toml("preset = \"paper\"").unwrap(), NetConfig::preset(Preset::Paper));
+        assert_eq!(NetConfig::from_toml("").unwrap(), NetConfig::default());
+        let c = NetConfig::from_toml("preset = \"tiny\"\nblocks = 0").unwrap();
+        assert_eq!((c.label(), c.blocks, c.dense), ("custom", 0, 64));
+        let same = NetConfig::from_toml("preset = \"tiny\"\ndense = 64\ninit_log_std = -0.5").unwrap();
+        assert_eq!((same.label(), same.init_log_std), ("tiny", -0.5));
+        assert!(matches!(NetConfig::from_toml("preset = \"huge\""), Err(ConfigError::Toml(e)) if e.contains("huge")));
+        assert!(NetConfig::from_toml("presets = \"tiny\"").unwrap_err().to_string().contains("presets"));
+        assert!(NetConfig::from_toml("channels = []").unwrap_err().to_string().contains("channels"));
+        assert!(NetConfig::from_toml("mlp = [64, 0]").unwrap_err().to_string().contains("mlp"));
+        for c in [NetConfig::preset(Preset::Paper), c] {
+            let text = toml::to_string(&c).unwrap();
+            assert_eq!(NetConfig::from_toml(&text).unwrap(), c, "{text}");
+        }
+    }
+}

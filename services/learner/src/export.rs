@@ -1,0 +1,365 @@
+//! ONNX export of a [`PolicyNet`] to the policy contract (services/policy/src/spec.rs).
+//!
+//! The ModelProto is built from the ONNX protobuf types of `onnx-protobuf` (rust-protobuf) and
+//! serialised by protobuf itself. burn-onnx cannot export a dynamic batch axis for this model,
+//! so the graph is written here, node by node, mirroring [`PolicyNet::forward`]:
+//!
+//! * inputs `obstacle_map` [N,1,36,36], `state` [N,4], `command` [N,2] (f32, symbolic `N`);
+//! * outputs `accel_mean` [N,2], `log_std` [2], `value` [N,1];
+//! * ops: Conv (pads 1), MaxPool (3x3, strides 2, pads 1), Relu, Add, Flatten, Gemm (burn's
+//!   `[in, out]` weights, `transB = 0`), Mul by the constant input scales, Concat, Tanh, Identity;
+//! * opset 17, IR version 8;
+//! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
+//!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
+
+use crate::net::{command_scale, state_scale, PolicyNet};
+use burn::module::Param;
+use burn::tensor::Tensor;
+use dynav_proto::encoder::EncoderConfig;
+use onnx_protobuf::attribute_proto::AttributeType;
+use onnx_protobuf::tensor_proto::DataType;
+use onnx_protobuf::tensor_shape_proto::{dimension, Dimension};
+use onnx_protobuf::{
+    type_proto, AttributeProto, GraphProto, Message, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto,
+    TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+};
+use protobuf::{EnumOrUnknown, MessageField};
+use std::path::Path;
+
+/// ONNX opset of the exported graph.
+pub const OPSET: i64 = 17;
+/// ONNX IR version of the exported file.
+pub const IR_VERSION: i64 = 8;
+/// Name of the symbolic batch axis.
+pub const BATCH_DIM: &str = "N";
+
+// The contract's names (kept equal to dynav_policy::spec, which this crate does not depend on
+// outside its tests; a test checks them).
+const INPUT_MAP: &str = "obstacle_map";
+const INPUT_STATE: &str = "state";
+const INPUT_COMMAND: &str = "command";
+const OUTPUT_MEAN: &str = "accel_mean";
+const OUTPUT_LOG_STD: &str = "log_std";
+const OUTPUT_VALUE: &str = "value";
+
+/// Metadata keys, as in dynav_policy::spec.
+pub mod keys {
+    /// Policy name.
+    pub const NAME: &str = "dynav.name";
+    /// Model version.
+    pub const VERSION: &str = "dynav.version";
+    /// Network preset.
+    pub const PRESET: &str = "dynav.preset";
+    /// `a_max` in m/s^2.
+    pub const A_MAX: &str = "dynav.a_max";
+    /// Observation spec text.
+    pub const OBS_SPEC: &str = "dynav.obs_spec";
+    /// Observation spec hash.
+    pub const OBS_SPEC_HASH: &str = "dynav.obs_spec_hash";
+}
+
+/// Errors of the export.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The policy name is empty or unprintable.
+    #[error("policy name {0:?} must be non-empty and without control characters")]
+    Name(String),
+    /// A parameter could not be read back from the network.
+    #[error("cannot read parameter {name}: {detail}")]
+    Read {
+        /// Initializer name.
+        name: String,
+        /// Why.
+        detail: String,
+    },
+    /// protobuf could not serialise the model.
+    #[error("cannot serialise the ONNX model: {0}")]
+    Serialise(String),
+    /// The file could not be written.
+    #[error("cannot write {path}: {detail}")]
+    Io {
+        /// File.
+        path: String,
+        /// OS error.
+        detail: String,
+    },
+}
+
+/// What the exported model says about itself, beside the network's own preset and `a_max`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportMeta {
+    /// Policy name (`dynav.name`): the server serves the model under it.
+    pub name: String,
+    /// Model version (`dynav.version`); the server only hot-swaps to a newer one.
+    pub version: u64,
+    /// The encoder the observations come from (`dynav.obs_spec` and its hash).
+    pub encoder: EncoderConfig,
+}
+
+impl ExportMeta {
+    /// Metadata for `name` at `version` with the default encoder.
+    pub fn new(name: impl Into<String>, version: u64) -> Self {
+        Self { name: name.into(), version, encoder: EncoderConfig::default() }
+    }
+}
+
+fn dims(shape: &[Option<i64>]) -> TensorShapeProto {
+    let mut s = TensorShapeProto::new();
+    s.dim = shape
+        .iter()
+        .map(|d| {
+            let mut dim = Dimension::new();
+            dim.value = Some(match d {
+                Some(v) => dimension::Value::DimValue(*v),
+                None => dimension::Value::DimParam(BATCH_DIM.to_string()),
+            });
+            dim
+        })
+        .collect();
+    s
+}
+
+fn value_info(name: &str, shape: &[Option<i64>]) -> ValueInfoProto {
+    let mut t = type_proto::Tensor::new();
+    t.elem_type = DataType::FLOAT as i32;
+    t.shape = MessageField::some(dims(shape));
+    let mut ty = TypeProto::new();
+    ty.value = Some(type_proto::Value::TensorType(t));
+    let mut v = ValueInfoProto::new();
+    v.name = name.to_string();
+    v.type_ = MessageField::some(ty);
+    v
+}
+
+fn ints(name: &str, values: &[i64]) -> AttributeProto {
+    let mut a = AttributeProto::new();
+    a.name = name.to_string();
+    a.type_ = EnumOrUnknown::new(AttributeType::INTS);
+    a.ints = values.to_vec();
+    a
+}
+
+fn int(name: &str, value: i64) -> AttributeProto {
+    let mut a = AttributeProto::new();
+    a.name = name.to_string();
+    a.type_ = EnumOrUnknown::new(AttributeType::INT);
+    a.i = value;
+    a
+}
+
+/// Builds the graph node by node.
+struct Graph {
+    nodes: Vec<NodeProto>,
+    inits: Vec<TensorProto>,
+}
+
+impl Graph {
+    fn init(&mut self, name: &str, dims: &[usize], data: Vec<f32>) -> String {
+        let mut t = TensorProto::new();
+        t.name = name.to_string();
+        t.data_type = DataType::FLOAT as i32;
+        t.dims = dims.iter().map(|&d| d as i64).collect();
+        t.float_data = data;
+        self.inits.push(t);
+        name.to_string()
+    }
+
+    fn param<const D: usize>(&mut self, name: &str, p: &Param<Tensor<D>>) -> Result<String, ExportError> {
+        let t = p.val();
+        let shape = t.dims();
+        let data = t
+            .into_data()
+            .try_into_vec::<f32>()
+            .map_err(|e| ExportError::Read { name: name.to_string(), detail: format!("{e:?}") })?;
+        Ok(self.init(name, &shape, data))
+    }
+
+    /// Adds a node whose single output is named `out`.
+    fn op(&mut self, op: &str, name: &str, inputs: &[&str], out: &str, attrs: Vec<AttributeProto>) -> String {
+        let mut n = NodeProto::new();
+        n.op_type = op.to_string();
+        n.name = name.to_string();
+        n.input = inputs.iter().map(|s| s.to_string()).collect();
+        n.output = vec![out.to_string()];
+        n.attribute = attrs;
+        self.nodes.push(n);
+        out.to_string()
+    }
+
+    fn conv(&mut self, x: &str, prefix: &str, conv: &burn::nn::conv::Conv2d) -> Result<String, ExportError> {
+        let w = self.param(&format!("{prefix}.weight"), &conv.weight)?;
+        let mut inputs = vec![x.to_string(), w];
+        if let Some(b) = &conv.bias {
+            inputs.push(self.param(&format!("{prefix}.bias"), b)?);
+        }
+        let inputs: Vec<&str> = inputs.iter().map(String::as_str).collect();
+        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &[1, 1, 1, 1]), ints("strides", &[1, 1])];
+        Ok(self.op("Conv", prefix, &inputs, &format!("{prefix}.out"), attrs))
+    }
+
+    fn gemm(
+        &mut self,
+        x: &str,
+        prefix: &str,
+        lin: &burn::nn::Linear,
+        out: Option<&str>,
+    ) -> Result<String, ExportError> {
+        let w = self.param(&format!("{prefix}.weight"), &lin.weight)?;
+        let mut inputs = vec![x.to_string(), w];
+        if let Some(b) = &lin.bias {
+            inputs.push(self.param(&format!("{prefix}.bias"), b)?);
+        }
+        let inputs: Vec<&str> = inputs.iter().map(String::as_str).collect();
+        let out = out.map_or_else(|| format!("{prefix}.out"), str::to_string);
+        Ok(self.op("Gemm", prefix, &inputs, &out, vec![int("transB", 0)]))
+    }
+
+    fn relu(&mut self, x: &str, name: &str) -> String {
+        self.op("Relu", name, &[x], &format!("{name}.out"), vec![])
+    }
+}
+
+/// Builds the ONNX ModelProto of `net` with `meta`.
+pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, ExportError> {
+    if meta.name.is_empty() || meta.name.chars().any(char::is_control) {
+        return Err(ExportError::Name(meta.name.clone()));
+    }
+    let mut g = Graph { nodes: Vec::new(), inits: Vec::new() };
+    let mut x = INPUT_MAP.to_string();
+    for (i, stack) in net.stacks.iter().enumerate() {
+        let p = format!("stack{i}");
+        x = g.conv(&x, &format!("{p}.conv"), &stack.conv)?;
+        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &[1, 1, 1, 1]), ints("strides", &[2, 2])];
+        x = g.op("MaxPool", &format!("{p}.pool"), &[&x], &format!("{p}.pool.out"), attrs);
+        for (j, b) in stack.blocks.iter().enumerate() {
+            let q = format!("{p}.block{j}");
+            let r = g.relu(&x, &format!("{q}.relu1"));
+            let r = g.conv(&r, &format!("{q}.conv1"), &b.conv1)?;
+            let r = g.relu(&r, &format!("{q}.relu2"));
+            let r = g.conv(&r, &format!("{q}.conv2"), &b.conv2)?;
+            x = g.op("Add", &format!("{q}.add"), &[&x, &r], &format!("{q}.add.out"), vec![]);
+        }
+    }
+    let x = g.relu(&x, "encoder.relu");
+    let x = g.op("Flatten", "encoder.flatten", &[&x], "encoder.flatten.out", vec![int("axis", 1)]);
+    let x = g.gemm(&x, "dense", &net.dense, None)?;
+    let features = g.relu(&x, "dense.relu");
+    let s_scale = g.init("state_scale", &[state_scale(net.a_max).len()], state_scale(net.a_max).to_vec());
+    let c_scale = g.init("command_scale", &[command_scale().len()], command_scale().to_vec());
+    let s = g.op("Mul", "state.scale", &[INPUT_STATE, &s_scale], "state.scaled", vec![]);
+    let c = g.op("Mul", "command.scale", &[INPUT_COMMAND, &c_scale], "command.scaled", vec![]);
+    let mut z = g.op("Concat", "concat", &[&features, &s, &c], "concat.out", vec![int("axis", 1)]);
+    for (i, layer) in net.mlp.iter().enumerate() {
+        let h = g.gemm(&z, &format!("mlp{i}"), layer, None)?;
+        z = g.relu(&h, &format!("mlp{i}.relu"));
+    }
+    let pre = g.gemm(&z, "actor", &net.actor, None)?;
+    g.op("Tanh", "actor.tanh", &[&pre], OUTPUT_MEAN, vec![]);
+    g.gemm(&z, "critic", &net.critic, Some(OUTPUT_VALUE))?;
+    let ls = g.param("log_std_param", &net.log_std)?;
+    g.op("Identity", "log_std", &[&ls], OUTPUT_LOG_STD, vec![]);
+
+    let mut graph = GraphProto::new();
+    graph.name = format!("dynav-policy-{}", net.config.label());
+    graph.node = g.nodes;
+    graph.initializer = g.inits;
+    graph.input = vec![
+        value_info(INPUT_MAP, &[None, Some(1), Some(36), Some(36)]),
+        value_info(INPUT_STATE, &[None, Some(4)]),
+        value_info(INPUT_COMMAND, &[None, Some(2)]),
+    ];
+    graph.output = vec![
+        value_info(OUTPUT_MEAN, &[None, Some(2)]),
+        value_info(OUTPUT_LOG_STD, &[Some(2)]),
+        value_info(OUTPUT_VALUE, &[None, Some(1)]),
+    ];
+
+    let mut model = ModelProto::new();
+    model.ir_version = IR_VERSION;
+    let mut opset = OperatorSetIdProto::new();
+    opset.domain = String::new();
+    opset.version = OPSET;
+    model.opset_import = vec![opset];
+    model.producer_name = "dynav-learner".to_string();
+    model.producer_version = env!("CARGO_PKG_VERSION").to_string();
+    model.model_version = i64::try_from(meta.version).unwrap_or(i64::MAX);
+    model.doc_string = format!(
+        "dynav policy network, preset {}: channels {:?}, {} blocks, dense {}, mlp {:?}",
+        net.config.label(),
+        net.config.channels,
+        net.config.blocks,
+        net.config.dense,
+        net.config.mlp
+    );
+    model.graph = MessageField::some(graph);
+    let obs_spec = dynav_proto::obs::obs_spec(&meta.encoder);
+    let props = [
+        (keys::NAME, meta.name.clone()),
+        (keys::VERSION, meta.version.to_string()),
+        (keys::PRESET, net.config.label().to_string()),
+        (keys::A_MAX, net.a_max.to_string()),
+        (keys::OBS_SPEC_HASH, dynav_proto::obs::obs_spec_hash(&meta.encoder)),
+        (keys::OBS_SPEC, obs_spec),
+    ];
+    model.metadata_props = props
+        .into_iter()
+        .map(|(k, v)| {
+            let mut e = StringStringEntryProto::new();
+            e.key = k.to_string();
+            e.value = v;
+            e
+        })
+        .collect();
+    Ok(model)
+}
+
+/// The ONNX bytes of `net` with `meta`.
+pub fn export_onnx(net: &PolicyNet, meta: &ExportMeta) -> Result<Vec<u8>, ExportError> {
+    let model = to_model_proto(net, meta)?;
+    model.write_to_bytes().map_err(|e| ExportError::Serialise(e.to_string()))
+}
+
+/// Writes the ONNX file of `net` to `path` (through a temporary file and a rename, so a policy
+/// server watching `path` never sees half a model).
+pub fn write_onnx(net: &PolicyNet, meta: &ExportMeta, path: &Path) -> Result<(), ExportError> {
+    let bytes = export_onnx(net, meta)?;
+    let io = |e: std::io::Error| ExportError::Io { path: path.display().to_string(), detail: e.to_string() };
+    let file_name = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
+    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, &bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })?;
+    tracing::info!(path = %path.display(), bytes = bytes.len(), name = %meta.name, version = meta.version, "wrote ONNX policy");
+    Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::config::{NetConfig, Preset};
+    use burn::tensor::Device;
+
+    #[test]
+    fn the_proto_round_trips_and_has_the_contract_signature() {
+        let net = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 1, &Device::flex()).unwrap();
+        let bytes = export_onnx(&net, &ExportMeta::new("p", 3)).unwrap();
+        let m = ModelProto::parse_from_bytes(&bytes).unwrap();
+        assert_eq!((m.ir_version, m.opset_import[0].version), (8, 17));
+        let g = m.graph.as_ref().unwrap();
+        let names: Vec<&str> = g.input.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["obstacle_map", "state", "command"]);
+        let names: Vec<&str> = g.output.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["accel_mean", "log_std", "value"]);
+        let meta: Vec<(&str, &str)> = m.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
+        assert!(meta.contains(&("dynav.preset", "tiny")));
+        assert!(meta.contains(&("dynav.a_max", "6")));
+        assert!(meta.contains(&("dynav.version", "3")));
+        assert!(matches!(export_onnx(&net, &ExportMeta::new("", 1)), Err(ExportError::Name(_))));
+        // Same seed, same bytes.
+        let again = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 1, &Device::flex()).unwrap();
+        assert_eq!(export_onnx(&again, &ExportMeta::new("p", 3)).unwrap(), bytes);
+    }
+}

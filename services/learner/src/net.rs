@@ -1,0 +1,376 @@
+//! The policy network (DESIGN §7): an IMPALA-style ResNet encoder on the obstacle map, a dense
+//! layer, concatenation with the scaled state and command, an MLP, and the actor and critic heads.
+//!
+//! ```text
+//! obstacle_map [N,1,36,36]
+//!   per stack c in channels:  conv3x3(pad 1, c) -> maxpool 3x3 stride 2 (pad 1)
+//!                             -> blocks x [ x + conv3x3(relu(conv3x3(relu(x)))) ]
+//!   relu -> flatten -> dense -> relu                                   = features [N, dense]
+//! state [N,4] * STATE_SCALE, command [N,2] * COMMAND_SCALE             (raw SI in, ~[-1,1] out)
+//! concat(features, state, command) -> mlp x [ linear -> relu ]         = z
+//! accel_mean = tanh(linear(z)) [N,2];  value = linear(z) [N,1];  log_std = parameter [2]
+//! ```
+//!
+//! The stacks are Unity ML-Agents' `resnet` encoder, except that the max-pool pads by 1 (as the
+//! project's independent Python writer of contract models does): 36 -> 18 -> 9 -> 5.
+//!
+//! Initialisation is seeded and independent of burn's global RNG. Convolutions take PyTorch's
+//! default (weights and biases uniform in +-1/sqrt(fan_in)), as ML-Agents' `resnet` encoder does:
+//! with He-normal convolutions the unnormalised residual sums double their variance per block
+//! and the paper preset's features reach ~9 at initialisation. Dense and MLP weights are He-normal
+//! (std sqrt(2 / fan_in)) with biases uniform in +-1/sqrt(fan_in); the actor head's weights have
+//! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
+//! config, `a_max` and seed give the same weights, bit for bit.
+
+use crate::config::{ConfigError, NetConfig};
+use burn::module::{Module, Param};
+use burn::nn::conv::Conv2d;
+use burn::nn::pool::MaxPool2d;
+use burn::nn::{Linear, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Velocity scale in m/s: the state's velocity is divided by it (6 m/s is the fastest obstacle
+/// of the training arena and above the drone's cruise speed).
+pub const VELOCITY_SCALE: f32 = 6.0;
+/// Command scale in m: the goal vector is divided by it (the encoder's 10 m range `d_max`).
+pub const COMMAND_SCALE: f32 = 10.0;
+
+/// Errors of building or running the network.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NetError {
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// `a_max` is not a positive finite number.
+    #[error("a_max = {0} must be a positive finite number (m/s^2)")]
+    AMax(f32),
+    /// Inputs of the wrong size.
+    #[error("bad inputs: {0}")]
+    Inputs(String),
+    /// A tensor could not be read back.
+    #[error("cannot read a tensor back: {0}")]
+    Read(String),
+}
+
+/// One residual block: `x + conv2(relu(conv1(relu(x))))`.
+#[derive(Module, Debug)]
+pub struct ResBlock {
+    /// First 3x3 convolution.
+    pub conv1: Conv2d,
+    /// Second 3x3 convolution.
+    pub conv2: Conv2d,
+}
+
+/// One IMPALA stack: conv3x3 -> maxpool 3x3/2 -> residual blocks.
+#[derive(Module, Debug)]
+pub struct Stack {
+    /// The stack's 3x3 convolution.
+    pub conv: Conv2d,
+    /// Max-pool 3x3, stride 2, padding 1.
+    pub pool: MaxPool2d,
+    /// Residual blocks.
+    pub blocks: Vec<ResBlock>,
+}
+
+/// The policy network: actor (tanh mean, learned log-std) and critic on a shared trunk.
+#[derive(Module, Debug)]
+pub struct PolicyNet {
+    /// Encoder stacks.
+    pub stacks: Vec<Stack>,
+    /// Dense layer after the encoder.
+    pub dense: Linear,
+    /// MLP after the concatenation.
+    pub mlp: Vec<Linear>,
+    /// Actor head (pre-tanh mean).
+    pub actor: Linear,
+    /// Critic head.
+    pub critic: Linear,
+    /// Learned log standard deviation of the Gaussian before the tanh, [2].
+    pub log_std: Param<Tensor<1>>,
+    /// The configuration the network was built from.
+    #[module(skip)]
+    pub config: NetConfig,
+    /// Output scale in m/s^2 (an output of 1 is `a_max`); also scales the state's acceleration.
+    #[module(skip)]
+    pub a_max: f32,
+}
+
+/// The three outputs of a forward pass.
+#[derive(Debug, Clone)]
+pub struct NetOutput {
+    /// `[N, 2]` tanh-squashed mean action in [-1, 1].
+    pub accel_mean: Tensor<2>,
+    /// `[2]` log standard deviation before the tanh.
+    pub log_std: Tensor<1>,
+    /// `[N, 1]` value estimate.
+    pub value: Tensor<2>,
+}
+
+/// The outputs of a forward pass, read back into host memory.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HostOutput {
+    /// `[N, 2]` row-major mean actions in [-1, 1].
+    pub accel_mean: Vec<f32>,
+    /// Log standard deviation.
+    pub log_std: [f32; 2],
+    /// `[N]` values.
+    pub value: Vec<f32>,
+}
+
+struct Init {
+    rng: ChaCha8Rng,
+}
+
+impl Init {
+    fn normal(&mut self) -> f32 {
+        let u1: f32 = self.rng.random_range(f32::EPSILON..1.0);
+        let u2: f32 = self.rng.random();
+        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    }
+
+    fn normals(&mut self, n: usize, std: f32) -> Vec<f32> {
+        (0..n).map(|_| self.normal() * std).collect()
+    }
+
+    fn uniforms(&mut self, n: usize, bound: f32) -> Vec<f32> {
+        (0..n).map(|_| self.rng.random_range(-bound..=bound)).collect()
+    }
+
+    fn conv(&mut self, cin: usize, cout: usize, device: &Device) -> Conv2d {
+        let fan_in = cin * 9;
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let w = self.uniforms(cout * fan_in, bound);
+        let b = self.uniforms(cout, bound);
+        Conv2d {
+            weight: Param::from_data(TensorData::new(w, [cout, cin, 3, 3]), device),
+            bias: Some(Param::from_data(TensorData::new(b, [cout]), device)),
+            stride: [1, 1],
+            kernel_size: [3, 3],
+            dilation: [1, 1],
+            groups: 1,
+            padding: PaddingConfig2d::Explicit(1, 1, 1, 1),
+        }
+    }
+
+    /// A linear layer, weight stored `[in, out]` as burn does; `std` of the weights and
+    /// `bias_bound` of the uniform biases (0 = zero biases).
+    fn linear(&mut self, fin: usize, fout: usize, std: f32, bias_bound: f32, device: &Device) -> Linear {
+        let w = self.normals(fin * fout, std);
+        let b = if bias_bound > 0.0 { self.uniforms(fout, bias_bound) } else { vec![0.0; fout] };
+        Linear {
+            weight: Param::from_data(TensorData::new(w, [fin, fout]), device),
+            bias: Some(Param::from_data(TensorData::new(b, [fout]), device)),
+        }
+    }
+
+    fn hidden(&mut self, fin: usize, fout: usize, device: &Device) -> Linear {
+        self.linear(fin, fout, (2.0 / fin as f32).sqrt(), 1.0 / (fin as f32).sqrt(), device)
+    }
+}
+
+fn pool() -> MaxPool2d {
+    MaxPool2d {
+        stride: [2, 2],
+        kernel_size: [3, 3],
+        padding: PaddingConfig2d::Explicit(1, 1, 1, 1),
+        dilation: [1, 1],
+        ceil_mode: false,
+    }
+}
+
+/// The multiplicative scale of the state inputs `[v_x, v_y, a_prev_x, a_prev_y]`.
+pub fn state_scale(a_max: f32) -> [f32; STATE_LEN] {
+    [1.0 / VELOCITY_SCALE, 1.0 / VELOCITY_SCALE, 1.0 / a_max, 1.0 / a_max]
+}
+
+/// The multiplicative scale of the command inputs `[goal_x - x, goal_y - y]`.
+pub fn command_scale() -> [f32; COMMAND_LEN] {
+    [1.0 / COMMAND_SCALE; COMMAND_LEN]
+}
+
+impl PolicyNet {
+    /// A seeded, randomly initialised network on `device` (use `Device::flex()` for inference,
+    /// `Device::flex().autodiff()` for training).
+    pub fn new(config: &NetConfig, a_max: f32, seed: u64, device: &Device) -> Result<Self, NetError> {
+        config.validate()?;
+        if !(a_max.is_finite() && a_max > 0.0) {
+            return Err(NetError::AMax(a_max));
+        }
+        let mut init = Init { rng: ChaCha8Rng::seed_from_u64(seed) };
+        let mut stacks = Vec::with_capacity(config.channels.len());
+        let mut cin = 1;
+        for &c in &config.channels {
+            let conv = init.conv(cin, c, device);
+            let blocks = (0..config.blocks)
+                .map(|_| ResBlock { conv1: init.conv(c, c, device), conv2: init.conv(c, c, device) })
+                .collect();
+            stacks.push(Stack { conv, pool: pool(), blocks });
+            cin = c;
+        }
+        let side = config.spatial_sides(OBS_MAP_ROWS);
+        let side_w = config.spatial_sides(OBS_MAP_COLS);
+        let feat = cin * side.last().copied().unwrap_or(OBS_MAP_ROWS) * side_w.last().copied().unwrap_or(OBS_MAP_COLS);
+        let dense = init.hidden(feat, config.dense, device);
+        let mut width = config.dense + STATE_LEN + COMMAND_LEN;
+        let mut mlp = Vec::with_capacity(config.mlp.len());
+        for &w in &config.mlp {
+            mlp.push(init.hidden(width, w, device));
+            width = w;
+        }
+        let actor = init.linear(width, 2, config.actor_gain * (1.0 / width as f32).sqrt(), 0.0, device);
+        let critic = init.linear(width, 1, (1.0 / width as f32).sqrt(), 0.0, device);
+        let log_std = Param::from_data(TensorData::new(vec![config.init_log_std; 2], [2]), device);
+        Ok(Self { stacks, dense, mlp, actor, critic, log_std, config: config.clone(), a_max })
+    }
+
+    /// The forward pass on raw SI observations: `map` [N,1,36,36], `state` [N,4], `command` [N,2].
+    pub fn forward(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> NetOutput {
+        let device = state.device();
+        let mut x = map;
+        for stack in &self.stacks {
+            x = stack.pool.forward(stack.conv.forward(x));
+            for b in &stack.blocks {
+                let r = b.conv2.forward(relu(b.conv1.forward(relu(x.clone()))));
+                x = x + r;
+            }
+        }
+        let features = relu(self.dense.forward(relu(x).flatten::<2>(1, 3)));
+        let s_scale =
+            Tensor::<2>::from_data(TensorData::new(state_scale(self.a_max).to_vec(), [1, STATE_LEN]), &device);
+        let c_scale = Tensor::<2>::from_data(TensorData::new(command_scale().to_vec(), [1, COMMAND_LEN]), &device);
+        let mut z = Tensor::cat(vec![features, state * s_scale, command * c_scale], 1);
+        for layer in &self.mlp {
+            z = relu(layer.forward(z));
+        }
+        NetOutput {
+            accel_mean: self.actor.forward(z.clone()).tanh(),
+            log_std: self.log_std.val(),
+            value: self.critic.forward(z),
+        }
+    }
+
+    /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2
+    /// values, the layout of the policy contract) and reads the outputs back.
+    pub fn forward_host(
+        &self,
+        n: usize,
+        maps: &[f32],
+        states: &[f32],
+        commands: &[f32],
+        device: &Device,
+    ) -> Result<HostOutput, NetError> {
+        for (name, data, per) in
+            [("obstacle_map", maps, OBS_MAP_LEN), ("state", states, STATE_LEN), ("command", commands, COMMAND_LEN)]
+        {
+            if data.len() != n * per {
+                return Err(NetError::Inputs(format!("{name} has {} values, expected {n} x {per}", data.len())));
+            }
+        }
+        if n == 0 {
+            return Ok(HostOutput::default());
+        }
+        let map = Tensor::<4>::from_data(TensorData::new(maps.to_vec(), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), device);
+        let state = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, STATE_LEN]), device);
+        let command = Tensor::<2>::from_data(TensorData::new(commands.to_vec(), [n, COMMAND_LEN]), device);
+        let out = self.forward(map, state, command);
+        let read = |d: TensorData| d.try_into_vec::<f32>().map_err(|e| NetError::Read(format!("{e:?}")));
+        let log_std = read(out.log_std.into_data())?;
+        Ok(HostOutput {
+            accel_mean: read(out.accel_mean.into_data())?,
+            log_std: [log_std.first().copied().unwrap_or(0.0), log_std.get(1).copied().unwrap_or(0.0)],
+            value: read(out.value.into_data())?,
+        })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+
+    fn inputs(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut r = ChaCha8Rng::seed_from_u64(seed);
+        let maps = (0..n * OBS_MAP_LEN).map(|_| r.random_range(0.0..1.0)).collect();
+        let states = (0..n * 4).map(|_| r.random_range(-6.0..6.0)).collect();
+        let cmds = (0..n * 2).map(|_| r.random_range(-15.0..15.0)).collect();
+        (maps, states, cmds)
+    }
+
+    #[test]
+    fn same_seed_same_weights_and_outputs_other_seed_differs() {
+        let dev = Device::flex();
+        let cfg = NetConfig::preset(Preset::Tiny);
+        let (m, s, c) = inputs(3, 1);
+        let a = PolicyNet::new(&cfg, 6.0, 7, &dev).unwrap().forward_host(3, &m, &s, &c, &dev).unwrap();
+        let b = PolicyNet::new(&cfg, 6.0, 7, &dev).unwrap().forward_host(3, &m, &s, &c, &dev).unwrap();
+        let o = PolicyNet::new(&cfg, 6.0, 8, &dev).unwrap().forward_host(3, &m, &s, &c, &dev).unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a.value, o.value);
+        assert_eq!(a.accel_mean.len(), 6);
+        assert_eq!(a.value.len(), 3);
+        assert_eq!(a.log_std, [0.0, 0.0]);
+        assert!(a.accel_mean.iter().all(|v| v.abs() < 1.0));
+    }
+
+    #[test]
+    fn parameter_counts_and_bad_inputs() {
+        let dev = Device::flex();
+        let paper = PolicyNet::new(&NetConfig::preset(Preset::Paper), 6.0, 0, &dev).unwrap();
+        // 36 -> 18 -> 9 -> 5: 32*5*5 = 800 features into the dense layer.
+        assert_eq!(paper.dense.weight.dims(), [800, 256]);
+        assert!(paper.num_params() > 300_000, "{}", paper.num_params());
+        let tiny = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 0, &dev).unwrap();
+        assert!(matches!(tiny.forward_host(2, &[0.0; 10], &[0.0; 8], &[0.0; 4], &dev), Err(NetError::Inputs(_))));
+        assert_eq!(tiny.forward_host(0, &[], &[], &[], &dev).unwrap(), HostOutput::default());
+        assert!(matches!(PolicyNet::new(&NetConfig::default(), 0.0, 0, &dev), Err(NetError::AMax(_))));
+        let mut bad = NetConfig::default();
+        bad.channels.clear();
+        assert!(matches!(PolicyNet::new(&bad, 6.0, 0, &dev), Err(NetError::Config(_))));
+    }
+
+    #[test]
+    fn inputs_are_scaled_inside_the_network() {
+        assert_eq!(state_scale(4.0), [1.0 / 6.0, 1.0 / 6.0, 0.25, 0.25]);
+        assert_eq!(command_scale(), [0.1, 0.1]);
+        // The previous acceleration enters as a / a_max: the same weights with a_max 6 and 3
+        // give the same outputs for accelerations 6 and 3 m/s^2.
+        let dev = Device::flex();
+        let cfg = NetConfig::preset(Preset::Tiny);
+        let (m, mut s, c) = inputs(1, 5);
+        s[2..].copy_from_slice(&[6.0, -3.0]);
+        let six = PolicyNet::new(&cfg, 6.0, 9, &dev).unwrap().forward_host(1, &m, &s, &c, &dev).unwrap();
+        s[2..].copy_from_slice(&[3.0, -1.5]);
+        let three = PolicyNet::new(&cfg, 3.0, 9, &dev).unwrap().forward_host(1, &m, &s, &c, &dev).unwrap();
+        for (a, b) in six.accel_mean.iter().chain(&six.value).zip(three.accel_mean.iter().chain(&three.value)) {
+            assert!((a - b).abs() < 1e-6, "{six:?} vs {three:?}");
+        }
+        // And the velocity and command do reach the output.
+        s[0] += 3.0;
+        let moved = PolicyNet::new(&cfg, 3.0, 9, &dev).unwrap().forward_host(1, &m, &s, &c, &dev).unwrap();
+        assert_ne!(moved.value, three.value);
+    }
+
+    #[test]
+    fn gradients_flow_on_the_autodiff_device() {
+        let dev = Device::flex().autodiff();
+        let net = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 3, &dev).unwrap();
+        let (m, s, c) = inputs(2, 2);
+        let map = Tensor::<4>::from_data(TensorData::new(m, [2, 1, 36, 36]), &dev);
+        let state = Tensor::<2>::from_data(TensorData::new(s, [2, 4]), &dev);
+        let cmd = Tensor::<2>::from_data(TensorData::new(c, [2, 2]), &dev);
+        let out = net.forward(map, state, cmd);
+        let loss = out.value.sum() + out.accel_mean.sum() + out.log_std.sum();
+        let grads = loss.backward();
+        let g = net.stacks[0].conv.weight.val().grad(&grads).expect("first conv has a gradient");
+        assert!(g.abs().sum().into_scalar::<f32>() > 0.0);
+        let valid = net.valid();
+        let dev_plain = Device::flex();
+        let (m, s, c) = inputs(1, 3);
+        assert_eq!(valid.forward_host(1, &m, &s, &c, &dev_plain).unwrap().value.len(), 1);
+    }
+}

@@ -1,0 +1,92 @@
+//! The exported ONNX model against the burn forward pass: ONNX Runtime (through the policy
+//! server's own `PolicyModel`, which checks the contract on load) and burn agree within 1e-5
+//! on random raw-SI inputs, for every preset, at batch 1 and 7.
+
+use dynav_learner::{export_onnx, ExportMeta, NetConfig, PolicyNet, Preset};
+use dynav_policy::model::{ModelOptions, PolicyModel};
+use dynav_policy::spec;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn inputs(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    let maps = (0..n * 1296).map(|_| r.random_range(0.0..1.0f32)).collect();
+    let states = (0..n * 4).map(|_| r.random_range(-8.0..8.0f32)).collect();
+    let cmds = (0..n * 2).map(|_| r.random_range(-20.0..20.0f32)).collect();
+    (maps, states, cmds)
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn onnx_runtime_and_burn_agree_for_every_preset() {
+    let dev = dynav_learner::cpu_device();
+    let mut worst = 0.0f32;
+    for (k, preset) in Preset::ALL.into_iter().enumerate() {
+        let mut cfg = NetConfig::preset(preset);
+        // A full-size actor head and a non-zero log-std, so the outputs are not all near 0.
+        cfg.actor_gain = 1.0;
+        cfg.init_log_std = -0.3;
+        let net = PolicyNet::new(&cfg, 5.0, 11 + k as u64, &dev).expect("net");
+        let bytes = export_onnx(&net, &ExportMeta::new(format!("parity-{preset}"), 42)).expect("export");
+        let mut model =
+            PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("the export meets the contract");
+        let meta = model.meta().clone();
+        assert_eq!(
+            (meta.name.as_str(), meta.version, meta.preset.as_str(), meta.a_max),
+            (&*format!("parity-{preset}"), 42, preset.name(), 5.0)
+        );
+        assert_eq!(meta.obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+        assert_eq!(model.input_names(), spec::INPUTS.map(|(n, _)| n.to_string()));
+        for n in [1usize, 7] {
+            let (m, s, c) = inputs(n, 100 + n as u64);
+            let ort = model.run(n, &m, &s, &c).expect("ort run");
+            let burn = net.forward_host(n, &m, &s, &c, &dev).expect("burn forward");
+            let d = [
+                max_diff(&ort.accel_mean, &burn.accel_mean),
+                max_diff(&ort.value, &burn.value),
+                max_diff(&ort.log_std, &burn.log_std),
+            ];
+            eprintln!("{preset} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}", d[0], d[1], d[2]);
+            assert!(d.iter().all(|&x| x <= 1e-5), "{preset} n={n}: {d:?}");
+            assert_eq!(burn.log_std, [-0.3, -0.3]);
+            // The outputs are not degenerate: the means vary across the batch and are inside (-1, 1).
+            assert!(burn.accel_mean.iter().all(|a| a.abs() < 1.0));
+            if n > 1 {
+                assert!(
+                    burn.accel_mean.iter().any(|&a| (a - burn.accel_mean[0]).abs() > 1e-4),
+                    "{:?}",
+                    burn.accel_mean
+                );
+            }
+            worst = d.into_iter().fold(worst, f32::max);
+        }
+    }
+    eprintln!("worst max |diff| over presets and batches: {worst:.2e}");
+}
+
+#[test]
+fn the_contract_check_accepts_the_export_and_the_names_match_the_spec() {
+    let net = PolicyNet::new(&NetConfig::default(), 6.0, 0, &dynav_learner::cpu_device()).expect("net");
+    let mut meta = ExportMeta::new("default-net", 1);
+    meta.encoder.d_max = 8.0;
+    let bytes = export_onnx(&net, &meta).expect("export");
+    let model = PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("contract");
+    assert_eq!(model.meta().preset, "small");
+    assert_eq!(model.meta().obs_spec, dynav_proto::obs::obs_spec(&meta.encoder));
+    assert_ne!(model.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+    assert_eq!(model.output_names(), spec::OUTPUTS.map(|(n, _)| n.to_string()));
+    for (k, want) in [
+        (dynav_learner::export::keys::NAME, spec::META_NAME),
+        (dynav_learner::export::keys::VERSION, spec::META_VERSION),
+        (dynav_learner::export::keys::PRESET, spec::META_PRESET),
+        (dynav_learner::export::keys::A_MAX, spec::META_A_MAX),
+        (dynav_learner::export::keys::OBS_SPEC, spec::META_OBS_SPEC),
+        (dynav_learner::export::keys::OBS_SPEC_HASH, spec::META_OBS_SPEC_HASH),
+    ] {
+        assert_eq!(k, want);
+    }
+}
