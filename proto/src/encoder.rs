@@ -102,6 +102,10 @@ pub struct ObstacleEncoder {
     config: EncoderConfig,
     /// Unit vectors of the sector boundaries: `boundaries[s] = (cos, sin)(2*pi*s/n)`.
     boundaries: Vec<[f32; 2]>,
+    /// When `n` is a multiple of 4: the boundaries strictly inside the first quadrant, for the
+    /// division-free sector lookup (a direction is rotated into [0, 90 deg) and the boundaries it
+    /// is not clockwise of are counted).
+    quarter: Option<Vec<[f32; 2]>>,
     window: VecDeque<WindowScan>,
     spare: Vec<WindowScan>,
     /// Current distance vector `O(k)`, normalised.
@@ -124,8 +128,17 @@ impl ObstacleEncoder {
                 [a.cos() as f32, a.sin() as f32]
             })
             .collect();
+        let quarter = (n % 4 == 0 && n / 4 <= 64).then(|| {
+            (1..n / 4)
+                .map(|b| {
+                    let a = std::f64::consts::TAU * b as f64 / n as f64;
+                    [a.cos() as f32, a.sin() as f32]
+                })
+                .collect()
+        });
         Ok(Self {
             boundaries,
+            quarter,
             window: VecDeque::with_capacity(config.window + 1),
             spare: Vec::new(),
             current: vec![1.0; n],
@@ -279,6 +292,9 @@ impl ObstacleEncoder {
     /// Sector index of a horizontal direction, exactly per the half-open sector intervals.
     #[inline]
     pub fn sector_of(&self, x: f32, y: f32) -> usize {
+        if let Some(q) = &self.quarter {
+            return Self::sector_by_quadrant(q, x, y);
+        }
         let n = self.config.sectors;
         let theta = fast_atan2(y, x);
         let theta = if theta < 0.0 { theta + std::f32::consts::TAU } else { theta };
@@ -308,6 +324,30 @@ impl ObstacleEncoder {
             break;
         }
         s
+    }
+
+    /// Exact, division-free sector lookup for `n = 4 m`: rotate the direction by a multiple of 90
+    /// degrees into [0, 90) (rotations keep the half-open intervals), then count the quadrant's
+    /// inner boundaries it is not clockwise of.
+    #[inline]
+    fn sector_by_quadrant(inner: &[[f32; 2]], x: f32, y: f32) -> usize {
+        let upper = y > 0.0 || (y == 0.0 && x > 0.0); // theta in [0, 180)
+        let (q, xr, yr) = match (upper, x > 0.0, x < 0.0) {
+            (true, true, _) => (0, x, y),
+            (true, false, _) => (1, y, -x),
+            (false, _, true) => (2, -x, -y),
+            (false, _, false) => (3, -y, x),
+        };
+        let mut j = 0;
+        for [c, s] in inner {
+            j += (c * yr - s * xr >= 0.0) as usize;
+        }
+        let sector = q * (inner.len() + 1) + j;
+        if x == 0.0 && y == 0.0 {
+            0
+        } else {
+            sector
+        }
     }
 
     fn evaluate_window(&mut self) {
@@ -465,12 +505,50 @@ mod tests {
         assert_eq!(e.sector_of(1.0, -1e-6), 35);
         // 45 deg exactly: boundary 40..50 -> sector 4.
         assert_eq!(e.sector_of(1.0, 1.0), 4);
-        // Every boundary direction itself belongs to the sector starting there.
+        // Every boundary direction itself belongs to the sector starting there. Boundaries are
+        // the f32 vectors of the first quadrant, rotated exactly by multiples of 90 degrees
+        // (so the quadrant axes are exact).
         for s in 0..36 {
-            let a = std::f64::consts::TAU * s as f64 / 36.0;
-            let (x, y) = (a.cos() as f32, a.sin() as f32);
+            let (q, b) = (s / 9, s % 9);
+            let a = std::f64::consts::TAU * b as f64 / 36.0;
+            let (bx, by) = if b == 0 { (1.0f32, 0.0f32) } else { (a.cos() as f32, a.sin() as f32) };
+            let (x, y) = match q {
+                0 => (bx, by),
+                1 => (-by, bx),
+                2 => (-bx, -by),
+                _ => (by, -bx),
+            };
             assert_eq!(e.sector_of(x, y), s, "boundary {s}");
+            // And a hair clockwise of it is the sector before.
+            let (cx, cy) = (x + 1e-4 * y, y - 1e-4 * x);
+            assert_eq!(e.sector_of(cx, cy), (s + 35) % 36, "clockwise of boundary {s}");
         }
+    }
+
+    #[test]
+    fn quadrant_lookup_agrees_with_the_general_one() {
+        let fast = enc();
+        assert!(fast.quarter.is_some());
+        let mut general = enc();
+        general.quarter = None;
+        let mut state = 12345u64;
+        for i in 0..200_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let a = (state >> 11) as f64 / (1u64 << 53) as f64 * std::f64::consts::TAU;
+            let r = 0.01 + (i % 97) as f64 * 0.3;
+            let (x, y) = ((a.cos() * r) as f32, (a.sin() * r) as f32);
+            assert_eq!(fast.sector_of(x, y), general.sector_of(x, y), "({x}, {y})");
+        }
+        for (x, y) in [(1.0, 0.0), (-1.0, 0.0), (1.0, -0.0), (0.0, 0.0)] {
+            assert_eq!(fast.sector_of(x, y), general.sector_of(x, y), "({x}, {y})");
+        }
+        // A sector count that is no multiple of 4 takes the general path.
+        let odd = ObstacleEncoder::new(EncoderConfig { sectors: 30, ..Default::default() }).unwrap();
+        assert!(odd.quarter.is_none());
+        assert_eq!(odd.sector_of(1.0, -1e-6), 29);
+        assert_eq!(odd.sector_of(-1.0, -1e-6), 15);
     }
 
     #[test]
