@@ -75,6 +75,14 @@ pub enum Problem {
         /// What failed.
         detail: String,
     },
+    /// The data section's CRC (in its data end record) does not match its bytes: something in
+    /// it was changed after it was written; what could be read was read.
+    DataCrc {
+        /// CRC stored in the file.
+        saved: u32,
+        /// CRC of the bytes read.
+        calculated: u32,
+    },
     /// A record that cannot be parsed; the scan stopped there.
     BadRecord {
         /// Offset of the record.
@@ -113,6 +121,10 @@ impl fmt::Display for Problem {
             Problem::BadRecord { offset, detail } => {
                 write!(f, "unreadable record at byte {offset}, the rest of the file was not read: {detail}")
             }
+            Problem::DataCrc { saved, calculated } => write!(
+                f,
+                "the data section's CRC is {calculated:08x}, the file says {saved:08x}: its bytes were damaged after writing"
+            ),
             Problem::NoSummary => {
                 f.write_str("missing index: no data end, summary or footer (the recorder did not finish the file)")
             }
@@ -165,24 +177,71 @@ enum Section {
     Summary,
 }
 
+/// Largest uncompressed chunk accepted (the recorder's own are a few MiB).
+const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
+
+/// Decompresses a chunk record (`body`: the record after its opcode and length) and parses its
+/// records, checking its CRC before parsing and bounding every length by the chunk's sizes.
+fn chunk_records(header: &ChunkHeader, body: &[u8]) -> Result<Vec<Record<'static>>, mcap::McapError> {
+    let limit = usize::try_from(header.uncompressed_size.max(header.compressed_size).max(64)).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut prefix = [0u8; 9];
+    prefix[0] = op::CHUNK;
+    prefix[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
+    let mut input: [&[u8]; 2] = [&prefix, body];
+    let mut records = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(need) => {
+                let src = input.iter_mut().find(|s| !s.is_empty());
+                let n = match src {
+                    Some(src) => {
+                        let n = need.min(src.len());
+                        reader.insert(n).copy_from_slice(&src[..n]);
+                        *src = &src[n..];
+                        n
+                    }
+                    None => 0,
+                };
+                reader.notify_read(n);
+            }
+            LinearReadEvent::Record { opcode, data } => records.push(mcap::parse_record(opcode, data)?.into_owned()),
+        }
+    }
+    Ok(records)
+}
+
 /// Hands one chunk's records to the visitor after checking the whole chunk.
 fn visit_chunk<V: Visitor>(
     header: &ChunkHeader,
-    data: &[u8],
+    body: &[u8],
     offset: u64,
     end: u64,
     visitor: &mut V,
     out: &mut ScanOutcome,
 ) -> ControlFlow<()> {
-    let reader = match mcap::read::ChunkReader::new(header.clone(), data) {
-        Ok(r) => r,
-        Err(e) => {
-            out.problems.push(Problem::BadChunk { offset, detail: e.to_string() });
-            return ControlFlow::Continue(());
-        }
+    // The header's sizes are checked before anything is allocated for them: a damaged size
+    // field must give a damaged chunk, not an allocation of terabytes.
+    let implausible = if header.compression.is_empty() {
+        (header.uncompressed_size != header.compressed_size).then(|| {
+            format!("uncompressed chunk of {} bytes claims {} bytes", header.compressed_size, header.uncompressed_size)
+        })
+    } else {
+        (header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED)
+            .then(|| format!("chunk claims {} bytes uncompressed (more than 1 GiB)", header.uncompressed_size))
     };
-    let records: Result<Vec<Record<'_>>, mcap::McapError> = reader.collect();
-    let records = match records {
+    if let Some(detail) = implausible {
+        out.problems.push(Problem::BadChunk { offset, detail });
+        return ControlFlow::Continue(());
+    }
+    let records = match chunk_records(header, body) {
         Ok(r) => r,
         Err(e) => {
             out.problems.push(Problem::BadChunk { offset, detail: e.to_string() });
@@ -229,7 +288,11 @@ pub fn scan<V: Visitor>(path: &Path, visitor: &mut V) -> Result<ScanOutcome, Rec
     let mut src = BufReader::with_capacity(1 << 20, file);
     let limit = usize::try_from(file_len).unwrap_or(usize::MAX).max(64);
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_emit_chunks(true).with_record_length_limit(limit),
+        LinearReaderOptions::default()
+            .with_emit_chunks(true)
+            .with_record_length_limit(limit)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true),
     );
     let mut out = ScanOutcome { file_len, ..Default::default() };
     let mut offset: u64 = mcap::MAGIC.len() as u64;
@@ -248,10 +311,10 @@ pub fn scan<V: Visitor>(path: &Path, visitor: &mut V) -> Result<ScanOutcome, Rec
                 };
                 reader.notify_read(n);
             }
-            Ok(LinearReadEvent::Record { opcode, data }) => {
+            Ok(LinearReadEvent::Record { opcode, data: body }) => {
                 started = true;
-                let len = data.len() as u64;
-                let record = match mcap::parse_record(opcode, data) {
+                let len = body.len() as u64;
+                let record = match mcap::parse_record(opcode, body) {
                     Ok(r) => r,
                     Err(e) => {
                         match section {
@@ -286,8 +349,8 @@ pub fn scan<V: Visitor>(path: &Path, visitor: &mut V) -> Result<ScanOutcome, Rec
                         }
                         f
                     }
-                    (Section::Data, Record::Chunk { header, data }) => {
-                        visit_chunk(&header, &data, offset, offset + 9 + len, visitor, &mut out)
+                    (Section::Data, Record::Chunk { header, .. }) => {
+                        visit_chunk(&header, body, offset, offset + 9 + len, visitor, &mut out)
                     }
                     (Section::Data, Record::Metadata(m)) => {
                         visitor.metadata(&m);
@@ -330,6 +393,11 @@ pub fn scan<V: Visitor>(path: &Path, visitor: &mut V) -> Result<ScanOutcome, Rec
                     return Ok(out);
                 }
             }
+            Err(mcap::McapError::BadDataCrc { saved, calculated }) => {
+                out.data_end = true;
+                out.problems.push(Problem::DataCrc { saved, calculated });
+                break;
+            }
             Err(mcap::McapError::BadMagic) if !started => {
                 return Err(RecorderError::NotMcap {
                     path: path.to_owned(),
@@ -361,6 +429,8 @@ pub fn scan<V: Visitor>(path: &Path, visitor: &mut V) -> Result<ScanOutcome, Rec
     }
     if !out.data_end {
         out.problems.push(Problem::NoSummary);
+    } else if out.problems.iter().any(|p| matches!(p, Problem::DataCrc { .. })) {
+        // The summary was not read: nothing to compare with.
     } else if out.footer {
         if out.chunks > 0 && out.chunk_indexes == 0 {
             out.problems.push(Problem::MissingChunkIndex);

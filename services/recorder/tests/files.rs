@@ -333,3 +333,50 @@ fn splitting_by_size_and_duration_and_the_bag_metadata() {
     assert!(files.iter().all(|f| f.end_ns - f.start_ns < 2_000_000_000));
     assert_eq!(files.iter().map(|f| f.messages).sum::<u64>(), 620);
 }
+
+#[test]
+fn damage_anywhere_never_panics() {
+    // Small files with small chunks, one per compression; one bit flipped at 150 places (and
+    // truncations) in turn: inspect and recover return results or errors, never panic; inspect
+    // notices every change; a cut file never yields more messages than were written.
+    let tmp = Tmp::new("fuzz");
+    for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        let path = tmp.path(&format!("small-{compression}.mcap"));
+        let o = WriterOptions { chunk_size: 2048, compression, ..opts() };
+        let mut sink = McapSink::new(&path, o, &[], BTreeMap::new()).expect("sink");
+        for (k, t, p) in samples().into_iter().filter(|(k, _, _)| !k.ends_with("points")).take(120) {
+            sink.write(&k, t, &p, None).expect("write");
+        }
+        sink.finish(BTreeMap::new()).expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let total = inspect(&path).expect("inspect").messages();
+        let bad = tmp.path("bad.mcap");
+        let out = tmp.path("out.mcap");
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for round in 0..150 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let mut b = bytes.clone();
+            let at = (state % b.len() as u64) as usize;
+            if round % 5 == 4 {
+                b.truncate(at);
+            } else {
+                b[at] ^= 1 << (round % 8);
+            }
+            std::fs::write(&bad, &b).expect("write");
+            if let Ok(r) = inspect(&bad) {
+                // Every byte is under a CRC (chunk, data section, summary) or is structure.
+                assert!(r.needs_recovery(), "{compression} round {round}: damage at byte {at} went unnoticed");
+                if round % 5 == 4 {
+                    assert!(r.messages() <= total, "{compression} round {round}: {} > {total}", r.messages());
+                }
+                if let Ok(rep) = recover(&bad, &out, Compression::None, true) {
+                    assert!(round % 5 != 4 || rep.messages <= total);
+                    let again = inspect(&out).expect("a recovered file is readable");
+                    assert!(again.problems().is_empty(), "{compression} round {round}: {:?}", again.problems());
+                }
+            }
+        }
+    }
+}
