@@ -37,7 +37,6 @@ pub struct Lidar {
     cfg: LidarConfig,
     pattern: LidarPattern,
     rays_per_scan: usize,
-    sectors: usize,
     counter: u64,
     ring: Vec<f32>,
 }
@@ -49,7 +48,7 @@ impl Lidar {
             LidarPattern::Mid360 => (cfg.points_per_second as f32 / scan_hz).round().max(1.0) as usize,
             LidarPattern::Training => sectors * cfg.training_rays_per_sector as usize,
         };
-        Self { cfg: cfg.clone(), pattern, rays_per_scan, sectors, counter: 0, ring: Vec::new() }
+        Self { cfg: cfg.clone(), pattern, rays_per_scan, counter: 0, ring: Vec::new() }
     }
 
     /// Rays cast per sub-scan.
@@ -186,17 +185,11 @@ impl Lidar {
                 0.0
             };
             let (se, ce) = e.sin_cos();
-            let mut rho = self.ring[j];
-            let mut range = rho / ce;
+            let mut range = self.ring[j] / ce;
             if se < 0.0 {
                 // A downward ray may meet the ground first.
-                let ground = alt / -se;
-                if ground < range {
-                    range = ground;
-                    rho = ground * ce;
-                }
+                range = range.min(alt / -se);
             }
-            let _ = rho;
             if range >= self.cfg.range {
                 continue;
             }
@@ -208,7 +201,6 @@ impl Lidar {
             let pb = rot.inverse_transform_vector(&pw);
             out.push([pb.x, pb.y, pb.z]);
         }
-        let _ = self.sectors;
     }
 }
 

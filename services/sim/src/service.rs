@@ -22,8 +22,7 @@ use dynav_proto::cdr;
 use dynav_proto::keys;
 use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{
-    Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Twist, TwistWithCovariance,
-    Vector3 as RosVector3,
+    Accel, AccelStamped, Point, PointStamped, Pose, Quaternion, Twist, Vector3 as RosVector3,
 };
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
@@ -481,7 +480,6 @@ async fn publish_state(
     };
     put(&p.accel, &acc).await?;
     summary.published += 4;
-    let _ = (PoseWithCovariance::default(), TwistWithCovariance::default());
     Ok(())
 }
 
