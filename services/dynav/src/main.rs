@@ -5,6 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
+mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
 
@@ -23,7 +24,7 @@ enum Command {
     Sim(SimArgs),
     /// Serve ONNX policies on dynav/policy/{name}/act with dynamic batching and hot reload.
     Serve(serve_cmd::ServeArgs),
-    /// Policy models: the contract an ONNX file must meet.
+    /// Policy models: the contract an ONNX file must meet, a randomly initialised model.
     Policy {
         #[command(subcommand)]
         what: PolicyWhat,
@@ -49,6 +50,8 @@ enum PolicyWhat {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Write a randomly initialised model: `--preset P --seed S -o FILE [--name N --version V]`.
+    Init(learner_cmd::InitArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -176,6 +179,10 @@ fn main() -> Result<()> {
         Command::Policy { what: PolicyWhat::Contract { config } } => {
             serve_cmd::print_contract(&load_config(&config)?);
             Ok(())
+        }
+        Command::Policy { what: PolicyWhat::Init(args) } => {
+            let sim = load_config(&args.config)?;
+            learner_cmd::init(args, &sim)
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Demo(args) => run_demo(args),

@@ -227,6 +227,11 @@ impl PolicyNet {
         Ok(Self { stacks, dense, mlp, actor, critic, log_std, config: config.clone(), a_max })
     }
 
+    /// Number of trainable values (weights, biases and the log-std).
+    pub fn parameter_count(&self) -> usize {
+        self.num_params()
+    }
+
     /// The forward pass on raw SI observations: `map` [N,1,36,36], `state` [N,4], `command` [N,2].
     pub fn forward(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> NetOutput {
         let device = state.device();
