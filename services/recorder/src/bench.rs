@@ -232,6 +232,16 @@ fn baseline_write(
     Ok(bytes as f64 / 1e6 / started.elapsed().as_secs_f64())
 }
 
+fn baseline_read(path: &Path) -> Result<f64, RecorderError> {
+    let file = std::fs::File::open(path).map_err(RecorderError::io(path))?;
+    let started = Instant::now();
+    let mut bytes = 0u64;
+    for m in mcap::io::MessageReader::new(std::io::BufReader::with_capacity(1 << 20, file)) {
+        bytes += m.map_err(RecorderError::mcap(path))?.data.len() as u64;
+    }
+    Ok(bytes as f64 / 1e6 / started.elapsed().as_secs_f64())
+}
+
 fn sink_write(
     path: &Path,
     mix: &Mix,
@@ -457,6 +467,26 @@ fn run_in(opts: &Options, dir: &Path, progress: &mut impl FnMut(&str)) -> Result
                 (rounds * round) as f64 / size.max(1) as f64
             ),
         ));
+        if compression == Compression::Zstd && level == opts.writer.compression_level {
+            progress("reading it back: inspect (the scanner of replay and recovery) vs the mcap crate's MessageReader");
+            let (mut bases, mut ours) = (Vec::new(), Vec::new());
+            for _ in 0..3 {
+                bases.push(baseline_read(&dir.join("sink.mcap"))?);
+                let t = Instant::now();
+                let r = crate::inspect::inspect(&dir.join("sink.mcap"))?;
+                ours.push(r.message_bytes() as f64 / 1e6 / t.elapsed().as_secs_f64());
+            }
+            let (base, ours) = (median(&mut bases), median(&mut ours));
+            rows.push(Row::new(
+                format!("read back (inspect), {compression} level {level}"),
+                ours,
+                "MB/s",
+                format!(
+                    "mcap crate's MessageReader {base:.0} MB/s -> ratio {:.2} (medians of 3); with every CRC checked",
+                    ours / base
+                ),
+            ));
+        }
     }
     progress(&format!(
         "zenoh stream: {} clouds/s + {} small msg/s for {} s",
