@@ -118,9 +118,9 @@ impl PolicyModel {
             session.inputs().iter().map(|o| (o.name().to_string(), shape_of(o))).collect();
         let outputs: Vec<(String, Vec<i64>)> =
             session.outputs().iter().map(|o| (o.name().to_string(), shape_of(o))).collect();
-        spec::check_signature(&inputs, &outputs)?;
+        spec::PolicySpec.check_signature(&inputs, &outputs)?;
         let md = session.metadata().map_err(|e| load(e.to_string()))?;
-        let meta = ModelMeta::from_lookup(|k| md.custom(k))?;
+        let meta = spec::PolicySpec.check_metadata(|k| md.custom(k))?;
         drop(md);
         Ok(Self {
             meta,

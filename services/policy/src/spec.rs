@@ -144,6 +144,27 @@ pub fn check_signature(inputs: &[(String, Vec<i64>)], outputs: &[(String, Vec<i6
 /// `(name, shape)` of a graph's inputs or outputs.
 pub type Signature = Vec<(String, Vec<i64>)>;
 
+/// The policy contract as one value: what the server checks before it serves a file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PolicySpec;
+
+impl PolicySpec {
+    /// Inputs and their per-observation shapes.
+    pub const INPUTS: [(&'static str, &'static [i64]); 3] = INPUTS;
+    /// Outputs and their shapes (`None` = batch axis).
+    pub const OUTPUTS: [(&'static str, &'static [Option<i64>]); 3] = OUTPUTS;
+
+    /// Checks a graph's signature (see [`check_signature`]).
+    pub fn check_signature(&self, inputs: &Signature, outputs: &Signature) -> Result<(), ContractError> {
+        check_signature(inputs, outputs)
+    }
+
+    /// Reads and checks a model's metadata (see [`ModelMeta::from_lookup`]).
+    pub fn check_metadata(&self, get: impl Fn(&str) -> Option<String>) -> Result<ModelMeta, ContractError> {
+        ModelMeta::from_lookup(get)
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
