@@ -3,6 +3,7 @@
 //! are the learner's burn forward pass on the same observations.
 
 use dynav_learner::{NetConfig, PolicyNet, Preset};
+use dynav_policy::model::{ModelOptions, PolicyModel};
 use dynav_policy::server::{self, ModelSource, ServerConfig};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{free_loopback_port, BusConfig};
@@ -64,10 +65,43 @@ fn policy_init_writes_a_seeded_model_that_the_server_serves() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("policy \"stem\" version 1"));
     assert_ne!(std::fs::read(&a).expect("a"), std::fs::read(&c).expect("c"));
 
+    // A network config file and a simulator config (its a_max and encoder go into the model).
+    let net_toml = dir.path().join("net.toml");
+    std::fs::write(&net_toml, "preset = \"tiny\"\nblocks = 0\nmlp = [32]\n").expect("net.toml");
+    let sim_toml = dir.path().join("sim.toml");
+    std::fs::write(&sim_toml, "[drone]\na_max = 4.0\n\n[encoder]\nd_max = 8.0\n").expect("sim.toml");
+    let custom = dir.path().join("custom.onnx");
+    let out = init(&[
+        "--net-config",
+        net_toml.to_str().expect("path"),
+        "--config",
+        sim_toml.to_str().expect("path"),
+        "-o",
+        custom.to_str().expect("path"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m = PolicyModel::from_file(&custom, &ModelOptions::default()).expect("the custom model meets the contract");
+    assert_eq!((m.meta().preset.as_str(), m.meta().a_max, m.meta().name.as_str()), ("custom", 4.0, "custom"));
+    let sim = dynav_sim::config::SimConfig::from_file(&sim_toml).expect("sim config");
+    assert_eq!(m.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&sim.encoder));
+    assert_ne!(m.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+
     // Clear errors.
     let out = init(&["--preset", "huge", "-o", dir.path().join("x.onnx").to_str().expect("path")]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown network preset \"huge\""));
+    let out = init(&["--net-config", "/nonexistent/net.toml", "-o", dir.path().join("y.onnx").to_str().expect("path")]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("reading /nonexistent/net.toml"));
+    std::fs::write(&net_toml, "preset = \"tiny\"\nwidth = 3\n").expect("net.toml");
+    let out = init(&[
+        "--net-config",
+        net_toml.to_str().expect("path"),
+        "-o",
+        dir.path().join("y.onnx").to_str().expect("path"),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("width"), "{}", String::from_utf8_lossy(&out.stderr));
     let out = init(&["--preset", "tiny", "-o", "/nonexistent/dir/m.onnx"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot write /nonexistent/dir/m.onnx"));
