@@ -361,5 +361,11 @@ mod tests {
         // Same seed, same bytes.
         let again = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 1, &Device::flex()).unwrap();
         assert_eq!(export_onnx(&again, &ExportMeta::new("p", 3)).unwrap(), bytes);
+        // A network on the training (autodiff) device exports the same file, and so does its
+        // `valid()` copy.
+        let training = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 1, &Device::flex().autodiff()).unwrap();
+        assert_eq!(export_onnx(&training, &ExportMeta::new("p", 3)).unwrap(), bytes);
+        use burn::module::Module as _;
+        assert_eq!(export_onnx(&training.valid(), &ExportMeta::new("p", 3)).unwrap(), bytes);
     }
 }
