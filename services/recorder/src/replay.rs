@@ -7,18 +7,20 @@
 //! out), commands and status at high priority as the services publish them. The scheduling
 //! error of every publication (actual - intended send time) is measured and summarised.
 //!
-//! The file is streamed (one chunk in memory at a time) in file order, which is log-time order
+//! The file is streamed (a reader thread decompresses ahead, a bounded queue of messages in
+//! memory) in file order, which is log-time order
 //! for files the recorder wrote; a message earlier than its predecessor is sent at once and
 //! counted.
 
-use crate::reader::{scan, Problem, Visitor};
+use crate::reader::{scan, Problem, ScanOutcome, Visitor};
 use crate::types::Reliability;
 use crate::{RecorderError, Stop};
 use dynav_proto::bus::BusConfig;
 use mcap::records::{Channel, MessageHeader};
 use std::collections::{BTreeMap, HashMap};
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::{CongestionControl, Priority};
@@ -225,6 +227,53 @@ impl Player<'_> {
     }
 }
 
+/// What the reading thread hands to the publishing one.
+enum Event {
+    Channel(Channel),
+    Message(MessageHeader, Vec<u8>),
+}
+
+/// Reads the file on its own thread, so that decompressing the next chunk never delays a
+/// publication.
+struct Feeder(mpsc::SyncSender<Event>);
+
+impl Visitor for Feeder {
+    fn channel(&mut self, c: &Channel) {
+        let _ = self.0.send(Event::Channel(c.clone()));
+    }
+    fn message(&mut self, h: &MessageHeader, data: &[u8]) -> ControlFlow<()> {
+        match self.0.send(Event::Message(*h, data.to_vec())) {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(_) => ControlFlow::Break(()),
+        }
+    }
+}
+
+/// One pass over the file: a reader thread scans ahead (up to 1024 messages), this thread
+/// publishes on schedule.
+fn play_pass(file: &Path, player: &mut Player<'_>) -> Result<ScanOutcome, RecorderError> {
+    let (tx, rx) = mpsc::sync_channel(1024);
+    let path = file.to_owned();
+    let reader = std::thread::Builder::new()
+        .name("replay-reader".into())
+        .spawn(move || scan(&path, &mut Feeder(tx)))
+        .map_err(RecorderError::io(file))?;
+    for event in &rx {
+        let flow = match event {
+            Event::Channel(c) => {
+                player.channel(&c);
+                ControlFlow::Continue(())
+            }
+            Event::Message(h, data) => player.message(&h, &data),
+        };
+        if flow.is_break() {
+            break;
+        }
+    }
+    drop(rx);
+    reader.join().map_err(|_| RecorderError::Config("the replay reader thread panicked".into()))?
+}
+
 /// Sleeps until `due`: coarse sleeps, then a short spin for the last stretch.
 fn sleep_until(due: Instant, stop: &Stop) {
     const SPIN: Duration = Duration::from_micros(200);
@@ -363,7 +412,7 @@ pub fn run(cfg: ReplayConfig, stop: Stop) -> Result<ReplayReport, RecorderError>
         settled: false,
     };
     loop {
-        let outcome = scan(&cfg.file, &mut player)?;
+        let outcome = play_pass(&cfg.file, &mut player)?;
         if let Some(e) = player.error.take() {
             return Err(e);
         }
