@@ -5,17 +5,20 @@
 //! like real lidar data, not like zeros) plus small messages (`Odometry`, `AccelStamped`,
 //! `AgentStatus`) at 25 per cloud, i.e. the 200 clouds/s + 5,000 small msg/s mix.
 //!
-//! Rows (DESIGN §11: ratios against a baseline run in the same process):
+//! Rows (DESIGN §11: ratios against a baseline run in the same process), in this order:
 //! 1. **writer**: the recorder's write path ([`McapSink`]: key lookup, stamp extraction,
 //!    statistics, time-bounded chunking) against the mcap crate alone writing the same
-//!    messages with the same compression, for zstd, lz4 and none. MB/s of message payload.
+//!    messages with the same compression, for zstd (levels 1 and 3), lz4 and none; MB/s of
+//!    message payload. Then the read-back rate of [`crate::inspect`] against the mcap crate's
+//!    `MessageReader`.
 //! 2. **stream**: the target stream published over Zenoh (TCP loopback, a second session in
 //!    this process) into [`record::run`] for a few seconds: achieved publish rates, every
 //!    published message counted in the file, queue peak.
-//! 3. **max**: clouds published as fast as the publisher can (blocking congestion control, so
-//!    the bus never drops) into the recorder, zstd: the sustained record rate with no loss.
-//! 4. **replay**: the stream's recording replayed in real time into a subscriber: scheduling
-//!    error p50/p99/max and the received count.
+//! 3. **replay**: an evenly spaced schedule of the mix, then the stream's recording, replayed
+//!    in real time into a subscriber: scheduling error p50/p99/max and the received count.
+//! 4. **max**: clouds published as fast as the publisher can (blocking congestion control, so
+//!    the bus never drops) into the recorder, zstd: the sustained record rate with no loss. It
+//!    runs last, since the gigabytes it pushes through Zenoh disturb timings for a while after.
 
 use crate::record::{self, RecordConfig};
 use crate::replay::{self, ReplayConfig};
@@ -512,22 +515,6 @@ fn run_in(opts: &Options, dir: &Path, progress: &mut impl FnMut(&str)) -> Result
             s.waits
         ),
     ));
-    progress(&format!("zenoh flat out: clouds as fast as possible for {} s, {}", opts.max_s, opts.writer.compression));
-    let max_file = dir.join("max.mcap");
-    let m = stream(&max_file, &mix, per_cloud, None, opts.max_s, &opts.writer)?;
-    rows.push(Row::new(
-        format!("sustained record rate over zenoh, {}", opts.writer.compression),
-        m.recorded_bytes as f64 / 1e6 / m.wall_s,
-        "MB/s",
-        format!(
-            "target >= 150; clouds published flat out: {} -> {} in the file (lost {}), {:.0} clouds/s; publisher, zenoh and recorder share the cores",
-            m.published,
-            m.in_file,
-            m.published.saturating_sub(m.in_file),
-            m.clouds_hz
-        ),
-    ));
-    let _ = std::fs::remove_file(&max_file);
     // Replay: an evenly spaced schedule of the same mix (the replayer's own precision), then the
     // stream's recording (its receive times include the bursts in which Zenoh delivered it).
     let even = dir.join("even.mcap");
@@ -546,6 +533,10 @@ fn run_in(opts: &Options, dir: &Path, progress: &mut impl FnMut(&str)) -> Result
         }
         sink.finish(BTreeMap::new())?;
     }
+    // The rows above leave gigabytes of page cache being written back; timing the replay while
+    // the kernel does that measures the disk, so let it finish first.
+    progress("waiting for the page cache to reach the disk (sync) before timing the replay");
+    let _ = std::process::Command::new("sync").status();
     for (what, file) in [("evenly spaced schedule", &even), ("the stream's recording", &stream_file)] {
         progress(&format!("replay in real time: {what}"));
         let (r, received) = replay_timing(file)?;
@@ -564,6 +555,23 @@ fn run_in(opts: &Options, dir: &Path, progress: &mut impl FnMut(&str)) -> Result
             ),
         ));
     }
+    // Last: what it leaves behind (gigabytes through Zenoh's buffers) disturbs timings after it.
+    progress(&format!("zenoh flat out: clouds as fast as possible for {} s, {}", opts.max_s, opts.writer.compression));
+    let max_file = dir.join("max.mcap");
+    let m = stream(&max_file, &mix, per_cloud, None, opts.max_s, &opts.writer)?;
+    rows.push(Row::new(
+        format!("sustained record rate over zenoh, {}", opts.writer.compression),
+        m.recorded_bytes as f64 / 1e6 / m.wall_s,
+        "MB/s",
+        format!(
+            "target >= 150; clouds published flat out: {} -> {} in the file (lost {}), {:.0} clouds/s; publisher, zenoh and recorder share the cores",
+            m.published,
+            m.in_file,
+            m.published.saturating_sub(m.in_file),
+            m.clouds_hz
+        ),
+    ));
+    let _ = std::fs::remove_file(&max_file);
     Ok(rows)
 }
 

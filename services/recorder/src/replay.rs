@@ -4,7 +4,8 @@
 //! topic from another recorder without its leading `/`, as zenoh-bridge-ros2dds maps it) at
 //! `start + (log_time - first_log_time) / rate`; `rate = 0` publishes as fast as possible.
 //! Publishers block rather than drop (a replay is for looking at, so nothing is lost on the way
-//! out), commands and status at high priority as the services publish them. The scheduling
+//! out), commands and status at high priority as the services publish them (but not
+//! `express`: batching keeps small puts from waiting on the link, which keeps the schedule). The scheduling
 //! error of every publication (actual - intended send time) is measured and summarised.
 //!
 //! The file is streamed (a reader thread decompresses ahead, a bounded queue of messages in
@@ -200,11 +201,7 @@ impl Player<'_> {
         let best_effort = c.metadata.get("offered_qos_profiles").is_some_and(|q| q.contains("reliability: 2"))
             || Reliability::of_key(&c.topic) == Reliability::BestEffort;
         let b = self.session.declare_publisher(key).congestion_control(CongestionControl::Block);
-        let b = if best_effort {
-            b.priority(Priority::DataHigh)
-        } else {
-            b.priority(Priority::InteractiveHigh).express(true)
-        };
+        let b = if best_effort { b.priority(Priority::DataHigh) } else { b.priority(Priority::InteractiveHigh) };
         let p = b.wait().map_err(|e| RecorderError::Bus(format!("declare publisher {}: {e}", c.topic)))?;
         self.publishers.insert(c.id, Some((p.key_expr().to_string(), p)));
         Ok(())
