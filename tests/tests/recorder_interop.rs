@@ -32,7 +32,6 @@ const RAW_KEY: &str = "dynav/train/stats";
 const RAW_PAYLOAD: &[u8] = b"raw-stats-1";
 
 struct Session {
-    _dir: TempDir,
     bag: PathBuf,
     file: PathBuf,
     report: RecordReport,
@@ -65,11 +64,32 @@ fn open(bus: &BusConfig) -> zenoh::Session {
     zenoh::open(config).wait().expect("session")
 }
 
+/// The recording's folder, `target/tmp/recorder-interop-<pid>`. The session lives in a static,
+/// which is never dropped, so each run first removes the folders of test processes that have
+/// ended (their pid is gone) instead of leaving one behind per run.
+fn session_dir() -> PathBuf {
+    let base = dynav_tests::workspace_root().join("target").join("tmp");
+    if let Ok(entries) = std::fs::read_dir(&base) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if let Some(pid) = name.strip_prefix("recorder-interop-") {
+                if Path::new("/proc/self").exists() && !Path::new("/proc").join(pid).exists() {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+    }
+    let dir = base.join(format!("recorder-interop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("session dir");
+    dir
+}
+
 fn session() -> &'static Session {
     static S: OnceLock<Session> = OnceLock::new();
     S.get_or_init(|| {
-        let dir = TempDir::new("dynav-recorder-interop");
-        let bag = dir.path().join("bag");
+        let dir = session_dir();
+        let bag = dir.join("bag");
         let file = bag.join("session.mcap");
         let sim_ep = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
         let rec_ep = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
@@ -126,7 +146,7 @@ fn session() -> &'static Session {
         drop((ex_pub, st_pub, raw_pub));
         let _ = bus.close().wait();
         let inspected = inspect(&file).expect("inspect");
-        Session { _dir: dir, bag, file, report, exchange: ex, inspected }
+        Session { bag, file, report, exchange: ex, inspected }
     })
 }
 

@@ -15,6 +15,14 @@ use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// Removes a scratch folder when the test ends, also when it fails.
+struct Cleanup(std::path::PathBuf);
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 #[derive(Default)]
 struct LogTimes(Vec<u64>);
 impl Visitor for LogTimes {
@@ -28,6 +36,7 @@ impl Visitor for LogTimes {
 fn overlapping_keys_deletes_untyped_keys_and_a_burst() {
     let dir = std::env::temp_dir().join(format!("dynav-record-bus-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    let _cleanup = Cleanup(dir.clone());
     let file = dir.join("bus.mcap");
     let ep = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
     let mut cfg = RecordConfig::new(&file);
@@ -94,5 +103,4 @@ fn overlapping_keys_deletes_untyped_keys_and_a_burst() {
     let mut times = LogTimes::default();
     scan(&file, &mut times).expect("scan");
     assert!(times.0.windows(2).all(|w| w[0] <= w[1]), "log times never go backwards");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -10,6 +10,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// Removes a scratch folder when the test ends, also when it fails.
+struct Cleanup(std::path::PathBuf);
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 const T0: u64 = 1_700_000_000_000_000_000;
 
 fn recording(path: &std::path::Path) -> BTreeMap<String, Vec<Vec<u8>>> {
@@ -64,6 +71,7 @@ fn wait_for(got: &Received, n: usize) {
 fn replay_republishes_every_message_with_the_recorded_timing() {
     let dir = std::env::temp_dir().join(format!("dynav-replay-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
+    let _cleanup = Cleanup(dir.clone());
     let file = dir.join("r.mcap");
     let sent = recording(&file);
     let port = free_loopback_port().expect("port");
@@ -117,13 +125,13 @@ fn replay_republishes_every_message_with_the_recorded_timing() {
     drop(m);
     drop(sub);
     let _ = session.close().wait();
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn loop_replays_the_file_again_as_one_stream_until_stopped() {
     let dir = std::env::temp_dir().join(format!("dynav-replay-loop-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
+    let _cleanup = Cleanup(dir.clone());
     let file = dir.join("r.mcap");
     recording(&file);
     let port = free_loopback_port().expect("port");
@@ -148,13 +156,13 @@ fn loop_replays_the_file_again_as_one_stream_until_stopped() {
     assert!(report.timing.p99_us < 20_000.0, "{:?}", report.timing);
     drop(sub);
     let _ = session.close().wait();
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn ros_topics_go_out_without_their_slash_and_non_keys_are_reported() {
     let dir = std::env::temp_dir().join(format!("dynav-replay-ros-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
+    let _cleanup = Cleanup(dir.clone());
     let file = dir.join("ros.mcap");
     let mut sink = McapSink::new(&file, WriterOptions::default(), &[], BTreeMap::new()).expect("sink");
     for i in 0..3u64 {
@@ -178,7 +186,6 @@ fn ros_topics_go_out_without_their_slash_and_non_keys_are_reported() {
     drop(m);
     drop(sub);
     let _ = session.close().wait();
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
