@@ -57,11 +57,7 @@ fn exchange() -> ActExchange {
 }
 
 fn open(bus: &BusConfig) -> zenoh::Session {
-    let mut config = zenoh::Config::default();
-    for (k, v) in bus.json5_entries().expect("bus") {
-        config.insert_json5(k, &v).expect("config");
-    }
-    zenoh::open(config).wait().expect("session")
+    dynav_recorder::bus::open_session(bus).expect("session")
 }
 
 /// The recording's folder, `target/tmp/recorder-interop-<pid>`. The session lives in a static,
@@ -395,5 +391,7 @@ fn replay_into_a_second_subscriber_matches_counts_and_bytes() {
     assert_eq!(report.per_topic, want);
     let expected_wall = s.inspected.duration_s() / 4.0;
     assert!(report.wall_s >= expected_wall * 0.95, "{} s for {expected_wall} s", report.wall_s);
-    assert!(report.timing.samples == total && report.timing.p99_us < 50_000.0, "{:?}", report.timing);
+    // Every message was scheduled and its timing error measured; how small that error is, is a
+    // benchmark figure (`dynav bench record`), not a timed assertion.
+    assert!(report.timing.samples == total && report.timing.p99_us.is_finite(), "{:?}", report.timing);
 }

@@ -39,11 +39,7 @@ type Received = Arc<Mutex<BTreeMap<String, Vec<(Instant, Vec<u8>)>>>>;
 
 fn subscriber(endpoint: &str) -> (zenoh::Session, zenoh::pubsub::Subscriber<()>, Received) {
     let bus = BusConfig::peer(vec![endpoint.to_owned()], vec![]);
-    let mut config = zenoh::Config::default();
-    for (k, v) in bus.json5_entries().expect("bus") {
-        config.insert_json5(k, &v).expect("config");
-    }
-    let session = zenoh::open(config).wait().expect("session");
+    let session = dynav_recorder::bus::open_session(&bus).expect("session");
     let got: Received = Arc::default();
     let g = got.clone();
     let sub = session
