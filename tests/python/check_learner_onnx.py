@@ -15,18 +15,14 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 
-
-def fnv1a_hex(text: str) -> str:
-    h = 0xCBF29CE484222325
-    for b in text.encode():
-        h ^= b
-        h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
-    return f"{h:016x}"
+sys.path.insert(0, str(Path(__file__).parent))
+from make_policy_models import fnv1a_hex  # noqa: E402  (the tests' one Python FNV-1a)
 
 
 def dims(vi) -> list:
