@@ -254,7 +254,7 @@ pub fn advance_dynamics<R: Rng>(world: &mut World, motion: &Motion, dt: f32, dro
                         next[k] = pos[k];
                     }
                 }
-                if world.static_distance(next) < r {
+                if world.static_within(next, r) {
                     vel = [-vel[0], -vel[1]];
                     next = pos;
                 }

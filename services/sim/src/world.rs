@@ -285,6 +285,20 @@ impl World {
         best.max(0.0)
     }
 
+    /// Whether a flight-band point is closer than `r` to a static obstacle or a wall; the same
+    /// answer as `static_distance(p) < r`, with early exits (the obstacles' bounce test).
+    pub fn static_within(&self, p: [f32; 2], r: f32) -> bool {
+        if self.half - p[0].abs().max(p[1].abs()) < r {
+            return true;
+        }
+        self.statics.iter().any(|o| {
+            let dx = p[0] - o.center[0];
+            let dy = p[1] - o.center[1];
+            let reach = o.bound + r;
+            dx * dx + dy * dy < reach * reach && o.distance(p) < r
+        })
+    }
+
     /// Distance from a point at height `z` to dynamic obstacle `i`'s surface (3-D).
     pub fn dynamic_distance(&self, i: usize, p: [f32; 2], z: f32) -> f32 {
         let o = &self.dynamics[i];
@@ -443,5 +457,12 @@ mod tests {
         // Clearance to the cylinder at (-4, 1), r 0.6, from (-2, 1): 1.4 m.
         assert!((w.statics[1].distance([-2.0, 1.0]) - 1.4).abs() < 1e-6);
         assert!((w.static_distance([0.0, 9.0]) - 1.0).abs() < 1e-6, "wall at 1 m");
+        // The early-exit test answers as the distance does.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..5000 {
+            let p = [rng.random_range(-10.0..10.0f32), rng.random_range(-10.0..10.0f32)];
+            let r = rng.random_range(0.0..1.5f32);
+            assert_eq!(w.static_within(p, r), w.static_distance(p) < r, "{p:?} {r}");
+        }
     }
 }
