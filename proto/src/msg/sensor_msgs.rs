@@ -121,6 +121,23 @@ impl FloatField {
 }
 
 impl PointCloud2 {
+    /// Bytes per point of the Livox driver's `xfer_format` 0 cloud.
+    pub const LIVOX_POINT_STEP: u32 = 26;
+
+    /// The fields of a Livox driver (livox_ros_driver2) `xfer_format` 0 cloud: x, y, z,
+    /// intensity f32, tag u8, line u8, timestamp f64 (unaligned at offset 18).
+    pub fn livox_fields() -> Vec<PointField> {
+        vec![
+            PointField::new("x", 0, PointField::FLOAT32, 1),
+            PointField::new("y", 4, PointField::FLOAT32, 1),
+            PointField::new("z", 8, PointField::FLOAT32, 1),
+            PointField::new("intensity", 12, PointField::FLOAT32, 1),
+            PointField::new("tag", 16, PointField::UINT8, 1),
+            PointField::new("line", 17, PointField::UINT8, 1),
+            PointField::new("timestamp", 18, PointField::FLOAT64, 1),
+        ]
+    }
+
     /// An unordered cloud (height 1) of `x, y, z` FLOAT32 points: offsets 0, 4, 8,
     /// `point_step` 12, little-endian, `is_dense` true unless a coordinate is not finite.
     ///
@@ -413,15 +430,7 @@ mod tests {
 
     /// A Livox `xfer_format` 0 point: x, y, z, intensity f32, tag u8, line u8, timestamp f64.
     fn livox_cloud(points: &[[f32; 3]], big_endian: bool) -> PointCloud2 {
-        let fields = vec![
-            PointField::new("x", 0, PointField::FLOAT32, 1),
-            PointField::new("y", 4, PointField::FLOAT32, 1),
-            PointField::new("z", 8, PointField::FLOAT32, 1),
-            PointField::new("intensity", 12, PointField::FLOAT32, 1),
-            PointField::new("tag", 16, PointField::UINT8, 1),
-            PointField::new("line", 17, PointField::UINT8, 1),
-            PointField::new("timestamp", 18, PointField::FLOAT64, 1),
-        ];
+        let fields = PointCloud2::livox_fields();
         let mut data = Vec::new();
         for (i, p) in points.iter().enumerate() {
             let f = |v: f32| {
@@ -446,8 +455,8 @@ mod tests {
             width: points.len() as u32,
             fields,
             is_bigendian: big_endian,
-            point_step: 26,
-            row_step: 26 * points.len() as u32,
+            point_step: PointCloud2::LIVOX_POINT_STEP,
+            row_step: PointCloud2::LIVOX_POINT_STEP * points.len() as u32,
             data,
             is_dense: true,
         }
