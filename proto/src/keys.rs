@@ -292,8 +292,7 @@ impl Key {
     }
 
     /// ROS 2 type name of the payload put or published on this key (for a queryable, the
-    /// query's payload), or `None` where there is none (`info` queries carry nothing) or dynav
-    /// has no `.msg` type for it yet (rollout chunks, training stats).
+    /// query's payload), or `None` where there is none (`info` queries carry nothing).
     pub fn ros_type(&self) -> Option<&'static str> {
         match self {
             Key::Agent { topic, .. } => Some(topic.ros_type()),
@@ -304,7 +303,8 @@ impl Key {
                 PolicyTopic::Status => dynav_msgs::PolicyStatus::TYPE_NAME,
                 PolicyTopic::Exchange => dynav_msgs::ActExchange::TYPE_NAME,
             }),
-            Key::Rollout { .. } | Key::TrainStats => None,
+            Key::Rollout { .. } => Some(dynav_msgs::RolloutChunk::TYPE_NAME),
+            Key::TrainStats => Some(dynav_msgs::TrainStats::TYPE_NAME),
         }
     }
 
@@ -566,7 +566,8 @@ mod tests {
         assert_eq!(t("dynav/agent/1/accel_cmd")?, Some("geometry_msgs/msg/AccelStamped"));
         assert_eq!(t("dynav/agent/1/status")?, Some("dynav_msgs/msg/AgentStatus"));
         assert_eq!(t("dynav/policy/p/act")?, Some("dynav_msgs/msg/ActRequest"));
-        assert_eq!(t("dynav/train/stats")?, None);
+        assert_eq!(t("dynav/train/stats")?, Some("dynav_msgs/msg/TrainStats"));
+        assert_eq!(t("dynav/train/rollout/w0")?, Some("dynav_msgs/msg/RolloutChunk"));
         let act = Key::parse("dynav/policy/p/act")?;
         assert_eq!(act.reply_ros_type(), Some("dynav_msgs/msg/ActReply"));
         assert!(act.is_queryable());

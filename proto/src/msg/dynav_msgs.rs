@@ -524,3 +524,182 @@ impl PolicyStatus {
     /// The server stopped serving the policy.
     pub const EVENT_STOPPED: u8 = 3;
 }
+
+/// `dynav_msgs/msg/RolloutChunk`: experience of one rollout worker, on
+/// `dynav/train/rollout/{worker}` (worker -> learner).
+///
+/// `steps` (T) decisions of `n_envs` (N) environments, step-major (entry `t * N + e`). Actions
+/// are in network units (`accel / a_max`, in [-1, 1]); `log_prob` and `value` are the behaviour
+/// policy's (version `policy_version[t]` answered step t). `bootstrap_value` is the value of the
+/// observation after the last step. Episodes that ended in the chunk are summarised in the
+/// `episode_*` arrays. [`RolloutChunk::validate`] checks the lengths.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RolloutChunk {
+    /// Stamp of the chunk's last step.
+    pub header: Header,
+    /// Worker name, as in the key.
+    pub worker: String,
+    /// Sequence number of the chunk within the worker's run.
+    pub seq: u64,
+    /// Policy the actions came from.
+    pub policy: String,
+    /// Environments N.
+    pub n_envs: u32,
+    /// Decisions T.
+    pub steps: u32,
+    /// `T * N * 36 * 36` obstacle-map values.
+    pub obstacle_map: Vec<f32>,
+    /// `T * N * 4` state values.
+    pub state: Vec<f32>,
+    /// `T * N * 2` command values.
+    pub command: Vec<f32>,
+    /// `T * N * 2` actions in network units.
+    pub action: Vec<f32>,
+    /// `T * N` log-probabilities of the actions under the behaviour policy.
+    pub log_prob: Vec<f32>,
+    /// `T * N` behaviour-policy values.
+    pub value: Vec<f32>,
+    /// `T * N` rewards.
+    pub reward: Vec<f32>,
+    /// `T * N` flags (0/1): the step ended its episode by success or collision.
+    #[serde(with = "serde_bytes")]
+    pub terminated: Vec<u8>,
+    /// `T * N` flags (0/1): the step ended its episode by the time limit.
+    #[serde(with = "serde_bytes")]
+    pub truncated: Vec<u8>,
+    /// `T` policy versions, one per step.
+    pub policy_version: Vec<u64>,
+    /// `N` values of the observations after the last step.
+    pub bootstrap_value: Vec<f32>,
+    /// One of the `OUTCOME_*` constants per finished episode.
+    #[serde(with = "serde_bytes")]
+    pub episode_outcome: Vec<u8>,
+    /// Return of each finished episode.
+    pub episode_return: Vec<f32>,
+    /// Decisions of each finished episode.
+    pub episode_steps: Vec<u32>,
+    /// Average speed of each finished episode, m/s.
+    pub episode_speed: Vec<f32>,
+}
+
+impl RolloutChunk {
+    /// The goal was reached.
+    pub const OUTCOME_SUCCESS: u8 = 0;
+    /// The drone collided.
+    pub const OUTCOME_COLLISION: u8 = 1;
+    /// The episode hit its time limit.
+    pub const OUTCOME_TIMEOUT: u8 = 2;
+
+    /// Checks every array's length against `steps` and `n_envs`, the episode arrays against
+    /// each other, and that rewards, values and log-probabilities are finite.
+    ///
+    /// # Errors
+    /// [`ProtoError::InvalidRequest`] naming the first bad array.
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        let bad = |m: String| Err(ProtoError::InvalidRequest(format!("rollout chunk: {m}")));
+        let (t, n) = (self.steps as usize, self.n_envs as usize);
+        if t == 0 || n == 0 {
+            return bad(format!("{t} steps x {n} envs: a chunk holds at least one step of one env"));
+        }
+        let tn = t.saturating_mul(n);
+        let arrays: [(&str, usize, usize); 11] = [
+            ("obstacle_map", self.obstacle_map.len(), OBS_MAP_LEN),
+            ("state", self.state.len(), STATE_LEN),
+            ("command", self.command.len(), COMMAND_LEN),
+            ("action", self.action.len(), ACCEL_LEN),
+            ("log_prob", self.log_prob.len(), 1),
+            ("value", self.value.len(), 1),
+            ("reward", self.reward.len(), 1),
+            ("terminated", self.terminated.len(), 1),
+            ("truncated", self.truncated.len(), 1),
+            ("policy_version", self.policy_version.len() * n, 1),
+            ("bootstrap_value", self.bootstrap_value.len() * t, 1),
+        ];
+        for (name, len, per) in arrays {
+            check_len(name, len, tn, per, "").map_err(|m| ProtoError::InvalidRequest(format!("rollout chunk: {m}")))?;
+        }
+        let e = self.episode_outcome.len();
+        if self.episode_return.len() != e || self.episode_steps.len() != e || self.episode_speed.len() != e {
+            return bad(format!(
+                "episode arrays differ in length: outcome {e}, return {}, steps {}, speed {}",
+                self.episode_return.len(),
+                self.episode_steps.len(),
+                self.episode_speed.len()
+            ));
+        }
+        for (name, values) in [
+            ("obstacle_map", &self.obstacle_map),
+            ("state", &self.state),
+            ("command", &self.command),
+            ("action", &self.action),
+            ("log_prob", &self.log_prob),
+            ("value", &self.value),
+            ("reward", &self.reward),
+            ("bootstrap_value", &self.bootstrap_value),
+        ] {
+            if let Some((i, v)) = first_non_finite(values) {
+                return bad(format!("{name}[{i}] is {v}: values must be finite"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `dynav_msgs/msg/TrainStats`: progress of a training run, on `dynav/train/stats`, published
+/// by the learner after every update. Episode figures are over the episodes that ended since the
+/// previous update.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainStats {
+    /// Stamp (wall clock).
+    pub header: Header,
+    /// Run name.
+    pub run: String,
+    /// Policy name.
+    pub policy: String,
+    /// Version published after this update.
+    pub policy_version: u64,
+    /// Env steps learned from so far.
+    pub env_steps: u64,
+    /// The run's env-step budget.
+    pub total_env_steps: u64,
+    /// Updates so far.
+    pub updates: u64,
+    /// Wall time of the run so far (over resumes), s.
+    pub wall_time: f64,
+    /// Env steps per second since the previous update.
+    pub env_steps_per_s: f32,
+    /// Samples per second through forward + backward + Adam in the update.
+    pub learner_samples_per_s: f32,
+    /// Episodes that ended since the previous update.
+    pub episodes: u32,
+    /// Their mean return.
+    pub mean_return: f32,
+    /// Fraction that reached the goal.
+    pub success_rate: f32,
+    /// Fraction that collided.
+    pub collision_rate: f32,
+    /// Fraction that timed out.
+    pub timeout_rate: f32,
+    /// Their mean average speed, m/s.
+    pub mean_speed: f32,
+    /// PPO clipped surrogate loss (mean over minibatches).
+    pub policy_loss: f32,
+    /// Clipped value loss.
+    pub value_loss: f32,
+    /// Entropy of the pre-squash Gaussian.
+    pub entropy: f32,
+    /// Approximate KL divergence `mean((r - 1) - ln r)`.
+    pub approx_kl: f32,
+    /// Fraction of samples whose ratio was clipped.
+    pub clip_fraction: f32,
+    /// Learning rate of the update.
+    pub learning_rate: f32,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Chunks learned from.
+    pub chunks_used: u64,
+    /// Chunks dropped as too stale.
+    pub chunks_dropped: u64,
+    /// Workers heard from since the previous update.
+    pub workers: u32,
+}

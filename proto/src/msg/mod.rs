@@ -92,6 +92,8 @@ ros_message! {
     dynav_msgs::PolicyUpdate => "dynav_msgs/msg/PolicyUpdate",
     dynav_msgs::PolicyInfo => "dynav_msgs/msg/PolicyInfo",
     dynav_msgs::PolicyStatus => "dynav_msgs/msg/PolicyStatus",
+    dynav_msgs::RolloutChunk => "dynav_msgs/msg/RolloutChunk",
+    dynav_msgs::TrainStats => "dynav_msgs/msg/TrainStats",
 }
 
 macro_rules! definitions {
@@ -129,6 +131,8 @@ definitions! {
     "dynav_msgs"/"PolicyUpdate",
     "dynav_msgs"/"PolicyInfo",
     "dynav_msgs"/"PolicyStatus",
+    "dynav_msgs"/"RolloutChunk",
+    "dynav_msgs"/"TrainStats",
 }
 
 /// Line that separates the definitions in a rosbag2 / MCAP `ros2msg` schema: 80 `=`.
@@ -280,6 +284,8 @@ mod tests {
         check::<dynav_msgs::AgentStatus>();
         check::<dynav_msgs::ActRequest>();
         check::<dynav_msgs::ActReply>();
+        check::<dynav_msgs::RolloutChunk>();
+        check::<dynav_msgs::TrainStats>();
         for (name, _) in definitions() {
             schema_text(name).expect("every embedded definition resolves");
         }

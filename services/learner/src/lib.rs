@@ -27,6 +27,7 @@
 pub mod config;
 pub mod export;
 pub mod net;
+pub mod ppo;
 
 pub use config::{ConfigError, NetConfig, Preset, DEFAULT_PRESET};
 pub use export::{export_onnx, to_model_proto, write_onnx, ExportError, ExportMeta};

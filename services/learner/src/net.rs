@@ -234,6 +234,14 @@ impl PolicyNet {
 
     /// The forward pass on raw SI observations: `map` [N,1,36,36], `state` [N,4], `command` [N,2].
     pub fn forward(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> NetOutput {
+        let (mu, log_std, value) = self.forward_heads(map, state, command);
+        NetOutput { accel_mean: mu.tanh(), log_std, value }
+    }
+
+    /// The forward pass up to the heads: the pre-squash mean `mu` [N,2] (`accel_mean =
+    /// tanh(mu)`), the log-std [2] and the value [N,1]. The learner evaluates log-probabilities
+    /// on `mu` directly, which stays exact where `tanh(mu)` saturates.
+    pub fn forward_heads(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
         let device = state.device();
         let mut x = map;
         for stack in &self.stacks {
@@ -251,11 +259,7 @@ impl PolicyNet {
         for layer in &self.mlp {
             z = relu(layer.forward(z));
         }
-        NetOutput {
-            accel_mean: self.actor.forward(z.clone()).tanh(),
-            log_std: self.log_std.val(),
-            value: self.critic.forward(z),
-        }
+        (self.actor.forward(z.clone()), self.log_std.val(), self.critic.forward(z))
     }
 
     /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2

@@ -13,11 +13,26 @@ use rand_chacha::ChaCha8Rng;
 /// Added inside the log of the tanh Jacobian (as SAC and ML-Agents do) and used to keep
 /// `atanh` finite at the bounds.
 pub const EPS: f32 = 1e-6;
-const HALF_LN_2PI: f32 = 0.918_938_5;
+/// `0.5 ln(2 pi)`, the Gaussian's normalising term per dimension.
+pub const HALF_LN_2PI: f32 = 0.918_938_5;
 
-fn atanh_clamped(a: f32) -> f32 {
+/// The pre-squash value `u = atanh(a)` of an action component, with `a` clamped to
+/// `[-1 + EPS, 1 - EPS]` so that it stays finite at the bounds.
+pub fn atanh_clamped(a: f32) -> f32 {
     let a = a.clamp(-1.0 + EPS, 1.0 - EPS);
     0.5 * ((1.0 + a) / (1.0 - a)).ln()
+}
+
+/// The log-Jacobian term of the squash, `sum_k log(1 - a_k^2 + EPS)`, that [`log_prob`]
+/// subtracts from the Gaussian log-density of `u = atanh(a)`. It does not depend on the
+/// policy's parameters, so a learner can compute it once per stored action.
+pub fn squash_log_jacobian(a: [f32; 2]) -> f32 {
+    a.iter()
+        .map(|&ak| {
+            let ak = ak.clamp(-1.0 + EPS, 1.0 - EPS);
+            (1.0 - ak * ak + EPS).ln()
+        })
+        .sum()
 }
 
 /// Log-probability of the action `a` (in (-1, 1)) under the policy with `mean` (= tanh(mu)) and
@@ -27,10 +42,9 @@ pub fn log_prob(a: [f32; 2], mean: [f32; 2], log_std: [f32; 2]) -> f32 {
     for k in 0..2 {
         let s = log_std[k].exp();
         let z = (atanh_clamped(a[k]) - atanh_clamped(mean[k])) / s;
-        let ak = a[k].clamp(-1.0 + EPS, 1.0 - EPS);
-        lp += -0.5 * z * z - log_std[k] - HALF_LN_2PI - (1.0 - ak * ak + EPS).ln();
+        lp += -0.5 * z * z - log_std[k] - HALF_LN_2PI;
     }
-    lp
+    lp - squash_log_jacobian(a)
 }
 
 /// The RNG of observation `index` of a request seeded with `seed`: independent of how the

@@ -1,0 +1,27 @@
+# Progress of a training run (learner -> anyone), on dynav/train/stats, once per update.
+std_msgs/Header header
+string run
+string policy
+uint64 policy_version
+uint64 env_steps
+uint64 total_env_steps
+uint64 updates
+float64 wall_time
+float32 env_steps_per_s
+float32 learner_samples_per_s
+uint32 episodes
+float32 mean_return
+float32 success_rate
+float32 collision_rate
+float32 timeout_rate
+float32 mean_speed
+float32 policy_loss
+float32 value_loss
+float32 entropy
+float32 approx_kl
+float32 clip_fraction
+float32 learning_rate
+float32 grad_norm
+uint64 chunks_used
+uint64 chunks_dropped
+uint32 workers
