@@ -8,6 +8,7 @@ use std::path::PathBuf;
 mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
+mod train_cmd;
 
 #[derive(Parser, Debug)]
 #[command(name = "dynav", version, about = "Learned quadrotor flight among fast-moving obstacles, as Zenoh services")]
@@ -29,6 +30,11 @@ enum Command {
         #[command(subcommand)]
         what: PolicyWhat,
     },
+    /// Train a policy with PPO: learner, policy server and rollout workers (in one process, or
+    /// `dynav train learner|worker` as separate ones).
+    Train(train_cmd::TrainArgs),
+    /// Evaluate an ONNX policy on the benchmark scenarios (Table III).
+    Eval(train_cmd::EvalArgs),
     /// Record every sample on the bus to MCAP (ros2 profile) until Ctrl-C or SIGTERM.
     Record(record_cmd::RecordArgs),
     /// Republish a recording on the bus with its original timing (or scaled).
@@ -150,7 +156,7 @@ struct DemoArgs {
     seed: u64,
 }
 
-fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
+pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
     match path {
         Some(p) => SimConfig::from_file(p).with_context(|| format!("loading {}", p.display())),
         None => Ok(SimConfig::default()),
@@ -186,6 +192,8 @@ fn main() -> Result<()> {
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Demo(args) => run_demo(args),
+        Command::Train(args) => train_cmd::run(args, runtime()?),
+        Command::Eval(args) => train_cmd::eval(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
         Command::Replay(args) => record_cmd::replay(args),
         Command::Inspect(args) => record_cmd::inspect(args),

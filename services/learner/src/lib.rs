@@ -24,10 +24,16 @@
 //! training; `model.valid()` drops the autodiff graph. This crate is for the learner side only:
 //! nothing drone-side (proto, policy client, bridge) depends on it.
 
+pub mod checkpoint;
 pub mod config;
+pub mod curve;
+pub mod eval;
 pub mod export;
+pub mod learner;
 pub mod net;
 pub mod ppo;
+pub mod train;
+pub mod worker;
 
 pub use config::{ConfigError, NetConfig, Preset, DEFAULT_PRESET};
 pub use export::{export_onnx, to_model_proto, write_onnx, ExportError, ExportMeta};

@@ -241,7 +241,12 @@ impl PolicyNet {
     /// The forward pass up to the heads: the pre-squash mean `mu` [N,2] (`accel_mean =
     /// tanh(mu)`), the log-std [2] and the value [N,1]. The learner evaluates log-probabilities
     /// on `mu` directly, which stays exact where `tanh(mu)` saturates.
-    pub fn forward_heads(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
+    pub fn forward_heads(
+        &self,
+        map: Tensor<4>,
+        state: Tensor<2>,
+        command: Tensor<2>,
+    ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
         let device = state.device();
         let mut x = map;
         for stack in &self.stacks {

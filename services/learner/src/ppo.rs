@@ -443,7 +443,11 @@ pub struct ParamCountError {
 ///
 /// # Errors
 /// [`ParamCountError`] if the count does not match (the network is unchanged then).
-pub fn load_params(net: PolicyNet, values: &[f32], require_grad: bool) -> Result<PolicyNet, (PolicyNet, ParamCountError)> {
+pub fn load_params(
+    net: PolicyNet,
+    values: &[f32],
+    require_grad: bool,
+) -> Result<PolicyNet, (PolicyNet, ParamCountError)> {
     let want = net.num_params();
     if values.len() != want {
         return Err((net, ParamCountError { got: values.len(), want }));
@@ -627,7 +631,12 @@ impl Trainer {
                     new_lp,
                     value.squeeze_dim::<1>(1),
                     gaussian_entropy(log_std),
-                    LossInputs { old_log_prob: t1(&old_lp), advantages: t1(&adv), old_value: t1(&old_v), returns: t1(&ret) },
+                    LossInputs {
+                        old_log_prob: t1(&old_lp),
+                        advantages: t1(&adv),
+                        old_value: t1(&old_v),
+                        returns: t1(&ret),
+                    },
                     sched.epsilon,
                     self.cfg.clip_value,
                     self.cfg.value_coef,
@@ -711,8 +720,15 @@ mod tests {
         // env 0: r 1, 2; v 0.5, 1; truncated at t=1: A1 = 2 + 0.9*1 - 1 = 1.9,
         //        A0 = (1 + 0.9*1 - 0.5) + 0.45*1.9 = 1.4 + 0.855 = 2.255
         // env 1: r 0, 0; v 0, 0; bootstrap 1: A1 = 0.9, A0 = 0 + 0.45*0.9 = 0.405
-        let (adv, _) =
-            gae(&[1.0, 0.0, 2.0, 0.0], &[0.5, 0.0, 1.0, 0.0], &[false; 4], &[false, false, true, false], &[99.0, 1.0], 0.9, 0.5);
+        let (adv, _) = gae(
+            &[1.0, 0.0, 2.0, 0.0],
+            &[0.5, 0.0, 1.0, 0.0],
+            &[false; 4],
+            &[false, false, true, false],
+            &[99.0, 1.0],
+            0.9,
+            0.5,
+        );
         let want = [2.255, 0.405, 1.9, 0.9];
         for (a, w) in adv.iter().zip(want) {
             assert!((a - w).abs() < 1e-5, "{adv:?}");
@@ -727,7 +743,12 @@ mod tests {
                 t1(&[ratio.ln()]),
                 t1(&[0.0]),
                 t1(&[0.0]),
-                LossInputs { old_log_prob: t1(&[0.0]), advantages: t1(&[adv]), old_value: t1(&[0.0]), returns: t1(&[0.0]) },
+                LossInputs {
+                    old_log_prob: t1(&[0.0]),
+                    advantages: t1(&[adv]),
+                    old_value: t1(&[0.0]),
+                    returns: t1(&[0.0]),
+                },
                 eps,
                 true,
                 0.5,
@@ -856,9 +877,11 @@ mod tests {
             buf.advantages.push(if i % 2 == 0 { 1.0 } else { -1.0 });
             buf.returns.push(0.0);
         }
-        let before = tr.inference_net().forward_host(1, &buf.maps[..OBS_MAP_LEN], &[0.0; 4], &[5.0, 0.0], &Device::flex());
+        let before =
+            tr.inference_net().forward_host(1, &buf.maps[..OBS_MAP_LEN], &[0.0; 4], &[5.0, 0.0], &Device::flex());
         let stats = tr.update(&buf, 0.0);
-        let after = tr.inference_net().forward_host(1, &buf.maps[..OBS_MAP_LEN], &[0.0; 4], &[5.0, 0.0], &Device::flex());
+        let after =
+            tr.inference_net().forward_host(1, &buf.maps[..OBS_MAP_LEN], &[0.0; 4], &[5.0, 0.0], &Device::flex());
         assert_eq!(stats.minibatches, 8);
         assert!(stats.grad_norm > 0.0 && stats.policy_loss.is_finite());
         assert!(after.unwrap().accel_mean[0] > before.unwrap().accel_mean[0] + 0.01, "mean x moves towards +0.5");

@@ -1,0 +1,476 @@
+//! `dynav train` (learner + policy server + rollout workers in one process, over Zenoh on
+//! loopback), `dynav train learner|worker` (the same parts as separate processes or hosts),
+//! `dynav train plot`, and `dynav eval`. Wiring only: the logic is dynav-learner's.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use dynav_learner::eval::{evaluate, ScenarioResult};
+use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
+use dynav_learner::train::TrainConfig;
+use dynav_learner::worker::{run_worker, WorkerSpec};
+use dynav_policy::server::{self, ModelSource, ServerConfig};
+use dynav_policy::PolicyClient;
+use dynav_proto::bus::{self, BusConfig};
+use dynav_sim::config::SimConfig;
+use dynav_sim::scenario::Scenario;
+use dynav_sim::vec_env::episode_seed;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Train a policy with PPO.
+#[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct TrainArgs {
+    #[command(subcommand)]
+    pub part: Option<TrainPart>,
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Rollout workers in this process (default: [workers] count of the config).
+    #[arg(long)]
+    pub workers: Option<usize>,
+}
+
+/// The parts of a distributed run.
+#[derive(Subcommand, Debug)]
+pub enum TrainPart {
+    /// The learner (and, unless --no-serve, the policy server) of a run whose workers run elsewhere.
+    Learner(LearnerArgs),
+    /// One rollout worker, connected to a learner's bus.
+    Worker(WorkerArgs),
+    /// Draw a run's learning curve (curve.svg) from its log.jsonl.
+    Plot {
+        /// The run directory.
+        #[arg(long, default_value = "runs/default")]
+        run_dir: PathBuf,
+    },
+}
+
+/// What a run is: config, directory, resume, budget.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Training config (TOML); default: the embedded services/learner/config/train.toml.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+    /// Run directory (config, checkpoint, policy.onnx, log.jsonl, curve.svg).
+    #[arg(long, default_value = "runs/default")]
+    pub run_dir: PathBuf,
+    /// Go on from the run directory's checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Env-step budget (overrides [run] total_env_steps, also on resume).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Network preset (overrides [net]).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Seed (overrides [run] seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Envs per worker (overrides [workers] envs).
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// No progress lines on stderr.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `dynav train learner`.
+#[derive(Args, Debug)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Do not start a policy server in this process (run `dynav serve --model RUN/policy.onnx`).
+    #[arg(long)]
+    pub no_serve: bool,
+    #[command(flatten)]
+    pub zenoh: crate::ZenohArgs,
+}
+
+/// `dynav train worker`.
+#[derive(Args, Debug)]
+pub struct WorkerArgs {
+    /// Worker name (its key is dynav/train/rollout/{name}).
+    #[arg(long)]
+    pub name: String,
+    /// Policy to ask for actions.
+    #[arg(long, default_value = "dynav-default")]
+    pub policy: String,
+    /// Envs.
+    #[arg(long, default_value_t = 16)]
+    pub envs: usize,
+    /// Threads stepping the envs.
+    #[arg(long, default_value_t = 1)]
+    pub env_threads: usize,
+    /// Seed of the envs and the sampling (give each worker its own).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Scenario: train or 1..5.
+    #[arg(long, default_value = "train")]
+    pub scenario: String,
+    /// Decisions per chunk (the learner's [ppo] time_horizon).
+    #[arg(long, default_value_t = 64)]
+    pub time_horizon: usize,
+    /// Deadline of one act query, ms.
+    #[arg(long, default_value_t = 5000)]
+    pub act_timeout_ms: u64,
+    /// Stop after this many chunks.
+    #[arg(long)]
+    pub max_chunks: Option<u64>,
+    /// Flow control: after this many chunks of one policy version, wait for the learner's next
+    /// (e.g. buffer / (envs x time_horizon x workers)); default: never wait.
+    #[arg(long)]
+    pub chunks_per_version: Option<u64>,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+    #[command(flatten)]
+    pub zenoh: crate::ZenohArgs,
+}
+
+/// Evaluate a model on the benchmark scenarios (Table III).
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// ONNX model (policy contract).
+    #[arg(long, value_name = "FILE")]
+    pub model: PathBuf,
+    /// Episodes per scenario.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Scenarios, comma-separated.
+    #[arg(long, default_value = "1,2,3,4,5", value_delimiter = ',')]
+    pub scenarios: Vec<u8>,
+    /// Base of the fixed seed set.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Envs per scenario.
+    #[arg(long, default_value_t = 20)]
+    pub envs: usize,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+    /// Also write the results as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+fn load_sim(path: &Option<PathBuf>) -> Result<SimConfig> {
+    crate::load_config(path)
+}
+
+fn train_config(args: &RunArgs) -> Result<TrainConfig> {
+    let mut cfg = match &args.config {
+        Some(p) => TrainConfig::from_file(p)?,
+        None => TrainConfig::embedded()?,
+    };
+    if let Some(p) = &args.preset {
+        cfg.net = dynav_learner::NetConfig::preset(p.parse()?);
+    }
+    if let Some(s) = args.seed {
+        cfg.run.seed = s;
+    }
+    if let Some(e) = args.envs {
+        cfg.workers.envs = e;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn prepare(args: &RunArgs) -> Result<(Learner, Arc<SimConfig>)> {
+    let saved = RunDir { dir: args.run_dir.clone() }.sim();
+    let sim = if args.resume && args.sim_config.is_none() && saved.exists() {
+        SimConfig::from_file(&saved).context("the run's sim.toml")?
+    } else {
+        load_sim(&args.sim_config)?
+    };
+    let opts = LearnerOptions {
+        run_dir: args.run_dir.clone(),
+        config: train_config(args)?,
+        sim: sim.clone(),
+        resume: args.resume,
+        total_env_steps: args.steps,
+        progress: !args.quiet,
+    };
+    let learner = Learner::prepare(opts)?;
+    Ok((learner, Arc::new(sim)))
+}
+
+fn stop_on_ctrl_c(rt: &tokio::runtime::Runtime, stop: Arc<AtomicBool>) {
+    rt.spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            eprintln!("interrupted: checkpointing and stopping (again to abort)");
+            stop.store(true, Ordering::Relaxed);
+            if tokio::signal::ctrl_c().await.is_ok() {
+                std::process::exit(130);
+            }
+        }
+    });
+}
+
+async fn start_server(session: &zenoh::Session, name: &str, model: &Path) -> Result<server::Server> {
+    dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
+    let mut cfg = ServerConfig::new(vec![ModelSource { name: name.to_string(), path: model.to_path_buf() }]);
+    cfg.watch = None;
+    Ok(server::start(session, cfg).await?)
+}
+
+fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
+    println!(
+        "{} after {} env steps, {} updates, policy version {}, {:.0} s of training ({} chunks used, {} dropped as stale)",
+        if s.finished { "finished" } else { "stopped" },
+        s.env_steps,
+        s.updates,
+        s.version,
+        s.wall_time,
+        s.chunks_used,
+        s.chunks_dropped
+    );
+    println!(
+        "model {}  checkpoint {}  log {}  curve {}",
+        run.model().display(),
+        run.checkpoint().display(),
+        run.log().display(),
+        run.curve().display()
+    );
+}
+
+/// `dynav train ...`.
+pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    match args.part {
+        None => in_process(args.run, args.workers, rt),
+        Some(TrainPart::Learner(a)) => learner(a, rt),
+        Some(TrainPart::Worker(a)) => worker(a, rt),
+        Some(TrainPart::Plot { run_dir }) => {
+            let run = RunDir { dir: run_dir };
+            let name = run.dir.file_name().and_then(|s| s.to_str()).unwrap_or("run").to_string();
+            dynav_learner::curve::write_svg(&run.log(), &run.curve(), &name)?;
+            println!("wrote {}", run.curve().display());
+            Ok(())
+        }
+    }
+}
+
+fn in_process(args: RunArgs, workers: Option<usize>, rt: tokio::runtime::Runtime) -> Result<()> {
+    let (learner, sim) = prepare(&args)?;
+    let cfg = learner.config().clone();
+    let n_workers = workers.unwrap_or(cfg.workers.count).max(1);
+    let port = bus::free_loopback_port().context("no free loopback port")?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // The learner and the server share one session (peers do not route for each other, so the
+    // workers' session must reach both directly); the workers have their own, as remote ones would.
+    let (learner_session, worker_session) = rt.block_on(async {
+        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+        anyhow::Ok((a, b))
+    })?;
+    let server_session = learner_session.clone();
+    let srv = rt.block_on(start_server(&server_session, &cfg.run.policy, &learner.run_dir().model()))?;
+    eprintln!(
+        "dynav train: run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; \
+         budget {} env steps (Ctrl-C checkpoints and stops; --resume goes on)",
+        cfg.run.name,
+        learner.run_dir().dir.display(),
+        cfg.net.label(),
+        n_workers,
+        cfg.workers.envs,
+        cfg.run.scenario,
+        cfg.run.total_env_steps,
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    stop_on_ctrl_c(&rt, stop.clone());
+    let scenario: Scenario = cfg.scenario()?;
+    let mut handles = Vec::new();
+    for i in 0..n_workers {
+        let spec = WorkerSpec {
+            name: format!("w{i}"),
+            policy: cfg.run.policy.clone(),
+            envs: cfg.workers.envs,
+            env_threads: cfg.workers.env_threads,
+            // Fresh episodes after a resume: the seed moves with the version.
+            seed: episode_seed(cfg.run.seed, i as u64, learner.version()),
+            time_horizon: cfg.ppo.time_horizon,
+            act_timeout: Duration::from_millis(cfg.workers.act_timeout_ms),
+            scenario,
+            max_chunks: None,
+            // Together the workers fill one buffer per version, then wait for the update.
+            chunks_per_version: Some(
+                (cfg.ppo.buffer as u64).div_ceil((cfg.workers.envs * cfg.ppo.time_horizon * n_workers) as u64).max(1),
+            ),
+        };
+        let (session, sim, stop, handle) = (worker_session.clone(), sim.clone(), stop.clone(), rt.handle().clone());
+        handles.push(
+            std::thread::Builder::new()
+                .name(format!("dynav-worker-{i}"))
+                .spawn(move || run_worker(&session, &spec, sim, &stop, &handle))
+                .context("starting a worker thread")?,
+        );
+    }
+    let run_dir = learner.run_dir().clone();
+    let result = learner.run(&learner_session, &stop, rt.handle());
+    stop.store(true, Ordering::Relaxed);
+    for h in handles {
+        match h.join() {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => tracing::warn!("worker: {e}"),
+            Err(_) => tracing::warn!("a worker thread panicked"),
+        }
+    }
+    rt.block_on(async {
+        srv.shutdown().await;
+        drop(server_session);
+        for s in [worker_session, learner_session] {
+            let _ = s.close().await;
+        }
+    });
+    let summary = result?;
+    print_summary(&summary, &run_dir);
+    Ok(())
+}
+
+fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    let (learner, _) = prepare(&args.run)?;
+    let cfg = learner.config().clone();
+    let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
+    let srv = if args.no_serve {
+        None
+    } else {
+        Some(rt.block_on(start_server(&session, &cfg.run.policy, &learner.run_dir().model()))?)
+    };
+    eprintln!(
+        "dynav train learner: run {:?} in {}, policy {:?} version {}{}; waiting for workers (dynav train worker --connect ...)",
+        cfg.run.name,
+        learner.run_dir().dir.display(),
+        cfg.run.policy,
+        learner.version(),
+        if srv.is_some() { ", serving it here" } else { "" }
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    stop_on_ctrl_c(&rt, stop.clone());
+    let run_dir = learner.run_dir().clone();
+    let result = learner.run(&session, &stop, rt.handle());
+    rt.block_on(async {
+        if let Some(s) = srv {
+            s.shutdown().await;
+        }
+        let _ = session.close().await;
+    });
+    print_summary(&result?, &run_dir);
+    Ok(())
+}
+
+fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    let sim = Arc::new(load_sim(&args.sim_config)?);
+    let spec = WorkerSpec {
+        name: args.name.clone(),
+        policy: args.policy.clone(),
+        envs: args.envs,
+        env_threads: args.env_threads,
+        seed: args.seed,
+        time_horizon: args.time_horizon,
+        act_timeout: Duration::from_millis(args.act_timeout_ms),
+        scenario: args.scenario.parse()?,
+        max_chunks: args.max_chunks,
+        chunks_per_version: args.chunks_per_version,
+    };
+    if spec.envs == 0 {
+        bail!("--envs must be at least 1");
+    }
+    let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    stop_on_ctrl_c(&rt, stop.clone());
+    eprintln!(
+        "dynav train worker {}: {} envs on {}, asking policy {:?}",
+        spec.name, spec.envs, spec.scenario, spec.policy
+    );
+    let s = run_worker(&session, &spec, sim, &stop, rt.handle());
+    rt.block_on(async {
+        let _ = session.close().await;
+    });
+    let s = s?;
+    println!("worker {}: {} chunks, {} env steps, {} act retries", spec.name, s.chunks, s.env_steps, s.act_retries);
+    Ok(())
+}
+
+/// Formats evaluation results as a Table III-like table.
+pub fn format_results(results: &[ScenarioResult]) -> String {
+    let mut s = String::from("scenario  episodes  success  collision  speed_m/s  R_l    time_s  versions\n");
+    for r in results {
+        s.push_str(&format!(
+            "{:<8}  {:>8}  {:>6.1}%  {:>8.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
+            r.scenario,
+            r.episodes,
+            r.success_rate * 100.0,
+            r.collision_rate * 100.0,
+            r.average_speed,
+            r.path_ratio,
+            r.time_s,
+            r.versions[0],
+            r.versions[1]
+        ));
+    }
+    s
+}
+
+/// `dynav eval`.
+pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    let sim = Arc::new(load_sim(&args.sim_config)?);
+    dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
+    let model = dynav_policy::model::PolicyModel::from_file(&args.model, &Default::default())
+        .with_context(|| format!("loading {}", args.model.display()))?;
+    let name = model.meta().name.clone();
+    drop(model);
+    if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
+        bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
+    }
+    let port = bus::free_loopback_port().context("no free loopback port")?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (a, b) = rt.block_on(async {
+        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+        anyhow::Ok((a, b))
+    })?;
+    let srv = rt.block_on(start_server(&a, &name, &args.model))?;
+    let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
+    let stop = AtomicBool::new(false);
+    let mut results = Vec::new();
+    for &s in &args.scenarios {
+        eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
+        let started = std::time::Instant::now();
+        match evaluate(
+            &client,
+            rt.handle(),
+            sim.clone(),
+            Scenario::Benchmark(s),
+            args.episodes,
+            args.envs,
+            args.seed,
+            &stop,
+        )? {
+            Some((r, _)) => {
+                eprintln!(
+                    "eval: s{s}: success {:.1}% ({:.1} s)",
+                    r.success_rate * 100.0,
+                    started.elapsed().as_secs_f64()
+                );
+                results.push(r);
+            }
+            None => break,
+        }
+    }
+    rt.block_on(async {
+        srv.shutdown().await;
+        let _ = b.close().await;
+        let _ = a.close().await;
+    });
+    println!("model {} (policy {name:?}), seeds from {}, deterministic actions", args.model.display(), args.seed);
+    print!("{}", format_results(&results));
+    if let Some(p) = &args.json {
+        let v = serde_json::json!({ "model": args.model, "policy": name, "seed": args.seed, "results": results });
+        std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,612 @@
+//! The learner service: collects [`RolloutChunk`]s from `dynav/train/rollout/*`, runs PPO
+//! updates, and publishes every new model on `dynav/policy/{name}/update` (the servers hot-swap
+//! it) and a [`TrainStats`] on `dynav/train/stats`.
+//!
+//! **Stale chunks.** Workers keep acting while the learner updates, so a chunk may come from an
+//! older version than the learner's. A chunk whose oldest step is at most
+//! `ppo.max_policy_lag` versions behind is learned from as it is: the PPO ratio uses the
+//! behaviour policy's log-probabilities, so the clip bounds how far the update trusts it (as
+//! asynchronous PPO variants do). Older chunks are dropped and counted (`chunks_dropped`).
+//!
+//! **Run directory.** `config.toml` (the resolved training config), `sim.toml` (the simulator
+//! config), `policy.onnx` (the latest checkpointed model), `checkpoint.bin`, `log.jsonl` (one
+//! JSON object per update and per evaluation) and `curve.svg` (the learning curve).
+
+use crate::checkpoint::{Checkpoint, CheckpointMeta};
+use crate::eval::{evaluate, ScenarioResult};
+use crate::net::PolicyNet;
+use crate::ppo::{gae, RolloutBuffer, Trainer, UpdateStats};
+use crate::train::{TrainConfig, TrainError};
+use crate::{curve, export_onnx, ExportMeta};
+use burn::tensor::Device;
+use dynav_policy::PolicyClient;
+use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};
+use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::{cdr, keys};
+use dynav_sim::config::SimConfig;
+use dynav_sim::scenario::Scenario;
+use std::collections::BTreeSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// Files of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    /// The directory.
+    pub dir: PathBuf,
+}
+
+impl RunDir {
+    /// `dir/config.toml`.
+    pub fn config(&self) -> PathBuf {
+        self.dir.join("config.toml")
+    }
+    /// `dir/sim.toml`.
+    pub fn sim(&self) -> PathBuf {
+        self.dir.join("sim.toml")
+    }
+    /// `dir/policy.onnx`.
+    pub fn model(&self) -> PathBuf {
+        self.dir.join("policy.onnx")
+    }
+    /// `dir/checkpoint.bin`.
+    pub fn checkpoint(&self) -> PathBuf {
+        self.dir.join("checkpoint.bin")
+    }
+    /// `dir/log.jsonl`.
+    pub fn log(&self) -> PathBuf {
+        self.dir.join("log.jsonl")
+    }
+    /// `dir/curve.svg`.
+    pub fn curve(&self) -> PathBuf {
+        self.dir.join("curve.svg")
+    }
+}
+
+/// How to start the learner.
+#[derive(Debug, Clone)]
+pub struct LearnerOptions {
+    /// Run directory.
+    pub run_dir: PathBuf,
+    /// The training config (ignored on resume: the run's own `config.toml` is used, except
+    /// `total_env_steps`, which `total_env_steps` may raise).
+    pub config: TrainConfig,
+    /// The simulator config (for `a_max`, the encoder and the evaluation envs).
+    pub sim: SimConfig,
+    /// Go on from `checkpoint.bin`.
+    pub resume: bool,
+    /// Overrides `[run] total_env_steps` (also on resume).
+    pub total_env_steps: Option<u64>,
+    /// Print a progress line per update on stderr.
+    pub progress: bool,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LearnerSummary {
+    /// Final policy version.
+    pub version: u64,
+    /// Env steps learned from.
+    pub env_steps: u64,
+    /// Updates.
+    pub updates: u64,
+    /// Chunks learned from.
+    pub chunks_used: u64,
+    /// Chunks dropped as stale.
+    pub chunks_dropped: u64,
+    /// Wall time over all sessions of the run, s.
+    pub wall_time: f64,
+    /// True if the budget was reached (false: stopped early).
+    pub finished: bool,
+}
+
+/// A prepared learner: its network is built or restored and `policy.onnx` written, so that a
+/// policy server can load it before [`Learner::run`] starts.
+#[derive(Debug)]
+pub struct Learner {
+    opts: LearnerOptions,
+    cfg: TrainConfig,
+    sim: Arc<SimConfig>,
+    run: RunDir,
+    trainer: Trainer,
+    version: u64,
+    env_steps: u64,
+    updates: u64,
+    chunks_used: u64,
+    chunks_dropped: u64,
+    wall_before: f64,
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
+    std::fs::write(path, text).map_err(|e| TrainError::io(path, e))
+}
+
+impl Learner {
+    /// Builds (or, with `resume`, restores) the learner and writes the current model to
+    /// `policy.onnx`.
+    ///
+    /// # Errors
+    /// [`TrainError`] for unreadable configs or checkpoints, or files that cannot be written.
+    pub fn prepare(opts: LearnerOptions) -> Result<Self, TrainError> {
+        let run = RunDir { dir: opts.run_dir.clone() };
+        std::fs::create_dir_all(&run.dir).map_err(|e| TrainError::io(&run.dir, e))?;
+        let ckpt = if opts.resume {
+            let path = run.checkpoint();
+            if !path.exists() {
+                return Err(TrainError::Checkpoint {
+                    path: path.display().to_string(),
+                    detail: "no checkpoint to resume from (start without --resume)".into(),
+                });
+            }
+            Some(Checkpoint::load(&path)?)
+        } else {
+            if run.checkpoint().exists() {
+                return Err(TrainError::Config(format!(
+                    "{} already holds a run: pass --resume to go on with it, or choose another --run-dir",
+                    run.dir.display()
+                )));
+            }
+            None
+        };
+        let mut cfg = match &ckpt {
+            Some(c) => TrainConfig::from_toml(&c.meta.config_toml)?,
+            None => opts.config.clone(),
+        };
+        if let Some(t) = opts.total_env_steps {
+            cfg.run.total_env_steps = t;
+        }
+        let device = Device::flex().autodiff();
+        let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)
+            .map_err(|e| TrainError::Net(e.to_string()))?;
+        let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);
+        let (mut version, mut env_steps, mut updates, mut used, mut dropped, mut wall) = (1, 0, 0, 0, 0, 0.0);
+        if let Some(c) = &ckpt {
+            let mut adam = trainer.adam.clone();
+            adam.m = c.m.clone();
+            adam.v = c.v.clone();
+            adam.t = c.meta.adam_t;
+            trainer.restore(c.params.clone(), adam).map_err(|e| TrainError::Checkpoint {
+                path: run.checkpoint().display().to_string(),
+                detail: format!("does not fit the network: {e}"),
+            })?;
+            trainer.rng = c.rng()?;
+            (version, env_steps, updates, used, dropped, wall) = (
+                c.meta.version,
+                c.meta.env_steps,
+                c.meta.updates,
+                c.meta.chunks_used,
+                c.meta.chunks_dropped,
+                c.meta.wall_time,
+            );
+            tracing::info!(version, env_steps, updates, "resumed {}", run.checkpoint().display());
+        }
+        write_file(&run.config(), &cfg.to_toml())?;
+        write_file(&run.sim(), &toml::to_string(&opts.sim).unwrap_or_default())?;
+        let mut l = Self {
+            sim: Arc::new(opts.sim.clone()),
+            opts,
+            cfg,
+            run,
+            trainer,
+            version,
+            env_steps,
+            updates,
+            chunks_used: used,
+            chunks_dropped: dropped,
+            wall_before: wall,
+        };
+        l.write_model()?;
+        Ok(l)
+    }
+
+    /// The resolved training config.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The run directory.
+    pub fn run_dir(&self) -> &RunDir {
+        &self.run
+    }
+
+    /// The current policy version.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    fn onnx(&self) -> Result<Vec<u8>, TrainError> {
+        let meta =
+            ExportMeta { name: self.cfg.run.policy.clone(), version: self.version, encoder: self.sim.encoder.clone() };
+        export_onnx(&self.trainer.inference_net(), &meta).map_err(|e| TrainError::Net(e.to_string()))
+    }
+
+    fn write_model(&mut self) -> Result<(), TrainError> {
+        let bytes = self.onnx()?;
+        let path = self.run.model();
+        let tmp = path.with_extension("onnx.tmp");
+        std::fs::write(&tmp, &bytes).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| TrainError::io(&path, e))
+    }
+
+    fn checkpoint(&mut self, wall: f64) -> Result<(), TrainError> {
+        let meta = CheckpointMeta {
+            config_toml: self.cfg.to_toml(),
+            version: self.version,
+            env_steps: self.env_steps,
+            updates: self.updates,
+            chunks_used: self.chunks_used,
+            chunks_dropped: self.chunks_dropped,
+            wall_time: wall,
+            adam_t: 0,
+            rng_seed: [0; 32],
+            rng_stream: 0,
+            rng_word_pos: String::new(),
+            params: 0,
+        };
+        Checkpoint::capture(meta, &self.trainer.params, &self.trainer.adam, &self.trainer.rng)
+            .save(&self.run.checkpoint())?;
+        self.write_model()?;
+        tracing::info!(version = self.version, env_steps = self.env_steps, "checkpoint written");
+        Ok(())
+    }
+
+    /// Runs until the env-step budget is reached or `stop` is set; checkpoints at the end
+    /// either way. Blocking: call it from its own thread; `rt` runs evaluation queries.
+    ///
+    /// # Errors
+    /// [`TrainError`] if the bus or the files fail.
+    pub fn run(
+        mut self,
+        session: &zenoh::Session,
+        stop: &AtomicBool,
+        rt: &tokio::runtime::Handle,
+    ) -> Result<LearnerSummary, TrainError> {
+        let policy = self.cfg.run.policy.clone();
+        let sub = session
+            .declare_subscriber(keys::ALL_ROLLOUTS)
+            .wait()
+            .map_err(|e| TrainError::Bus(format!("subscribe {}: {e}", keys::ALL_ROLLOUTS)))?;
+        let update_key = keys::policy_update(&policy).map_err(|e| TrainError::Config(e.to_string()))?;
+        let updates_pub = session
+            .declare_publisher(update_key.clone())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| TrainError::Bus(format!("declare {update_key}: {e}")))?;
+        let stats_pub = session
+            .declare_publisher(keys::TRAIN_STATS)
+            .wait()
+            .map_err(|e| TrainError::Bus(format!("declare {}: {e}", keys::TRAIN_STATS)))?;
+        let log_path = self.run.log();
+        let mut log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|e| TrainError::io(&log_path, e))?;
+        let started = Instant::now();
+        let total = self.cfg.run.total_env_steps;
+        let ppo = self.cfg.ppo.clone();
+        let mut buf = RolloutBuffer::default();
+        let mut since = Instant::now();
+        let mut last_heard = Instant::now();
+        let mut workers: BTreeSet<String> = BTreeSet::new();
+        let mut ep = EpisodeTally::default();
+        let (eval_tx, eval_rx) = mpsc::channel::<(u64, u64, Vec<ScenarioResult>)>();
+        let mut eval_running: Option<std::thread::JoinHandle<()>> = None;
+        let eval_stop = Arc::new(AtomicBool::new(false));
+        tracing::info!(policy = %policy, version = self.version, env_steps = self.env_steps, total, "learner waiting for rollout chunks on {}", keys::ALL_ROLLOUTS);
+        let finished = loop {
+            if self.env_steps >= total {
+                break true;
+            }
+            if stop.load(Ordering::Relaxed) {
+                break false;
+            }
+            while let Ok((version, steps, results)) = eval_rx.try_recv() {
+                self.log_eval(&mut log, version, steps, &results)?;
+            }
+            let sample = match sub.recv_timeout(Duration::from_millis(200)) {
+                Ok(Some(s)) => s,
+                Ok(None) => {
+                    if last_heard.elapsed() > Duration::from_secs(15) {
+                        tracing::warn!("no rollout chunk for 15 s: are workers running (dynav train worker)?");
+                        last_heard = Instant::now();
+                    }
+                    continue;
+                }
+                Err(e) => return Err(TrainError::Bus(format!("rollout subscriber closed: {e}"))),
+            };
+            last_heard = Instant::now();
+            let chunk: RolloutChunk = match cdr::decode(&sample.payload().to_bytes()) {
+                Ok(c) => c,
+                Err(e) => {
+                    tracing::warn!(key = %sample.key_expr(), "dropping a payload that is not a RolloutChunk: {e}");
+                    self.chunks_dropped += 1;
+                    continue;
+                }
+            };
+            if let Err(e) = chunk.validate() {
+                tracing::warn!(worker = %chunk.worker, "dropping an invalid chunk: {e}");
+                self.chunks_dropped += 1;
+                continue;
+            }
+            if chunk.policy != policy {
+                tracing::warn!(worker = %chunk.worker, "dropping a chunk of policy {:?} (learning {policy:?})", chunk.policy);
+                self.chunks_dropped += 1;
+                continue;
+            }
+            let oldest = chunk.policy_version.iter().copied().min().unwrap_or(0);
+            if self.version.saturating_sub(oldest) > ppo.max_policy_lag {
+                tracing::debug!(worker = %chunk.worker, oldest, version = self.version, "dropping a stale chunk");
+                self.chunks_dropped += 1;
+                continue;
+            }
+            workers.insert(chunk.worker.clone());
+            ep.add(&chunk);
+            append_chunk(&mut buf, &chunk, ppo.gamma, ppo.lambda);
+            self.chunks_used += 1;
+            if buf.len() < ppo.buffer {
+                continue;
+            }
+            // An update.
+            let collected = buf.len() as u64;
+            let progress = (self.env_steps as f32 / total as f32).clamp(0.0, 1.0);
+            let stats = self.trainer.update(&buf, progress);
+            buf.clear();
+            self.env_steps += collected;
+            self.updates += 1;
+            self.version += 1;
+            let bytes = self.onnx()?;
+            let update = PolicyUpdate {
+                header: Header::new(now_ns(), "learner"),
+                policy: policy.clone(),
+                version: self.version,
+                sha256: String::new(),
+                onnx: bytes,
+            };
+            let payload = cdr::encode(&update).map_err(|e| TrainError::Bus(format!("encode update: {e}")))?;
+            updates_pub.put(payload).wait().map_err(|e| TrainError::Bus(format!("put {update_key}: {e}")))?;
+            let wall = self.wall_before + started.elapsed().as_secs_f64();
+            let ts = self.train_stats(&stats, &ep, collected, since.elapsed().as_secs_f32(), wall, workers.len());
+            since = Instant::now();
+            workers.clear();
+            ep = EpisodeTally::default();
+            if let Ok(p) = cdr::encode(&ts) {
+                let _ = stats_pub.put(p).wait();
+            }
+            write_json_line(&mut log, "update", &ts, &log_path)?;
+            if self.opts.progress {
+                eprintln!("{}", progress_line(&ts));
+            }
+            if self.cfg.checkpoint.every_updates > 0 && self.updates % self.cfg.checkpoint.every_updates == 0 {
+                self.checkpoint(wall)?;
+            }
+            let eval_due = self.cfg.eval.every_updates > 0 && self.updates % self.cfg.eval.every_updates == 0;
+            if eval_due && eval_running.as_ref().is_none_or(|h| h.is_finished()) {
+                eval_running = Some(self.spawn_eval(session, rt, eval_tx.clone(), eval_stop.clone())?);
+            }
+        };
+        if let Err(e) = sub.undeclare().wait() {
+            tracing::debug!("undeclaring the rollout subscriber: {e}");
+        }
+        eval_stop.store(true, Ordering::Relaxed);
+        if let Some(h) = eval_running.take() {
+            let _ = h.join();
+        }
+        while let Ok((version, steps, results)) = eval_rx.try_recv() {
+            self.log_eval(&mut log, version, steps, &results)?;
+        }
+        let wall = self.wall_before + started.elapsed().as_secs_f64();
+        self.checkpoint(wall)?;
+        if let Err(e) = curve::write_svg(&log_path, &self.run.curve(), &self.cfg.run.name) {
+            tracing::warn!("cannot draw the learning curve: {e}");
+        }
+        Ok(LearnerSummary {
+            version: self.version,
+            env_steps: self.env_steps,
+            updates: self.updates,
+            chunks_used: self.chunks_used,
+            chunks_dropped: self.chunks_dropped,
+            wall_time: wall,
+            finished,
+        })
+    }
+
+    fn spawn_eval(
+        &self,
+        session: &zenoh::Session,
+        rt: &tokio::runtime::Handle,
+        tx: mpsc::Sender<(u64, u64, Vec<ScenarioResult>)>,
+        stop: Arc<AtomicBool>,
+    ) -> Result<std::thread::JoinHandle<()>, TrainError> {
+        let client =
+            PolicyClient::new(session, &self.cfg.run.policy, Duration::from_millis(self.cfg.workers.act_timeout_ms))
+                .map_err(|e| TrainError::Bus(e.to_string()))?;
+        let (rt, sim, ecfg) = (rt.clone(), self.sim.clone(), self.cfg.eval.clone());
+        let (version, steps) = (self.version, self.env_steps);
+        std::thread::Builder::new()
+            .name("dynav-eval".into())
+            .spawn(move || {
+                let mut results = Vec::new();
+                for &s in &ecfg.scenarios {
+                    match evaluate(
+                        &client,
+                        &rt,
+                        sim.clone(),
+                        Scenario::Benchmark(s),
+                        ecfg.episodes,
+                        ecfg.envs,
+                        ecfg.seed,
+                        &stop,
+                    ) {
+                        Ok(Some((r, _))) => results.push(r),
+                        Ok(None) => return,
+                        Err(e) => {
+                            tracing::warn!("evaluation failed: {e}");
+                            return;
+                        }
+                    }
+                }
+                let _ = tx.send((version, steps, results));
+            })
+            .map_err(|e| TrainError::Config(format!("cannot start the evaluation thread: {e}")))
+    }
+
+    fn log_eval(
+        &self,
+        log: &mut std::fs::File,
+        version: u64,
+        env_steps: u64,
+        results: &[ScenarioResult],
+    ) -> Result<(), TrainError> {
+        let line = serde_json::json!({
+            "kind": "eval",
+            "policy_version": version,
+            "env_steps": env_steps,
+            "episodes_per_scenario": self.cfg.eval.episodes,
+            "seed": self.cfg.eval.seed,
+            "results": results,
+        });
+        writeln!(log, "{line}").map_err(|e| TrainError::io(&self.run.log(), e))?;
+        let summary: Vec<String> =
+            results.iter().map(|r| format!("{} {:.0}%", r.scenario, r.success_rate * 100.0)).collect();
+        if self.opts.progress {
+            eprintln!("eval v{version} @ {env_steps} steps: {}", summary.join("  "));
+        }
+        tracing::info!(version, env_steps, "evaluation: {}", summary.join(", "));
+        if let Err(e) = curve::write_svg(&self.run.log(), &self.run.curve(), &self.cfg.run.name) {
+            tracing::warn!("cannot draw the learning curve: {e}");
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn train_stats(
+        &self,
+        s: &UpdateStats,
+        ep: &EpisodeTally,
+        collected: u64,
+        secs: f32,
+        wall: f64,
+        workers: usize,
+    ) -> TrainStats {
+        let n = ep.episodes.max(1) as f32;
+        TrainStats {
+            header: Header::new(now_ns(), "learner"),
+            run: self.cfg.run.name.clone(),
+            policy: self.cfg.run.policy.clone(),
+            policy_version: self.version,
+            env_steps: self.env_steps,
+            total_env_steps: self.cfg.run.total_env_steps,
+            updates: self.updates,
+            wall_time: wall,
+            env_steps_per_s: collected as f32 / secs.max(1e-6),
+            learner_samples_per_s: s.samples_per_s,
+            episodes: ep.episodes,
+            mean_return: ep.ret / n,
+            success_rate: ep.success as f32 / n,
+            collision_rate: ep.collision as f32 / n,
+            timeout_rate: ep.timeout as f32 / n,
+            mean_speed: ep.speed / n,
+            policy_loss: s.policy_loss,
+            value_loss: s.value_loss,
+            entropy: s.entropy,
+            approx_kl: s.approx_kl,
+            clip_fraction: s.clip_fraction,
+            learning_rate: s.learning_rate,
+            grad_norm: s.grad_norm,
+            chunks_used: self.chunks_used,
+            chunks_dropped: self.chunks_dropped,
+            workers: workers as u32,
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn write_json_line<T: serde::Serialize>(
+    log: &mut std::fs::File,
+    kind: &str,
+    v: &T,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let mut value = serde_json::to_value(v).map_err(|e| TrainError::Config(format!("log line: {e}")))?;
+    if let Some(o) = value.as_object_mut() {
+        o.remove("header");
+        o.insert("kind".into(), serde_json::Value::String(kind.into()));
+    }
+    writeln!(log, "{value}").map_err(|e| TrainError::io(path, e))
+}
+
+/// One progress line: steps, rate, return, success, ETA.
+pub fn progress_line(s: &TrainStats) -> String {
+    let frac = s.env_steps as f64 / s.total_env_steps.max(1) as f64;
+    let eta = if s.env_steps_per_s > 0.0 {
+        let left = s.total_env_steps.saturating_sub(s.env_steps) as f64 / s.env_steps_per_s as f64;
+        format!("{}m{:02}s", (left / 60.0) as u64, (left % 60.0) as u64)
+    } else {
+        "?".into()
+    };
+    let width = 20;
+    let filled = ((frac * width as f64) as usize).min(width);
+    format!(
+        "[{}{}] {:5.1}% {:>9}/{} steps | {:>6.0} steps/s | v{} | return {:>7.2} | success {:>3.0}% coll {:>3.0}% ({} ep) | kl {:.4} | ETA {eta}",
+        "#".repeat(filled),
+        "-".repeat(width - filled),
+        frac * 100.0,
+        s.env_steps,
+        s.total_env_steps,
+        s.env_steps_per_s,
+        s.policy_version,
+        s.mean_return,
+        s.success_rate * 100.0,
+        s.collision_rate * 100.0,
+        s.episodes,
+        s.approx_kl,
+    )
+}
+
+#[derive(Debug, Default)]
+struct EpisodeTally {
+    episodes: u32,
+    success: u32,
+    collision: u32,
+    timeout: u32,
+    ret: f32,
+    speed: f32,
+}
+
+impl EpisodeTally {
+    fn add(&mut self, c: &RolloutChunk) {
+        for (i, &o) in c.episode_outcome.iter().enumerate() {
+            self.episodes += 1;
+            match o {
+                RolloutChunk::OUTCOME_SUCCESS => self.success += 1,
+                RolloutChunk::OUTCOME_COLLISION => self.collision += 1,
+                _ => self.timeout += 1,
+            }
+            self.ret += c.episode_return.get(i).copied().unwrap_or(0.0);
+            self.speed += c.episode_speed.get(i).copied().unwrap_or(0.0);
+        }
+    }
+}
+
+/// Computes GAE over a (validated) chunk and appends its steps to `buf`.
+pub fn append_chunk(buf: &mut RolloutBuffer, c: &RolloutChunk, gamma: f32, lambda: f32) {
+    let term: Vec<bool> = c.terminated.iter().map(|&x| x != 0).collect();
+    let trunc: Vec<bool> = c.truncated.iter().map(|&x| x != 0).collect();
+    let (adv, ret) = gae(&c.reward, &c.value, &term, &trunc, &c.bootstrap_value, gamma, lambda);
+    buf.maps.extend_from_slice(&c.obstacle_map);
+    buf.states.extend_from_slice(&c.state);
+    buf.commands.extend_from_slice(&c.command);
+    buf.actions.extend_from_slice(&c.action);
+    buf.log_probs.extend_from_slice(&c.log_prob);
+    buf.values.extend_from_slice(&c.value);
+    buf.advantages.extend(adv);
+    buf.returns.extend(ret);
+}

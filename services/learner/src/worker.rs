@@ -1,0 +1,265 @@
+//! Rollout workers, SEED-style (DESIGN §1, §7): a worker steps a [`VecEnv`], asks the policy
+//! server's `act` queryable for the whole batch of actions each step (stochastic mode, with a
+//! per-request seed so a rollout can be reproduced), and publishes a [`RolloutChunk`] of
+//! `time_horizon` steps on `dynav/train/rollout/{worker}`.
+//!
+//! The reply to the observation after a chunk's last step gives the chunk's bootstrap values
+//! and the first actions of the next chunk, so no observation is asked about twice. A worker
+//! that loses the server keeps retrying (and says so) until it is stopped; the learner sees a
+//! silent worker as one that left.
+
+use crate::train::TrainError;
+use dynav_policy::PolicyClient;
+use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats, COMMAND_LEN, STATE_LEN};
+use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::{cdr, keys};
+use dynav_sim::config::SimConfig;
+use dynav_sim::env::{EpisodeMetrics, Outcome};
+use dynav_sim::scenario::Scenario;
+use dynav_sim::vec_env::{episode_seed, Batch, VecEnv};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// What one worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerSpec {
+    /// Worker name (the `{worker}` of its key).
+    pub name: String,
+    /// Policy to ask.
+    pub policy: String,
+    /// Envs.
+    pub envs: usize,
+    /// Threads stepping the envs.
+    pub env_threads: usize,
+    /// Seed of the envs and of the sampling.
+    pub seed: u64,
+    /// Steps per chunk.
+    pub time_horizon: usize,
+    /// Deadline of one act query.
+    pub act_timeout: Duration,
+    /// Scenario the envs run.
+    pub scenario: Scenario,
+    /// Stop after this many chunks (`None` = until stopped).
+    pub max_chunks: Option<u64>,
+    /// Flow control: after this many chunks from one policy version, wait (up to
+    /// [`VERSION_WAIT`]) for the learner's `TrainStats` to announce a newer version. The learner
+    /// is the slow part on a small machine; without this the workers' excess chunks go stale
+    /// and are dropped, and their CPU time is taken from the learner. `None` = never wait.
+    pub chunks_per_version: Option<u64>,
+}
+
+/// Longest wait for a newer policy version under [`WorkerSpec::chunks_per_version`]; after it
+/// the worker goes on (a learner that publishes no stats does not stall it for good).
+pub const VERSION_WAIT: Duration = Duration::from_secs(60);
+
+/// What a worker did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WorkerSummary {
+    /// Chunks published.
+    pub chunks: u64,
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Act queries that failed and were retried.
+    pub act_retries: u64,
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The act request for every observation of `batch`.
+///
+/// # Errors
+/// [`TrainError::Sim`]-free: only malformed batches (never produced by a VecEnv) fail.
+pub fn request_for(batch: &Batch, policy: &str, mode: u8, seed: u64) -> Result<ActRequest, TrainError> {
+    let n = batch.rewards.len();
+    let map_len = batch.maps.len() / n.max(1);
+    let mut req = ActRequest::new(Header::new(now_ns(), "world"), policy, mode, seed);
+    for i in 0..n {
+        let s = &batch.states[i * STATE_LEN..(i + 1) * STATE_LEN];
+        let c = &batch.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN];
+        req.push(i as u32, &batch.maps[i * map_len..(i + 1) * map_len], [s[0], s[1], s[2], s[3]], [c[0], c[1]])
+            .map_err(|e| TrainError::Policy(e.to_string()))?;
+    }
+    Ok(req)
+}
+
+/// Asks until a reply comes or `stop` is set (`None` then); every failure is logged with its
+/// reason, at most every few seconds.
+pub fn act_retrying(
+    client: &PolicyClient,
+    req: &ActRequest,
+    rt: &tokio::runtime::Handle,
+    stop: &AtomicBool,
+    retries: &mut u64,
+) -> Option<ActReply> {
+    let mut last_log = Instant::now() - Duration::from_secs(60);
+    let mut backoff = Duration::from_millis(50);
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        match rt.block_on(client.act(req)) {
+            Ok(r) if r.value.len() == r.batch as usize && r.log_prob.len() == r.batch as usize => return Some(r),
+            Ok(_) => {
+                tracing::warn!(policy = client.name(), "the policy server's reply lacks log_prob or value");
+            }
+            Err(e) => {
+                if last_log.elapsed() > Duration::from_secs(5) {
+                    tracing::warn!(policy = client.name(), "act failed, retrying: {e}");
+                    last_log = Instant::now();
+                }
+            }
+        }
+        *retries += 1;
+        std::thread::sleep(backoff);
+        backoff = (backoff * 2).min(Duration::from_secs(1));
+    }
+}
+
+fn outcome_code(m: &EpisodeMetrics) -> u8 {
+    match m.outcome {
+        Outcome::Success => RolloutChunk::OUTCOME_SUCCESS,
+        Outcome::Collision => RolloutChunk::OUTCOME_COLLISION,
+        Outcome::Timeout => RolloutChunk::OUTCOME_TIMEOUT,
+    }
+}
+
+/// Runs a worker on `session` until `stop` is set or `max_chunks` chunks are out. Blocking:
+/// call it from its own thread; `rt` runs the Zenoh queries.
+///
+/// # Errors
+/// [`TrainError`] if the envs cannot be built or the bus refuses the key.
+pub fn run_worker(
+    session: &zenoh::Session,
+    spec: &WorkerSpec,
+    sim: Arc<SimConfig>,
+    stop: &AtomicBool,
+    rt: &tokio::runtime::Handle,
+) -> Result<WorkerSummary, TrainError> {
+    let client =
+        PolicyClient::new(session, &spec.policy, spec.act_timeout).map_err(|e| TrainError::Bus(e.to_string()))?;
+    let key = keys::train_rollout(&spec.name).map_err(|e| TrainError::Config(e.to_string()))?;
+    let publisher = session
+        .declare_publisher(key.clone())
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::DataLow)
+        .wait()
+        .map_err(|e| TrainError::Bus(format!("declare {key}: {e}")))?;
+    let a_max = sim.drone.a_max;
+    let mut venv = VecEnv::new(sim, spec.scenario, spec.envs, spec.seed, spec.env_threads)?;
+    let n = venv.len();
+    let t_len = spec.time_horizon.max(1);
+    let mut summary = WorkerSummary::default();
+    let mut requests = 0u64;
+    let mut next_request_seed = || {
+        requests += 1;
+        episode_seed(spec.seed ^ 0x5EED_0F_AC75, 0, requests)
+    };
+    let mut pending: Option<ActReply> = None;
+    // The newest version the learner announced (flow control).
+    let announced = Arc::new(AtomicU64::new(0));
+    let _stats_sub = match spec.chunks_per_version {
+        Some(_) => {
+            let a = announced.clone();
+            Some(
+                session
+                    .declare_subscriber(keys::TRAIN_STATS)
+                    .callback(move |sample| {
+                        if let Ok(s) = cdr::decode::<TrainStats>(&sample.payload().to_bytes()) {
+                            a.fetch_max(s.policy_version, Ordering::Relaxed);
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| TrainError::Bus(format!("subscribe {}: {e}", keys::TRAIN_STATS)))?,
+            )
+        }
+        None => None,
+    };
+    let (mut version, mut at_version) = (0u64, 0u64);
+    tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
+    while !stop.load(Ordering::Relaxed) && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
+        if let Some(cap) = spec.chunks_per_version {
+            if at_version >= cap {
+                let since = Instant::now();
+                while announced.load(Ordering::Relaxed) <= version
+                    && since.elapsed() < VERSION_WAIT
+                    && !stop.load(Ordering::Relaxed)
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                if since.elapsed() >= VERSION_WAIT {
+                    tracing::warn!(worker = %spec.name, version, "no newer policy version announced within {VERSION_WAIT:?}: going on");
+                }
+                at_version = 0;
+                version = version.max(announced.load(Ordering::Relaxed));
+            }
+        }
+        let map_len = venv.batch().maps.len() / n;
+        let mut c = RolloutChunk {
+            worker: spec.name.clone(),
+            seq: summary.chunks,
+            policy: spec.policy.clone(),
+            n_envs: n as u32,
+            steps: t_len as u32,
+            obstacle_map: Vec::with_capacity(t_len * n * map_len),
+            ..RolloutChunk::default()
+        };
+        for _ in 0..t_len {
+            let reply = match pending.take() {
+                Some(r) => r,
+                None => {
+                    let req =
+                        request_for(venv.batch(), &spec.policy, ActRequest::MODE_STOCHASTIC, next_request_seed())?;
+                    match act_retrying(&client, &req, rt, stop, &mut summary.act_retries) {
+                        Some(r) => r,
+                        None => return Ok(summary),
+                    }
+                }
+            };
+            let b = venv.batch();
+            c.obstacle_map.extend_from_slice(&b.maps);
+            c.state.extend_from_slice(&b.states);
+            c.command.extend_from_slice(&b.commands);
+            let actions: Vec<[f32; 2]> = (0..n)
+                .map(|i| {
+                    let a = reply.accel_of(i).unwrap_or([0.0, 0.0]);
+                    [(a[0] / a_max).clamp(-1.0, 1.0), (a[1] / a_max).clamp(-1.0, 1.0)]
+                })
+                .collect();
+            c.action.extend(actions.iter().flatten());
+            c.log_prob.extend_from_slice(&reply.log_prob);
+            c.value.extend_from_slice(&reply.value);
+            c.policy_version.push(reply.policy_version);
+            let b = venv.step(&actions)?;
+            c.reward.extend_from_slice(&b.rewards);
+            c.terminated.extend(b.terminated.iter().map(|&x| x as u8));
+            c.truncated.extend(b.truncated.iter().map(|&x| x as u8));
+            for (_, m) in &b.finished {
+                c.episode_outcome.push(outcome_code(m));
+                c.episode_return.push(m.episode_return);
+                c.episode_steps.push(m.steps);
+                c.episode_speed.push(m.average_speed);
+            }
+            summary.env_steps += n as u64;
+        }
+        let req = request_for(venv.batch(), &spec.policy, ActRequest::MODE_STOCHASTIC, next_request_seed())?;
+        let Some(reply) = act_retrying(&client, &req, rt, stop, &mut summary.act_retries) else { return Ok(summary) };
+        c.bootstrap_value = reply.value.clone();
+        pending = Some(reply);
+        let oldest = c.policy_version.iter().copied().min().unwrap_or(0);
+        if oldest > version {
+            (version, at_version) = (oldest, 0);
+        }
+        at_version += 1;
+        c.header = Header::new(now_ns(), spec.name.clone());
+        let bytes = cdr::encode(&c).map_err(|e| TrainError::Bus(format!("encode chunk: {e}")))?;
+        publisher.put(bytes).wait().map_err(|e| TrainError::Bus(format!("put {key}: {e}")))?;
+        summary.chunks += 1;
+    }
+    tracing::info!(worker = %spec.name, chunks = summary.chunks, steps = summary.env_steps, "rollout worker stopped");
+    Ok(summary)
+}
