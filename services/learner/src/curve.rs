@@ -24,11 +24,9 @@ pub fn parse_log(text: &str) -> Curves {
         let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
         let steps = v["env_steps"].as_f64().unwrap_or(0.0);
         match v["kind"].as_str() {
-            Some("update") => {
-                if v["episodes"].as_u64().unwrap_or(0) > 0 {
-                    c.returns.push((steps, v["mean_return"].as_f64().unwrap_or(0.0)));
-                    c.success.push((steps, v["success_rate"].as_f64().unwrap_or(0.0)));
-                }
+            Some("update") if v["episodes"].as_u64().unwrap_or(0) > 0 => {
+                c.returns.push((steps, v["mean_return"].as_f64().unwrap_or(0.0)));
+                c.success.push((steps, v["success_rate"].as_f64().unwrap_or(0.0)));
             }
             Some("eval") => {
                 for r in v["results"].as_array().into_iter().flatten() {

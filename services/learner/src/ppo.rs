@@ -214,9 +214,9 @@ pub fn gae(
     assert!(rewards.len() == values.len() && terminated.len() == values.len() && truncated.len() == values.len());
     let t_len = values.len() / n;
     let mut adv = vec![0.0; values.len()];
-    for e in 0..n {
+    for (e, &boot) in bootstrap.iter().enumerate() {
         let mut next_adv = 0.0;
-        let mut next_value = bootstrap[e];
+        let mut next_value = boot;
         for t in (0..t_len).rev() {
             let i = t * n + e;
             let (delta, carry) = if terminated[i] {
@@ -277,6 +277,19 @@ pub struct LossInputs {
     pub returns: Tensor<1>,
 }
 
+/// The coefficients of [`ppo_losses`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossCoefs {
+    /// Clip range of the ratio (and of the value change).
+    pub epsilon: f32,
+    /// Clip the value change.
+    pub clip_value: bool,
+    /// Weight of the value loss.
+    pub value_coef: f32,
+    /// Entropy coefficient.
+    pub beta: f32,
+}
+
 /// The PPO loss of a minibatch: `new_log_prob` [N] and `value` [N] from the current network,
 /// `entropy` [1] from its log-std.
 pub fn ppo_losses(
@@ -284,11 +297,9 @@ pub fn ppo_losses(
     value: Tensor<1>,
     entropy: Tensor<1>,
     inputs: LossInputs,
-    epsilon: f32,
-    clip_value: bool,
-    value_coef: f32,
-    beta: f32,
+    k: LossCoefs,
 ) -> Losses {
+    let LossCoefs { epsilon, clip_value, value_coef, beta } = k;
     let ratio = (new_log_prob - inputs.old_log_prob).exp();
     let surr1 = ratio.clone() * inputs.advantages.clone();
     let surr2 = ratio.clone().clamp(1.0 - epsilon, 1.0 + epsilon) * inputs.advantages;
@@ -442,15 +453,11 @@ pub struct ParamCountError {
 /// `require_grad` for a network on the autodiff device.
 ///
 /// # Errors
-/// [`ParamCountError`] if the count does not match (the network is unchanged then).
-pub fn load_params(
-    net: PolicyNet,
-    values: &[f32],
-    require_grad: bool,
-) -> Result<PolicyNet, (PolicyNet, ParamCountError)> {
+/// [`ParamCountError`] if the count does not match (the network is dropped then: keep a clone).
+pub fn load_params(net: PolicyNet, values: &[f32], require_grad: bool) -> Result<PolicyNet, ParamCountError> {
     let want = net.num_params();
     if values.len() != want {
-        return Err((net, ParamCountError { got: values.len(), want }));
+        return Err(ParamCountError { got: values.len(), want });
     }
     let mut m = LoadParams { values, offset: 0, require_grad };
     Ok(net.map(&mut m))
@@ -569,7 +576,7 @@ impl Trainer {
             return Err(ParamCountError { got: adam.m.len(), want: params.len() });
         }
         let net = self.net.clone();
-        self.net = load_params(net, &params, true).map_err(|(_, e)| e)?;
+        self.net = load_params(net, &params, true)?;
         self.params = params;
         self.adam = adam;
         Ok(())
@@ -637,10 +644,12 @@ impl Trainer {
                         old_value: t1(&old_v),
                         returns: t1(&ret),
                     },
-                    sched.epsilon,
-                    self.cfg.clip_value,
-                    self.cfg.value_coef,
-                    sched.beta,
+                    LossCoefs {
+                        epsilon: sched.epsilon,
+                        clip_value: self.cfg.clip_value,
+                        value_coef: self.cfg.value_coef,
+                        beta: sched.beta,
+                    },
                 );
                 let ratio = read(losses.ratio.clone());
                 pl += read(losses.policy.clone()).first().copied().unwrap_or(0.0);
@@ -652,14 +661,11 @@ impl Trainer {
                 let mut g = flatten_grads(&self.net, &grads);
                 gn += clip_global_norm(&mut g, self.cfg.max_grad_norm);
                 self.adam.step(&mut self.params, &g, sched.learning_rate);
-                let net = self.net.clone();
-                self.net = match load_params(net, &self.params, true) {
-                    Ok(n) => n,
-                    Err((n, e)) => {
-                        tracing::error!("{e}");
-                        n
-                    }
-                };
+                // The count always matches: `params` was flattened from this network.
+                match load_params(self.net.clone(), &self.params, true) {
+                    Ok(net) => self.net = net,
+                    Err(e) => tracing::error!("{e}"),
+                }
                 count += 1;
                 samples += n;
             }
@@ -749,10 +755,7 @@ mod tests {
                     old_value: t1(&[0.0]),
                     returns: t1(&[0.0]),
                 },
-                eps,
-                true,
-                0.5,
-                0.0,
+                LossCoefs { epsilon: eps, clip_value: true, value_coef: 0.5, beta: 0.0 },
             );
             scalar(l.policy)
         };
@@ -776,10 +779,7 @@ mod tests {
             t1(&[0.5]),
             t1(&[2.0]),
             LossInputs { old_log_prob: t1(&[0.0]), advantages: t1(&[1.0]), old_value: t1(&[0.0]), returns: t1(&[1.0]) },
-            0.2,
-            true,
-            0.5,
-            0.01,
+            LossCoefs { epsilon: 0.2, clip_value: true, value_coef: 0.5, beta: 0.01 },
         );
         assert!((scalar(l.value.clone()) - 0.32).abs() < 1e-6);
         // ratio 1, A 1: policy -1; total = -1 + 0.5*0.32 - 0.01*2.
@@ -789,10 +789,7 @@ mod tests {
             t1(&[0.5]),
             t1(&[0.0]),
             LossInputs { old_log_prob: t1(&[0.0]), advantages: t1(&[1.0]), old_value: t1(&[0.0]), returns: t1(&[1.0]) },
-            0.2,
-            false,
-            0.5,
-            0.0,
+            LossCoefs { epsilon: 0.2, clip_value: false, value_coef: 0.5, beta: 0.0 },
         );
         assert!((scalar(unclipped.value) - 0.125).abs() < 1e-6);
     }

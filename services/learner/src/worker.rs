@@ -157,7 +157,7 @@ pub fn run_worker(
     let mut requests = 0u64;
     let mut next_request_seed = || {
         requests += 1;
-        episode_seed(spec.seed ^ 0x5EED_0F_AC75, 0, requests)
+        episode_seed(spec.seed ^ 0x005E_ED0F_AC75, 0, requests)
     };
     let mut pending: Option<ActReply> = None;
     // The newest version the learner announced (flow control).

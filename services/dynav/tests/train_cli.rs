@@ -1,0 +1,173 @@
+//! `dynav train` as separate processes, with faults: a rollout worker killed (SIGKILL) mid-run
+//! and another joining do not stop the learner; SIGINT checkpoints, and `--resume` goes on from
+//! the checkpoint with the same counters.
+
+use dynav_tests::TempDir;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const DYNAV: &str = env!("CARGO_BIN_EXE_dynav");
+
+/// A tiny run: 512-step buffers of 16-step chunks, no evaluation.
+const CONFIG: &str = r#"
+[run]
+name = "test"
+seed = 3
+total_env_steps = 4096
+[net]
+preset = "tiny"
+[ppo]
+buffer = 512
+minibatch = 128
+epochs = 1
+time_horizon = 16
+[workers]
+count = 1
+envs = 8
+[eval]
+every_updates = 0
+[checkpoint]
+every_updates = 2
+"#;
+
+fn updates(log: &Path) -> Vec<Value> {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|v| v["kind"] == "update")
+        .collect()
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !f() {
+        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn worker(name: &str, endpoint: &str, seed: u64) -> Child {
+    Command::new(DYNAV)
+        .args(["train", "worker", "--name", name, "--envs", "8", "--time-horizon", "16", "--connect", endpoint])
+        .args(["--seed", &seed.to_string(), "--chunks-per-version", "4"])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start a worker")
+}
+
+struct Guard(Vec<Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+#[test]
+fn a_worker_that_dies_or_joins_mid_run_does_not_stop_training() {
+    let tmp = TempDir::new("dynav-train-workers");
+    let cfg = tmp.path().join("train.toml");
+    std::fs::write(&cfg, CONFIG).expect("config");
+    let run = tmp.path().join("run");
+    let port = dynav_proto::bus::free_loopback_port().expect("port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let learner = Command::new(DYNAV)
+        .args(["train", "learner", "--quiet", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(&run)
+        .args(["--listen", &endpoint])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start the learner");
+    let mut guard = Guard(vec![learner]);
+    let log = run.join("log.jsonl");
+    // The learner writes its first model before it serves it.
+    wait_for("the learner's policy.onnx", Duration::from_secs(60), || run.join("policy.onnx").exists());
+    guard.0.push(worker("doomed", &endpoint, 1));
+    wait_for("two updates from the first worker", Duration::from_secs(120), || updates(&log).len() >= 2);
+    // Kill it without warning, mid-chunk.
+    let mut doomed = guard.0.remove(1);
+    doomed.kill().expect("SIGKILL the worker");
+    let _ = doomed.wait();
+    let at_death = updates(&log).len();
+    guard.0.push(worker("late", &endpoint, 2));
+    let mut learner = guard.0.remove(0);
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = learner.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(180), "the learner did not finish its budget after the worker swap");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut out = String::new();
+    use std::io::Read;
+    learner.stdout.take().expect("stdout").read_to_string(&mut out).expect("read");
+    assert!(status.success(), "learner failed: {out}");
+    assert!(out.contains("finished after 4096 env steps"), "{out}");
+    let ups = updates(&log);
+    assert_eq!(ups.len(), 8, "4096 / 512 updates");
+    assert!(ups.len() > at_death, "updates went on after the first worker died");
+    let versions: Vec<u64> = ups.iter().filter_map(|u| u["policy_version"].as_u64()).collect();
+    assert_eq!(versions, (2..=9).collect::<Vec<_>>(), "one new version per update");
+    assert!(ups.iter().all(|u| u["value_loss"].as_f64().is_some_and(f64::is_finite)));
+    assert!(run.join("checkpoint.bin").exists() && run.join("curve.svg").exists());
+}
+
+#[test]
+fn sigint_checkpoints_and_resume_goes_on_from_it() {
+    let tmp = TempDir::new("dynav-train-resume");
+    let cfg = tmp.path().join("train.toml");
+    std::fs::write(&cfg, CONFIG.replace("total_env_steps = 4096", "total_env_steps = 1000000")).expect("config");
+    let run = tmp.path().join("run");
+    let train = |extra: &[&str]| {
+        Command::new(DYNAV)
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--run-dir")
+            .arg(&run)
+            .args(extra)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start dynav train")
+    };
+    let mut guard = Guard(vec![train(&[])]);
+    let log = run.join("log.jsonl");
+    wait_for("three updates", Duration::from_secs(120), || updates(&log).len() >= 3);
+    let pid = guard.0[0].id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().expect("kill").success());
+    let first = guard.0.remove(0).wait_with_output().expect("wait");
+    let out = String::from_utf8_lossy(&first.stdout);
+    assert!(first.status.success(), "{out}\n{}", String::from_utf8_lossy(&first.stderr));
+    assert!(out.contains("stopped after"), "{out}");
+    let before = updates(&log);
+    let last = before.last().expect("an update").clone();
+    // Without --resume the run directory is refused rather than overwritten.
+    let refused = train(&[]).wait_with_output().expect("wait");
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--resume"));
+    // Resume with a budget of two more updates.
+    let steps = last["env_steps"].as_u64().expect("env_steps") + 1024;
+    let resumed = train(&["--resume", "--steps", &steps.to_string()]).wait_with_output().expect("wait");
+    let out = String::from_utf8_lossy(&resumed.stdout);
+    assert!(resumed.status.success(), "{out}\n{}", String::from_utf8_lossy(&resumed.stderr));
+    assert!(out.contains(&format!("finished after {steps} env steps")), "{out}");
+    let after = updates(&log);
+    assert_eq!(after.len(), before.len() + 2, "two more updates after the resume");
+    let v0 = last["policy_version"].as_u64().expect("version");
+    assert_eq!(after[before.len()]["policy_version"].as_u64(), Some(v0 + 1), "versions go on from the checkpoint");
+    assert_eq!(after[before.len()]["updates"].as_u64(), Some(last["updates"].as_u64().expect("updates") + 1));
+}
