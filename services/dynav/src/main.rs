@@ -5,6 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
+mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
@@ -20,7 +21,7 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// The main job: fly a few agents through benchmark scenario 1 over the bus and print the metrics.
-    Demo(DemoArgs),
+    Demo(demo_cmd::DemoArgs),
     /// Run K simulated agents as a Zenoh service.
     Sim(SimArgs),
     /// Serve ONNX policies on dynav/policy/{name}/act with dynamic batching and hot reload.
@@ -140,22 +141,6 @@ struct SimArgs {
     zenoh: ZenohArgs,
 }
 
-#[derive(Args, Debug)]
-struct DemoArgs {
-    /// Number of simulated agents.
-    #[arg(long, default_value_t = 4)]
-    agents: u32,
-    /// Episodes to fly in total.
-    #[arg(long, default_value_t = 8)]
-    episodes: u64,
-    /// Real-time factor (0 = as fast as possible).
-    #[arg(long, default_value_t = 0.0)]
-    rate: f64,
-    /// Base seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-}
-
 pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
     match path {
         Some(p) => SimConfig::from_file(p).with_context(|| format!("loading {}", p.display())),
@@ -191,7 +176,7 @@ fn main() -> Result<()> {
             learner_cmd::init(args, &sim)
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
-        Command::Demo(args) => run_demo(args),
+        Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),
         Command::Eval(args) => train_cmd::eval(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
@@ -241,20 +226,6 @@ fn run_sim(args: SimArgs) -> Result<()> {
             }
         });
         let summary = dynav_sim::service::run(service, stop).await?;
-        print!("{}", summary.format_table());
-        anyhow::Ok(())
-    })
-}
-
-fn run_demo(args: DemoArgs) -> Result<()> {
-    let rt = runtime()?;
-    rt.block_on(async move {
-        let bus = ZenohArgs { listen: vec![], connect: vec![], mode: "peer".into() }.to_bus();
-        eprintln!(
-            "dynav demo: {} agents, benchmark scenario 1 (10 dynamic + 10 static obstacles), straight-to-goal controller,\n            embedded Zenoh peer on loopback; {} episodes",
-            args.agents, args.episodes
-        );
-        let summary = dynav_sim::service::demo(bus, args.agents, args.episodes, args.seed, args.rate).await?;
         print!("{}", summary.format_table());
         anyhow::Ok(())
     })

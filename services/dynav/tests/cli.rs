@@ -17,6 +17,19 @@ fn demo_flies_scenario_one_over_the_bus_and_prints_metrics() {
     assert!(stdout.contains("episodes 4 "), "{stdout}");
     let rows = stdout.lines().filter(|l| l.contains(" s1 ")).count();
     assert_eq!(rows, 4, "{stdout}");
+    // Flown by the embedded trained policy through the policy server, not the controller.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("flown by policy \"dynav-default\""), "{stderr}");
+    assert!(stdout.contains(" 0 policy failures"), "{stdout}");
+}
+
+#[test]
+fn demo_with_the_goal_seeker_baseline() {
+    let out = dynav().args(["demo", "--episodes", "2", "--agents", "2", "--goal-seeker"]).output().expect("run");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("straight-to-goal controller"));
+    assert!(stdout.contains("episodes 2 "), "{stdout}");
 }
 
 #[test]

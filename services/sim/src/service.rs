@@ -483,10 +483,19 @@ async fn publish_state(
     Ok(())
 }
 
-/// `dynav demo`: runs the sim service with `agents` agents on scenario 1 (goal seeker) and, in a
-/// second Zenoh session of the same process, collects every episode's final status from the bus.
-/// Returns the episodes as the bus reported them, checked against the service's own record.
-pub async fn demo(bus: BusConfig, agents: u32, episodes: u64, seed: u64, rate: f64) -> Result<Summary, SimError> {
+/// `dynav demo`: runs the sim service with `agents` agents on scenario 1, flown by `policy` (a
+/// policy server reachable through `bus`, e.g. by `bus.connect`) or, with `None`, by the
+/// straight-to-goal controller; in a second Zenoh session of the same process it collects every
+/// episode's final status from the bus. Returns the episodes as the bus reported them, checked
+/// against the service's own record.
+pub async fn demo(
+    bus: BusConfig,
+    agents: u32,
+    episodes: u64,
+    seed: u64,
+    rate: f64,
+    policy: Option<String>,
+) -> Result<Summary, SimError> {
     let port = dynav_proto::bus::free_loopback_port().map_err(|e| SimError::Bus(format!("no free port: {e}")))?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let sim_bus = BusConfig { listen: vec![endpoint.clone()], ..bus };
@@ -520,6 +529,8 @@ pub async fn demo(bus: BusConfig, agents: u32, episodes: u64, seed: u64, rate: f
     cfg.episodes = Some(episodes);
     cfg.seed = seed;
     cfg.rate = rate;
+    cfg.policy = policy;
+    cfg.policy_timeout = Duration::from_secs(2);
     let collector = tokio::spawn(async move {
         let mut seen = Vec::new();
         while let Ok(sample) = sub.recv_async().await {
