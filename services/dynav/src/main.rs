@@ -63,6 +63,21 @@ enum PolicyWhat {
 
 #[derive(Subcommand, Debug)]
 enum BenchWhat {
+    /// Learner: update throughput per network preset, and the whole training loop's env steps/s.
+    Train {
+        /// Presets whose whole loop (sim + server + learner) is run, comma-separated.
+        #[arg(long, default_value = "tiny,small", value_delimiter = ',')]
+        loop_presets: Vec<String>,
+        /// Updates per whole-loop run.
+        #[arg(long, default_value_t = 3)]
+        loop_updates: u64,
+        /// Minibatch of the updates.
+        #[arg(long, default_value_t = 256)]
+        minibatch: usize,
+        /// Simulator config (TOML); default: the embedded one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Recorder: write path vs the mcap crate, sustained record rate over Zenoh, replay timing.
     Record(record_cmd::BenchRecordArgs),
     /// Policy server: act round trip over Zenoh vs bare ONNX Runtime, batched throughput.
@@ -174,6 +189,16 @@ fn main() -> Result<()> {
         Command::Policy { what: PolicyWhat::Init(args) } => {
             let sim = load_config(&args.config)?;
             learner_cmd::init(args, &sim)
+        }
+        Command::Bench { what: BenchWhat::Train { loop_presets, loop_updates, minibatch, config } } => {
+            let sim = load_config(&config)?;
+            let presets = loop_presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
+            let opts =
+                dynav_learner::bench::Options { loop_presets: presets, loop_updates, minibatch, ..Default::default() };
+            let rt = runtime()?;
+            let rows = dynav_learner::bench::run(&sim, &opts, &rt, |stage| eprintln!("bench: {stage} ..."))?;
+            print!("{}", dynav_learner::bench::format_table(&rows));
+            Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Demo(args) => demo_cmd::run(args, runtime()?),

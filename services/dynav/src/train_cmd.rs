@@ -6,15 +6,14 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use dynav_learner::eval::{evaluate, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
+use dynav_learner::local::{run_local, start_server};
 use dynav_learner::train::TrainConfig;
 use dynav_learner::worker::{run_worker, WorkerSpec};
-use dynav_policy::server::{self, ModelSource, ServerConfig};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{self, BusConfig};
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
-use dynav_sim::vec_env::episode_seed;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -211,13 +210,6 @@ fn stop_on_ctrl_c(rt: &tokio::runtime::Runtime, stop: Arc<AtomicBool>) {
     });
 }
 
-async fn start_server(session: &zenoh::Session, name: &str, model: &Path) -> Result<server::Server> {
-    dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
-    let mut cfg = ServerConfig::new(vec![ModelSource { name: name.to_string(), path: model.to_path_buf() }]);
-    cfg.watch = None;
-    Ok(server::start(session, cfg).await?)
-}
-
 fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
     println!(
         "{} after {} env steps, {} updates, policy version {}, {:.0} s of training ({} chunks used, {} dropped as stale)",
@@ -256,77 +248,13 @@ pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 
 fn in_process(args: RunArgs, workers: Option<usize>, rt: tokio::runtime::Runtime) -> Result<()> {
     let (learner, sim) = prepare(&args)?;
-    let cfg = learner.config().clone();
-    let n_workers = workers.unwrap_or(cfg.workers.count).max(1);
-    let port = bus::free_loopback_port().context("no free loopback port")?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    // The learner and the server share one session (peers do not route for each other, so the
-    // workers' session must reach both directly); the workers have their own, as remote ones would.
-    let (learner_session, worker_session) = rt.block_on(async {
-        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-        anyhow::Ok((a, b))
-    })?;
-    let server_session = learner_session.clone();
-    let srv = rt.block_on(start_server(&server_session, &cfg.run.policy, &learner.run_dir().model()))?;
-    eprintln!(
-        "dynav train: run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; \
-         budget {} env steps (Ctrl-C checkpoints and stops; --resume goes on)",
-        cfg.run.name,
-        learner.run_dir().dir.display(),
-        cfg.net.label(),
-        n_workers,
-        cfg.workers.envs,
-        cfg.run.scenario,
-        cfg.run.total_env_steps,
-    );
+    let n_workers = workers.unwrap_or(learner.config().workers.count).max(1);
+    let run_dir = learner.run_dir().clone();
     let stop = Arc::new(AtomicBool::new(false));
     stop_on_ctrl_c(&rt, stop.clone());
-    let scenario: Scenario = cfg.scenario()?;
-    let mut handles = Vec::new();
-    for i in 0..n_workers {
-        let spec = WorkerSpec {
-            name: format!("w{i}"),
-            policy: cfg.run.policy.clone(),
-            envs: cfg.workers.envs,
-            env_threads: cfg.workers.env_threads,
-            // Fresh episodes after a resume: the seed moves with the version.
-            seed: episode_seed(cfg.run.seed, i as u64, learner.version()),
-            time_horizon: cfg.ppo.time_horizon,
-            act_timeout: Duration::from_millis(cfg.workers.act_timeout_ms),
-            scenario,
-            max_chunks: None,
-            // Together the workers fill one buffer per version, then wait for the update.
-            chunks_per_version: Some(
-                (cfg.ppo.buffer as u64).div_ceil((cfg.workers.envs * cfg.ppo.time_horizon * n_workers) as u64).max(1),
-            ),
-        };
-        let (session, sim, stop, handle) = (worker_session.clone(), sim.clone(), stop.clone(), rt.handle().clone());
-        handles.push(
-            std::thread::Builder::new()
-                .name(format!("dynav-worker-{i}"))
-                .spawn(move || run_worker(&session, &spec, sim, &stop, &handle))
-                .context("starting a worker thread")?,
-        );
-    }
-    let run_dir = learner.run_dir().clone();
-    let result = learner.run(&learner_session, &stop, rt.handle());
-    stop.store(true, Ordering::Relaxed);
-    for h in handles {
-        match h.join() {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => tracing::warn!("worker: {e}"),
-            Err(_) => tracing::warn!("a worker thread panicked"),
-        }
-    }
-    rt.block_on(async {
-        srv.shutdown().await;
-        drop(server_session);
-        for s in [worker_session, learner_session] {
-            let _ = s.close().await;
-        }
-    });
-    let summary = result?;
+    let summary = run_local(learner, sim, n_workers, stop, &rt, |setup| {
+        eprintln!("dynav train: {setup} (Ctrl-C checkpoints and stops; --resume goes on)")
+    })?;
     print_summary(&summary, &run_dir);
     Ok(())
 }

@@ -24,12 +24,14 @@
 //! training; `model.valid()` drops the autodiff graph. This crate is for the learner side only:
 //! nothing drone-side (proto, policy client, bridge) depends on it.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod curve;
 pub mod eval;
 pub mod export;
 pub mod learner;
+pub mod local;
 pub mod net;
 pub mod ppo;
 pub mod train;

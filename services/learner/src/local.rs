@@ -1,0 +1,106 @@
+//! A whole training run in one process (`dynav train`, and `dynav bench train`): the learner
+//! and a policy server on one Zenoh session listening on a free loopback port, and the rollout
+//! workers on a second session connected to it, as remote workers would be (Zenoh peers do not
+//! route for each other, so the workers must reach the learner and the server directly).
+
+use crate::learner::{Learner, LearnerSummary};
+use crate::train::TrainError;
+use crate::worker::{run_worker, WorkerSpec};
+use dynav_policy::server::{self, ModelSource, Server, ServerConfig};
+use dynav_proto::bus::{self, BusConfig};
+use dynav_sim::config::SimConfig;
+use dynav_sim::vec_env::episode_seed;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Starts a policy server for `name` from `model` on `session`, without file watching (updates
+/// come over the bus).
+///
+/// # Errors
+/// [`TrainError::Policy`] if ONNX Runtime or the model cannot be loaded.
+pub async fn start_server(session: &zenoh::Session, name: &str, model: &Path) -> Result<Server, TrainError> {
+    dynav_policy::runtime::environment(None).map_err(|e| TrainError::Policy(format!("loading ONNX Runtime: {e}")))?;
+    let mut cfg = ServerConfig::new(vec![ModelSource { name: name.to_string(), path: model.to_path_buf() }]);
+    cfg.watch = None;
+    server::start(session, cfg).await.map_err(|e| TrainError::Policy(e.to_string()))
+}
+
+/// Runs `learner` with a policy server and `workers` rollout workers in this process until the
+/// budget or `stop`. `announce` gets a one-line description of the setup once it is up.
+///
+/// # Errors
+/// [`TrainError`] from the bus, the server or the learner.
+pub fn run_local(
+    learner: Learner,
+    sim: Arc<SimConfig>,
+    workers: usize,
+    stop: Arc<AtomicBool>,
+    rt: &tokio::runtime::Runtime,
+    announce: impl FnOnce(&str),
+) -> Result<LearnerSummary, TrainError> {
+    let cfg = learner.config().clone();
+    let n_workers = workers.max(1);
+    let port = bus::free_loopback_port().map_err(|e| TrainError::Bus(format!("no free loopback port: {e}")))?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (learner_session, worker_session) = rt
+        .block_on(async {
+            let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+            let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+            Ok::<_, bus::OpenError>((a, b))
+        })
+        .map_err(|e| TrainError::Bus(e.to_string()))?;
+    let srv = rt.block_on(start_server(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
+    announce(&format!(
+        "run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; budget {} env steps",
+        cfg.run.name,
+        learner.run_dir().dir.display(),
+        cfg.net.label(),
+        n_workers,
+        cfg.workers.envs,
+        cfg.run.scenario,
+        cfg.run.total_env_steps,
+    ));
+    let scenario = cfg.scenario()?;
+    // Together the workers fill one buffer per version, then wait for the update.
+    let per_version =
+        (cfg.ppo.buffer as u64).div_ceil((cfg.workers.envs * cfg.ppo.time_horizon * n_workers) as u64).max(1);
+    let mut handles = Vec::new();
+    for i in 0..n_workers {
+        let spec = WorkerSpec {
+            name: format!("w{i}"),
+            policy: cfg.run.policy.clone(),
+            envs: cfg.workers.envs,
+            env_threads: cfg.workers.env_threads,
+            // Fresh episodes after a resume: the seed moves with the version.
+            seed: episode_seed(cfg.run.seed, i as u64, learner.version()),
+            time_horizon: cfg.ppo.time_horizon,
+            act_timeout: Duration::from_millis(cfg.workers.act_timeout_ms),
+            scenario,
+            max_chunks: None,
+            chunks_per_version: Some(per_version),
+        };
+        let (session, sim, stop, handle) = (worker_session.clone(), sim.clone(), stop.clone(), rt.handle().clone());
+        let h = std::thread::Builder::new()
+            .name(format!("dynav-worker-{i}"))
+            .spawn(move || run_worker(&session, &spec, sim, &stop, &handle))
+            .map_err(|e| TrainError::Config(format!("cannot start a worker thread: {e}")))?;
+        handles.push(h);
+    }
+    let result = learner.run(&learner_session, &stop, rt.handle());
+    stop.store(true, Ordering::Relaxed);
+    for h in handles {
+        match h.join() {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => tracing::warn!("worker: {e}"),
+            Err(_) => tracing::warn!("a worker thread panicked"),
+        }
+    }
+    rt.block_on(async {
+        srv.shutdown().await;
+        let _ = worker_session.close().await;
+        let _ = learner_session.close().await;
+    });
+    result
+}
