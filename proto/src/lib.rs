@@ -39,7 +39,10 @@
 pub mod bus;
 pub mod cdr;
 pub mod encoder;
+pub mod frames;
 pub mod keys;
+#[cfg(feature = "mavlink")]
+pub mod mav;
 pub mod msg;
 pub mod obs;
 pub mod table;

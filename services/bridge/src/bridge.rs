@@ -1,0 +1,604 @@
+//! The bridge service.
+//!
+//! * Sensors: PointCloud2 (lidar frame) and Odometry (W) on the configured ROS 2 keys, goals on
+//!   `dynav/agent/{id}/goal`. Each sub-scan goes into the obstacle-map encoder with the attitude
+//!   and position of the newest odometry — the same encoder, and the same call, as the simulator.
+//! * Policy loop (`control_hz`): one `act` query per decision, deterministic, with the
+//!   failsafe's deadline.
+//! * Setpoint loop (`mavlink.setpoint_hz`, a thread of its own so a slow query never thins the
+//!   stream): the failsafe decides between the policy's acceleration and braking to hover, the
+//!   altitude hold adds the vertical component, and the result goes to PX4 in NED. Offboard entry
+//!   as PX4 wants it: stream first, then OFFBOARD and arm, repeated until the heartbeat shows both.
+//! * Out: `dynav/agent/{id}/status` (AgentStatus: mode and, in `detail`, the failsafe reason; on
+//!   every transition and at 2 Hz), `accel_cmd` (the command actually sent, ENU), `obs_map`.
+
+use crate::config::BridgeConfig;
+use crate::failsafe::{Failsafe, Mode, Reason, Tick, Transition};
+use dynav_policy::PolicyClient;
+use dynav_proto::encoder::ObstacleEncoder;
+use dynav_proto::frames::enu_to_ned;
+use dynav_proto::mav::{self, Link};
+use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
+use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, PointStamped, Vector3};
+use dynav_proto::msg::nav_msgs::Odometry;
+use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
+use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::RosMessage;
+use dynav_proto::{cdr, keys};
+use mavlink::dialects::common::{MavMessage, MavModeFlag};
+use nalgebra::{UnitQuaternion, Vector3 as V3};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// Errors of the bridge.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The bus failed.
+    #[error("bus: {0}")]
+    Bus(String),
+    /// MAVLink failed.
+    #[error(transparent)]
+    Mav(#[from] mav::MavError),
+    /// The policy does not fit this bridge.
+    #[error("policy: {0}")]
+    Policy(String),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct OdomState {
+    at: Instant,
+    pos: [f32; 3],
+    vel: [f32; 3],
+    att: UnitQuaternion<f32>,
+}
+
+#[derive(Debug)]
+struct Shared {
+    odom: Option<OdomState>,
+    lidar_at: Option<Instant>,
+    encoder: ObstacleEncoder,
+    goal: Option<[f32; 2]>,
+    /// The newest finished policy query: when it was asked, and its answer (m/s^2, W).
+    policy: Option<(Instant, Result<[f32; 2], Reason>)>,
+    /// A query in flight since.
+    inflight: Option<Instant>,
+    /// The horizontal command last sent (the state's `a_prev`).
+    cmd_prev: [f32; 2],
+}
+
+/// Counters of a bridge run.
+#[derive(Debug, Default)]
+pub struct BridgeStats {
+    /// Setpoints sent to the autopilot.
+    pub setpoints: AtomicU64,
+    /// Policy queries answered in time.
+    pub policy_ok: AtomicU64,
+    /// Policy queries that failed or missed the deadline.
+    pub policy_missed: AtomicU64,
+    /// Times nominal flight was left.
+    pub engagements: AtomicU64,
+    /// Lidar sub-scans encoded.
+    pub scans: AtomicU64,
+    /// Goals refused (outside the fence).
+    pub goals_refused: AtomicU64,
+}
+
+/// A running bridge.
+#[derive(Debug)]
+pub struct Bridge {
+    stop: Arc<AtomicBool>,
+    stats: Arc<BridgeStats>,
+    transitions: Arc<Mutex<Vec<(Instant, Transition)>>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Bridge {
+    /// Counters.
+    pub fn stats(&self) -> &Arc<BridgeStats> {
+        &self.stats
+    }
+
+    /// Every mode transition so far.
+    pub fn transitions(&self) -> Vec<(Instant, Transition)> {
+        self.transitions.lock().map(|t| t.clone()).unwrap_or_default()
+    }
+
+    /// Stops the loops and waits for them.
+    pub async fn shutdown(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.tasks.drain(..) {
+            let _ = t.await;
+        }
+        for t in self.threads.drain(..) {
+            let _ = tokio::task::spawn_blocking(move || t.join()).await;
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn decode<T: RosMessage>(payload: &[u8], what: &str) -> Option<T> {
+    match cdr::decode::<T>(payload) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            tracing::warn!("dropping a {what} that does not decode: {e}");
+            None
+        }
+    }
+}
+
+fn odom_state(o: &Odometry, twist_body: bool) -> Option<OdomState> {
+    let p = &o.pose.pose.position;
+    let q = &o.pose.pose.orientation;
+    let quat = nalgebra::Quaternion::new(q.w as f32, q.x as f32, q.y as f32, q.z as f32);
+    if !(quat.norm() > 0.5 && quat.norm().is_finite()) {
+        return None;
+    }
+    let att = UnitQuaternion::from_quaternion(quat);
+    let l = &o.twist.twist.linear;
+    let mut vel = V3::new(l.x as f32, l.y as f32, l.z as f32);
+    if twist_body {
+        vel = att * vel;
+    }
+    let pos = [p.x as f32, p.y as f32, p.z as f32];
+    (pos.iter().all(|v| v.is_finite()) && vel.iter().all(|v| v.is_finite())).then_some(OdomState {
+        at: Instant::now(),
+        pos,
+        vel: [vel.x, vel.y, vel.z],
+        att,
+    })
+}
+
+/// Starts the bridge on `session`: subscribes to the sensors, opens the MAVLink link, checks
+/// the served policy's observation spec against the encoder, and starts the loops.
+///
+/// # Errors
+/// [`BridgeError`] if the config is bad, the key or the socket cannot be opened, or the policy's
+/// observation spec differs from the bridge's encoder.
+pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge, BridgeError> {
+    cfg.validate()?;
+    let id = cfg.agent_id;
+    let deadline = Duration::from_millis(cfg.failsafe.policy_deadline_ms);
+    let client = PolicyClient::new(session, &cfg.policy, deadline).map_err(|e| BridgeError::Bus(e.to_string()))?;
+    // The policy must see what it was trained on.
+    match tokio::time::timeout(
+        Duration::from_secs(3),
+        PolicyClient::new(session, &cfg.policy, Duration::from_secs(2))
+            .map_err(|e| BridgeError::Bus(e.to_string()))?
+            .info(),
+    )
+    .await
+    {
+        Ok(Ok(info)) => {
+            let ours = dynav_proto::obs::obs_spec_hash(&cfg.encoder);
+            if !info.obs_spec_hash.is_empty() && info.obs_spec_hash != ours {
+                return Err(BridgeError::Policy(format!(
+                    "policy {:?} expects observation spec {} ({}), the bridge's encoder gives {ours}",
+                    cfg.policy, info.obs_spec_hash, info.obs_spec
+                )));
+            }
+            tracing::info!(policy = %cfg.policy, version = info.version, "policy observation spec matches the encoder");
+        }
+        _ => {
+            tracing::warn!(policy = %cfg.policy, "policy info not available yet: the spec is not checked; flying on when it answers")
+        }
+    }
+    let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| BridgeError::Policy(e.to_string()))?;
+    let shared = Arc::new(Mutex::new(Shared {
+        odom: None,
+        lidar_at: None,
+        encoder,
+        goal: cfg.goal,
+        policy: None,
+        inflight: None,
+        cmd_prev: [0.0; 2],
+    }));
+    let stats = Arc::new(BridgeStats::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let transitions = Arc::new(Mutex::new(Vec::new()));
+    let bus = |e: zenoh::Error| BridgeError::Bus(e.to_string());
+
+    // Sensors.
+    let pc2_key = cfg.ros.layout.key_expr(&cfg.ros.points_topic, PointCloud2::TYPE_NAME);
+    let odom_key = cfg.ros.layout.key_expr(&cfg.ros.odom_topic, Odometry::TYPE_NAME);
+    let goal_key = keys::agent_goal(id).map_err(|e| BridgeError::Bus(e.to_string()))?;
+    let mut subs = Vec::new();
+    let twist_body = cfg.ros.twist_frame == "body";
+    {
+        let sh = shared.clone();
+        subs.push(
+            session
+                .declare_subscriber(odom_key.clone())
+                .callback(move |s| {
+                    if let Some(o) =
+                        decode::<Odometry>(&s.payload().to_bytes(), "Odometry").and_then(|o| odom_state(&o, twist_body))
+                    {
+                        if let Ok(mut g) = sh.lock() {
+                            g.odom = Some(o);
+                        }
+                    }
+                })
+                .await
+                .map_err(bus)?,
+        );
+    }
+    {
+        let (sh, st) = (shared.clone(), stats.clone());
+        subs.push(
+            session
+                .declare_subscriber(pc2_key.clone())
+                .callback(move |s| {
+                    let Some(cloud) = decode::<PointCloud2>(&s.payload().to_bytes(), "PointCloud2") else { return };
+                    let points = match cloud.read_xyz() {
+                        Ok(p) => p,
+                        Err(e) => {
+                            tracing::warn!("dropping a point cloud without float x, y, z: {e}");
+                            return;
+                        }
+                    };
+                    if let Ok(mut g) = sh.lock() {
+                        let Some(o) = g.odom else { return };
+                        let pos = V3::new(o.pos[0], o.pos[1], o.pos[2]);
+                        g.encoder.push(&points, &o.att, &pos);
+                        g.lidar_at = Some(Instant::now());
+                        st.scans.fetch_add(1, Ordering::Relaxed);
+                    }
+                })
+                .await
+                .map_err(bus)?,
+        );
+    }
+    {
+        let (sh, st, fence) = (shared.clone(), stats.clone(), cfg.failsafe.clone());
+        subs.push(
+            session
+                .declare_subscriber(goal_key)
+                .callback(move |s| {
+                    let Some(g) = decode::<PointStamped>(&s.payload().to_bytes(), "PointStamped") else { return };
+                    let goal = [g.point.x as f32, g.point.y as f32];
+                    if !goal.iter().all(|v| v.is_finite()) || !fence.inside(goal) {
+                        tracing::warn!(
+                            ?goal,
+                            "goal refused: outside the geofence {:?}..{:?}",
+                            fence.fence_min,
+                            fence.fence_max
+                        );
+                        st.goals_refused.fetch_add(1, Ordering::Relaxed);
+                        return;
+                    }
+                    if let Ok(mut sh) = sh.lock() {
+                        if sh.goal != Some(goal) {
+                            tracing::info!(?goal, "new goal");
+                        }
+                        sh.goal = Some(goal);
+                    }
+                })
+                .await
+                .map_err(bus)?,
+        );
+    }
+    tracing::info!(points = %pc2_key, odom = %odom_key, "bridge listening for the ROS 2 sensors");
+
+    // Publishers.
+    let publ = |key: Result<String, dynav_proto::KeyError>, command: bool| {
+        let key = key.map_err(|e| BridgeError::Bus(e.to_string()))?;
+        let b = session.declare_publisher(key);
+        let b = if command {
+            b.congestion_control(CongestionControl::Block).priority(Priority::InteractiveHigh).express(true)
+        } else {
+            b.congestion_control(CongestionControl::Drop).priority(Priority::DataHigh)
+        };
+        b.wait().map_err(bus)
+    };
+    let status_pub = publ(keys::agent_status(id), true)?;
+    let accel_pub = publ(keys::agent_accel_cmd(id), false)?;
+    let map_pub = publ(keys::agent_obs_map(id), false)?;
+
+    // MAVLink.
+    let peer = if cfg.mavlink.peer.is_empty() {
+        None
+    } else {
+        Some(
+            cfg.mavlink
+                .peer
+                .parse()
+                .map_err(|e| crate::config::ConfigError(format!("mavlink.peer {:?}: {e}", cfg.mavlink.peer)))?,
+        )
+    };
+    let link = Arc::new(Link::bind(&cfg.mavlink.listen, peer, cfg.mavlink.system_id, cfg.mavlink.component_id)?);
+    tracing::info!(listen = %cfg.mavlink.listen, "MAVLink link open");
+    let vehicle = Arc::new(Mutex::new((false, 0u32))); // (armed, custom_mode)
+    let mut threads = Vec::new();
+    {
+        let (link, vehicle, stop) = (link.clone(), vehicle.clone(), stop.clone());
+        threads.push(
+            std::thread::Builder::new()
+                .name("dynav-bridge-mav-rx".into())
+                .spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        match link.recv() {
+                            Ok(msgs) => {
+                                for (_, m) in msgs {
+                                    match m {
+                                        MavMessage::HEARTBEAT(hb) => {
+                                            if let Ok(mut v) = vehicle.lock() {
+                                                *v = (
+                                                    hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                                                    hb.custom_mode,
+                                                );
+                                            }
+                                        }
+                                        MavMessage::COMMAND_ACK(a) => {
+                                            tracing::info!(command = ?a.command, result = ?a.result, "autopilot ack");
+                                        }
+                                        _ => {}
+                                    }
+                                }
+                            }
+                            Err(e) => {
+                                tracing::warn!("mavlink receive: {e}");
+                                std::thread::sleep(Duration::from_millis(100));
+                            }
+                        }
+                    }
+                })
+                .map_err(|e| BridgeError::Bus(format!("cannot start the MAVLink thread: {e}")))?,
+        );
+    }
+
+    // Policy loop.
+    let mut tasks = Vec::new();
+    {
+        let (sh, st, stop) = (shared.clone(), stats.clone(), stop.clone());
+        let period = Duration::from_secs_f32(1.0 / cfg.control_hz);
+        let policy = cfg.policy.clone();
+        let a_max = cfg.a_max;
+        tasks.push(tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            while !stop.load(Ordering::Relaxed) {
+                tick.tick().await;
+                let req = {
+                    let Ok(g) = sh.lock() else { break };
+                    let (Some(o), Some(goal), Some(_)) = (g.odom, g.goal, g.lidar_at) else { continue };
+                    let mut req = ActRequest::new(
+                        Header::new(now_ns(), "world"),
+                        policy.clone(),
+                        ActRequest::MODE_DETERMINISTIC,
+                        0,
+                    );
+                    let state = [o.vel[0], o.vel[1], g.cmd_prev[0], g.cmd_prev[1]];
+                    let command = [goal[0] - o.pos[0], goal[1] - o.pos[1]];
+                    if req.push(id, g.encoder.map(), state, command).is_err() {
+                        continue;
+                    }
+                    req
+                };
+                let asked = Instant::now();
+                if let Ok(mut g) = sh.lock() {
+                    g.inflight = Some(asked);
+                }
+                let answer = match tokio::time::timeout(deadline, client.act(&req)).await {
+                    Ok(Ok(r)) => match r.accel_of(0) {
+                        Some(a) if asked.elapsed() <= deadline => {
+                            let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
+                            let s = if n > a_max { a_max / n } else { 1.0 };
+                            Ok([a[0] * s, a[1] * s])
+                        }
+                        Some(_) => Err(Reason::PolicyDeadline),
+                        None => Err(Reason::PolicyError("empty reply".into())),
+                    },
+                    Ok(Err(dynav_policy::ClientError::Timeout { .. })) | Err(_) => Err(Reason::PolicyDeadline),
+                    Ok(Err(e)) => Err(Reason::PolicyError(e.to_string())),
+                };
+                if answer.is_ok() {
+                    st.policy_ok.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    st.policy_missed.fetch_add(1, Ordering::Relaxed);
+                }
+                if let Ok(mut g) = sh.lock() {
+                    g.inflight = None;
+                    g.policy = Some((asked, answer));
+                }
+            }
+        }));
+    }
+
+    // Setpoint loop.
+    {
+        let (sh, st, stop, link, vehicle, tr) =
+            (shared.clone(), stats.clone(), stop.clone(), link.clone(), vehicle.clone(), transitions.clone());
+        let cfg2 = cfg.clone();
+        let rt = tokio::runtime::Handle::current();
+        threads.push(
+            std::thread::Builder::new()
+                .name("dynav-bridge-setpoints".into())
+                .spawn(move || {
+                    setpoint_loop(&cfg2, &sh, &st, &stop, &link, &vehicle, &tr, &status_pub, &accel_pub, &map_pub, &rt)
+                })
+                .map_err(|e| BridgeError::Bus(format!("cannot start the setpoint thread: {e}")))?,
+        );
+    }
+    Ok(Bridge { stop, stats, transitions, threads, tasks, _subs: subs })
+}
+
+fn status_msg(id: u32, mode: &Mode, engaged: bool, detail: String) -> AgentStatus {
+    AgentStatus {
+        header: Header::new(now_ns(), "world"),
+        agent_id: id,
+        event: AgentStatus::EVENT_RUNNING,
+        mode: match (engaged, mode) {
+            (false, _) => AgentStatus::MODE_DISARMED,
+            (true, Mode::Nominal) => AgentStatus::MODE_NOMINAL,
+            (true, Mode::Hover(_)) => AgentStatus::MODE_FAILSAFE_HOVER,
+        },
+        scenario: "flight".into(),
+        detail,
+        ..AgentStatus::default()
+    }
+}
+
+fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'_>, msg: &T) {
+    match cdr::encode(msg) {
+        Ok(b) => {
+            if let Err(e) = p.put(b).wait() {
+                tracing::debug!("publish on {}: {e}", p.key_expr());
+            }
+        }
+        Err(e) => tracing::warn!("encode for {}: {e}", p.key_expr()),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn setpoint_loop(
+    cfg: &BridgeConfig,
+    sh: &Mutex<Shared>,
+    st: &BridgeStats,
+    stop: &AtomicBool,
+    link: &Link,
+    vehicle: &Mutex<(bool, u32)>,
+    tr: &Mutex<Vec<(Instant, Transition)>>,
+    status_pub: &zenoh::pubsub::Publisher<'_>,
+    accel_pub: &zenoh::pubsub::Publisher<'_>,
+    map_pub: &zenoh::pubsub::Publisher<'_>,
+    _rt: &tokio::runtime::Handle,
+) {
+    let period = Duration::from_secs_f32(1.0 / cfg.mavlink.setpoint_hz);
+    let control = Duration::from_secs_f32(1.0 / cfg.control_hz);
+    let deadline = Duration::from_millis(cfg.failsafe.policy_deadline_ms);
+    let target = (cfg.mavlink.target_system, cfg.mavlink.target_component);
+    let mut fs = Failsafe::new(cfg.failsafe.clone());
+    let started = Instant::now();
+    let mut last_engage_try: Option<Instant> = None;
+    let mut last_status = Instant::now() - Duration::from_secs(1);
+    let mut last_heartbeat = Instant::now() - Duration::from_secs(2);
+    let mut last_map = Instant::now();
+    let mut next = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        next += period;
+        let now = Instant::now();
+        let (tick, odom) = {
+            let Ok(g) = sh.lock() else { return };
+            let age = |t: Option<Instant>| t.map(|t| now.saturating_duration_since(t).as_millis() as u64);
+            let policy = match (&g.policy, g.inflight) {
+                (_, Some(since)) if now.saturating_duration_since(since) > deadline => Err(Reason::PolicyDeadline),
+                (Some((asked, r)), _) => {
+                    if now.saturating_duration_since(*asked) <= deadline + control + period {
+                        r.clone()
+                    } else {
+                        Err(Reason::PolicyDeadline)
+                    }
+                }
+                (None, _) => Err(Reason::PolicyDeadline),
+            };
+            let o = g.odom;
+            (
+                Tick {
+                    odom_age_ms: age(o.map(|o| o.at)),
+                    lidar_age_ms: age(g.lidar_at),
+                    has_goal: g.goal.is_some(),
+                    policy,
+                    position: o.map_or([0.0; 2], |o| [o.pos[0], o.pos[1]]),
+                    velocity: o.map_or([0.0; 2], |o| [o.vel[0], o.vel[1]]),
+                },
+                o,
+            )
+        };
+        let (h, change) = fs.decide(&tick);
+        let vz_ok = odom.map_or(0.0, |o| cfg.altitude.accel(o.pos[2], o.vel[2]));
+        let accel_enu = [h[0], h[1], vz_ok];
+        let (armed, custom_mode) = vehicle.lock().map(|v| *v).unwrap_or((false, 0));
+        let engaged = armed && mav::px4_main_mode(custom_mode) == mav::PX4_MAIN_OFFBOARD;
+        if let Ok(mut g) = sh.lock() {
+            g.cmd_prev = h;
+        }
+        let t_ms = started.elapsed().as_millis() as u32;
+        match link.send(&mav::accel_setpoint(t_ms, target, enu_to_ned(accel_enu))) {
+            Ok(true) => {
+                st.setpoints.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(false) => {}
+            Err(e) => tracing::warn!("setpoint: {e}"),
+        }
+        if last_heartbeat.elapsed() >= Duration::from_secs(1) {
+            let _ = link.send(&mav::companion_heartbeat());
+            last_heartbeat = Instant::now();
+        }
+        // Offboard entry: after streaming long enough, ask until the heartbeat shows it.
+        if cfg.offboard.auto_engage
+            && !engaged
+            && st.setpoints.load(Ordering::Relaxed) > 0
+            && started.elapsed().as_secs_f32() >= cfg.offboard.stream_before_s
+            && last_engage_try.is_none_or(|t| t.elapsed().as_secs_f32() >= cfg.offboard.retry_s)
+        {
+            tracing::info!(armed, mode = mav::px4_main_mode(custom_mode), "requesting OFFBOARD and arming");
+            let _ = link.send(&mav::set_offboard(target));
+            let _ = link.send(&mav::arm(target, true));
+            last_engage_try = Some(Instant::now());
+        }
+        if let Some(c) = &change {
+            if matches!(c.from, Mode::Nominal) {
+                st.engagements.fetch_add(1, Ordering::Relaxed);
+            }
+            let detail = match &c.to {
+                Mode::Nominal => "nominal: flying on policy commands".to_string(),
+                Mode::Hover(r) => format!("failsafe hover: {r}"),
+            };
+            tracing::info!(from = ?c.from, to = ?c.to, "{detail}");
+            if let Ok(mut t) = tr.lock() {
+                t.push((now, c.clone()));
+            }
+            put(status_pub, &status_msg(cfg.agent_id, fs.mode(), engaged, detail));
+            last_status = Instant::now();
+        } else if last_status.elapsed() >= Duration::from_millis(500) {
+            let detail = match fs.mode() {
+                Mode::Nominal => "nominal".to_string(),
+                Mode::Hover(r) => format!("failsafe hover: {r}"),
+            };
+            put(status_pub, &status_msg(cfg.agent_id, fs.mode(), engaged, detail));
+            last_status = Instant::now();
+        }
+        put(
+            accel_pub,
+            &AccelStamped {
+                header: Header::new(now_ns(), "world"),
+                accel: Accel {
+                    linear: Vector3::new(accel_enu[0] as f64, accel_enu[1] as f64, accel_enu[2] as f64),
+                    angular: Vector3::default(),
+                },
+            },
+        );
+        if last_map.elapsed() >= control {
+            last_map = Instant::now();
+            let img = sh.lock().ok().and_then(|g| {
+                let c = g.encoder.config();
+                Image::from_mono_f32(
+                    Header::new(now_ns(), "horizontal"),
+                    c.sectors as u32,
+                    c.history as u32,
+                    g.encoder.map(),
+                )
+                .ok()
+            });
+            if let Some(img) = img {
+                put(map_pub, &img);
+            }
+        }
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+}

@@ -1,0 +1,205 @@
+//! The bridge's configuration (TOML; every key optional, unknown keys are errors). The embedded
+//! default is `services/bridge/config/default.toml`.
+
+use crate::failsafe::{AltitudeHold, FailsafeConfig};
+use crate::ros::RosLayout;
+use dynav_proto::encoder::EncoderConfig;
+use serde::{Deserialize, Serialize};
+
+/// The embedded default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// Where the ROS 2 sensor topics come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosConfig {
+    /// Key layout.
+    pub layout: RosLayout,
+    /// The lidar topic (livox_ros_driver2, xfer_format 0: PointCloud2 in the lidar frame).
+    pub points_topic: String,
+    /// The odometry topic (Fast-LIO's `/Odometry`).
+    pub odom_topic: String,
+    /// Frame of the odometry's twist: `world` (what Fast-LIO fills in, whatever its
+    /// child_frame_id says) or `body` (the nav_msgs convention; rotated into W by the pose).
+    pub twist_frame: String,
+}
+
+impl Default for RosConfig {
+    fn default() -> Self {
+        Self {
+            layout: RosLayout::default(),
+            points_topic: "/livox/lidar".into(),
+            odom_topic: "/Odometry".into(),
+            twist_frame: "world".into(),
+        }
+    }
+}
+
+/// The MAVLink link to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MavlinkConfig {
+    /// Local UDP address to bind (PX4 SITL's offboard link sends to 14540).
+    pub listen: String,
+    /// Send to this address (`udpout`); empty = reply to the autopilot's datagrams (`udpin`).
+    pub peer: String,
+    /// Our system id.
+    pub system_id: u8,
+    /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// The autopilot's system id.
+    pub target_system: u8,
+    /// The autopilot's component id.
+    pub target_component: u8,
+    /// Setpoint stream rate, Hz (PX4 needs > 2 Hz; the issue asks >= 20).
+    pub setpoint_hz: f32,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            listen: "0.0.0.0:14540".into(),
+            peer: String::new(),
+            system_id: 1,
+            component_id: 191,
+            target_system: 1,
+            target_component: 1,
+            setpoint_hz: 50.0,
+        }
+    }
+}
+
+/// Offboard entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OffboardConfig {
+    /// Stream setpoints this long before asking for OFFBOARD (PX4 wants more than 1 s).
+    pub stream_before_s: f32,
+    /// Ask for OFFBOARD and arm by itself (else an operator does, e.g. from QGroundControl).
+    pub auto_engage: bool,
+    /// Repeat the mode and arm commands this often until the heartbeat shows both.
+    pub retry_s: f32,
+}
+
+impl Default for OffboardConfig {
+    fn default() -> Self {
+        Self { stream_before_s: 1.5, auto_engage: true, retry_s: 1.0 }
+    }
+}
+
+/// The whole bridge configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BridgeConfig {
+    /// Agent id of `dynav/agent/{id}/*` (status, goal, obs_map, accel_cmd).
+    pub agent_id: u32,
+    /// Policy to ask.
+    pub policy: String,
+    /// Policy decisions per second.
+    pub control_hz: f32,
+    /// Largest horizontal acceleration commanded, m/s^2 (the policy's a_max).
+    pub a_max: f32,
+    /// Initial goal `[x, y]` in W (also settable on `dynav/agent/{id}/goal`); none = wait.
+    pub goal: Option<[f32; 2]>,
+    /// ROS 2 inputs.
+    pub ros: RosConfig,
+    /// MAVLink.
+    pub mavlink: MavlinkConfig,
+    /// Offboard entry.
+    pub offboard: OffboardConfig,
+    /// Failsafe limits.
+    pub failsafe: FailsafeConfig,
+    /// Vertical loop.
+    pub altitude: AltitudeHold,
+    /// The encoder (must match the policy's observation spec; checked at start).
+    pub encoder: EncoderConfig,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            agent_id: 0,
+            policy: "dynav-default".into(),
+            control_hz: 20.0,
+            a_max: 6.0,
+            goal: None,
+            ros: RosConfig::default(),
+            mavlink: MavlinkConfig::default(),
+            offboard: OffboardConfig::default(),
+            failsafe: FailsafeConfig::default(),
+            altitude: AltitudeHold::default(),
+            encoder: EncoderConfig::default(),
+        }
+    }
+}
+
+/// Errors of the configuration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("bridge config: {0}")]
+pub struct ConfigError(pub String);
+
+impl BridgeConfig {
+    /// Parses and checks a TOML text.
+    ///
+    /// # Errors
+    /// [`ConfigError`] with the parser's or the check's message.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let c: BridgeConfig = toml::from_str(text).map_err(|e| ConfigError(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Checks ranges.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the first bad value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError(m));
+        if !(self.control_hz > 0.0 && self.control_hz <= 200.0) {
+            return bad(format!("control_hz = {} must be in (0, 200]", self.control_hz));
+        }
+        if self.mavlink.setpoint_hz < 20.0 {
+            return bad(format!("mavlink.setpoint_hz = {} is below 20 Hz", self.mavlink.setpoint_hz));
+        }
+        if !(self.a_max > 0.0) {
+            return bad("a_max must be positive".into());
+        }
+        let f = &self.failsafe;
+        if f.fence_min[0] >= f.fence_max[0] || f.fence_min[1] >= f.fence_max[1] {
+            return bad("failsafe.fence_min must be below fence_max on both axes".into());
+        }
+        if let Some(g) = self.goal {
+            if !f.inside(g) {
+                return bad(format!("goal {g:?} is outside the geofence {:?}..{:?}", f.fence_min, f.fence_max));
+            }
+        }
+        if !matches!(self.ros.twist_frame.as_str(), "world" | "body") {
+            return bad(format!("ros.twist_frame = {:?}: expected world or body", self.ros.twist_frame));
+        }
+        self.encoder.validate().map_err(|e| ConfigError(e.to_string()))?;
+        dynav_proto::keys::validate_chunk("policy name", &self.policy).map_err(|e| ConfigError(e.to_string()))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_default_is_the_default() {
+        assert_eq!(BridgeConfig::from_toml(DEFAULT_TOML).unwrap(), BridgeConfig::default());
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let e = BridgeConfig::from_toml("goal = [100.0, 0.0]\n").unwrap_err().to_string();
+        assert!(e.contains("outside the geofence"), "{e}");
+        let e = BridgeConfig::from_toml("[mavlink]\nsetpoint_hz = 5.0\n").unwrap_err().to_string();
+        assert!(e.contains("below 20 Hz"), "{e}");
+        let e =
+            BridgeConfig::from_toml("[ros]\nlayout = { kind = \"rmw_zenoh\", domain = 3 }\ntwist = 1\n").unwrap_err();
+        assert!(e.to_string().contains("unknown field"), "{e}");
+    }
+}
