@@ -138,6 +138,26 @@ impl PointCloud2 {
         ]
     }
 
+    /// A Livox driver `xfer_format` 0 cloud (see [`PointCloud2::livox_fields`]) of `points`:
+    /// intensity 100, tag 0x10 (single return), line = point index mod 4 (the Mid-360's four
+    /// laser lines), timestamp = `t0_s` + index x `dt_s` (seconds, as the driver writes them).
+    ///
+    /// # Panics
+    /// If there are more than `u32::MAX / 26` points.
+    pub fn from_livox(header: Header, points: &[[f32; 3]], t0_s: f64, dt_s: f64) -> Self {
+        let mut data = Vec::with_capacity(points.len() * Self::LIVOX_POINT_STEP as usize);
+        for (i, p) in points.iter().enumerate() {
+            for c in p {
+                data.extend_from_slice(&c.to_le_bytes());
+            }
+            data.extend_from_slice(&100.0f32.to_le_bytes());
+            data.push(0x10);
+            data.push((i % 4) as u8);
+            data.extend_from_slice(&(t0_s + i as f64 * dt_s).to_le_bytes());
+        }
+        Self::packed(header, points.len(), Self::livox_fields(), Self::LIVOX_POINT_STEP, data, points.iter().flatten())
+    }
+
     /// An unordered cloud (height 1) of `x, y, z` FLOAT32 points: offsets 0, 4, 8,
     /// `point_step` 12, little-endian, `is_dense` true unless a coordinate is not finite.
     ///
@@ -463,6 +483,19 @@ mod tests {
     }
 
     const PTS: [[f32; 3]; 3] = [[1.0, -2.0, 0.5], [3.25, 4.5, -0.125], [-7.0, 0.0, 9.75]];
+
+    #[test]
+    fn from_livox_is_the_drivers_layout() {
+        let c = PointCloud2::from_livox(Header::new(1, "livox_frame"), &PTS, 100.0, 1e-5);
+        let reference = livox_cloud(&PTS, false);
+        assert_eq!((&c.fields, c.is_bigendian, c.is_dense), (&reference.fields, false, true));
+        assert_eq!(c.data[..12], reference.data[..12], "x, y, z as the driver lays them out");
+        assert_eq!((c.data[16], c.data[26 + 17]), (0x10, 1), "tag, and the line of point 1");
+        assert_eq!(c.read_xyz().expect("read"), PTS);
+        assert_eq!((c.point_step, c.row_step, c.width), (26, 78, 3));
+        let ts = f64::from_le_bytes(c.data[26 + 18..26 + 26].try_into().expect("8 bytes"));
+        assert!((ts - 100.00001).abs() < 1e-9);
+    }
 
     #[test]
     fn from_xyz_layout_and_read_back() {

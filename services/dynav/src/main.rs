@@ -9,6 +9,7 @@ mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
+mod sitl_cmd;
 mod train_cmd;
 
 #[derive(Parser, Debug)]
@@ -36,6 +37,10 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Evaluate an ONNX policy on the benchmark scenarios (Table III).
     Eval(train_cmd::EvalArgs),
+    /// The drone bridge: ROS 2 lidar and odometry in, policy queries, PX4 setpoints out (MAVLink).
+    Bridge(sitl_cmd::BridgeArgs),
+    /// Virtual drones + bridges + a policy server: a benchmark scenario through the flight stack.
+    Sitl(sitl_cmd::SitlArgs),
     /// Record every sample on the bus to MCAP (ros2 profile) until Ctrl-C or SIGTERM.
     Record(record_cmd::RecordArgs),
     /// Republish a recording on the bus with its original timing (or scaled).
@@ -152,6 +157,16 @@ struct SimArgs {
     /// Lidar pattern published on points: mid360 or training (overrides the config).
     #[arg(long)]
     lidar: Option<String>,
+    /// Stand in for the real aircraft: one drone publishing the ROS 2 lidar and odometry topics
+    /// (zenoh-bridge-ros2dds keys) and speaking MAVLink as PX4 does, flown by `dynav bridge`.
+    #[arg(long)]
+    virtual_drone: bool,
+    /// Virtual drone: local MAVLink UDP address (PX4 SITL's).
+    #[arg(long, default_value = "0.0.0.0:14580", requires = "virtual_drone")]
+    mavlink_listen: String,
+    /// Virtual drone: the offboard computer's MAVLink address.
+    #[arg(long, default_value = "127.0.0.1:14540", requires = "virtual_drone")]
+    mavlink_peer: String,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -204,6 +219,8 @@ fn main() -> Result<()> {
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),
         Command::Eval(args) => train_cmd::eval(args, runtime()?),
+        Command::Bridge(args) => sitl_cmd::run_bridge(args, runtime()?),
+        Command::Sitl(args) => sitl_cmd::run_sitl(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
         Command::Replay(args) => record_cmd::replay(args),
         Command::Inspect(args) => record_cmd::inspect(args),
@@ -229,6 +246,18 @@ fn run_sim(args: SimArgs) -> Result<()> {
         };
     }
     let scenario = args.scenario.parse().context("--scenario")?;
+    if args.virtual_drone {
+        return sitl_cmd::run_virtual_drone(
+            cfg,
+            scenario,
+            args.seed,
+            args.episodes,
+            args.mavlink_listen,
+            args.mavlink_peer,
+            args.zenoh.to_bus(),
+            runtime()?,
+        );
+    }
     let service = dynav_sim::service::ServiceConfig {
         sim: cfg,
         scenario,

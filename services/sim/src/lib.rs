@@ -21,3 +21,4 @@ pub mod lidar;
 pub mod scenario;
 pub mod service;
 pub mod vec_env;
+pub mod virtual_drone;
