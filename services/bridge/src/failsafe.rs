@@ -94,7 +94,7 @@ impl Default for FailsafeConfig {
             lidar_timeout_ms: 200,
             brake_gain: 1.5,
             brake_accel: 3.0,
-            max_speed: 6.0,
+            max_speed: 8.0,
             resume_ticks: 2,
             fence_min: [-50.0, -50.0],
             fence_max: [50.0, 50.0],

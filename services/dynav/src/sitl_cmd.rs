@@ -211,14 +211,20 @@ async fn sitl(
     }
     let mut engagements = 0;
     let mut missed = 0;
+    let mut reasons: std::collections::BTreeMap<String, u64> = std::collections::BTreeMap::new();
     for b in bridges {
+        for (_, t) in b.transitions() {
+            if let (dynav_bridge::failsafe::Mode::Nominal, dynav_bridge::failsafe::Mode::Hover(r)) = (&t.from, &t.to) {
+                *reasons.entry(r.to_string()).or_default() += 1;
+            }
+        }
         engagements += b.stats().engagements.load(Ordering::Relaxed);
         missed += b.stats().policy_missed.load(Ordering::Relaxed);
         b.shutdown().await;
     }
     print!("{}", format_episodes(&episodes));
     println!(
-        "bridge failsafe engagements {engagements}, policy replies missed {missed}, offboard losses {losses}, final speeds {:?} m/s",
+        "bridge failsafe engagements {engagements} {reasons:?}, policy replies missed {missed}, offboard losses {losses}, final speeds {:?} m/s",
         final_speeds.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>()
     );
     let through_bridge = aggregate(episodes.iter().map(|(_, m)| m));
