@@ -128,7 +128,7 @@ impl ObstacleEncoder {
                 [a.cos() as f32, a.sin() as f32]
             })
             .collect();
-        let quarter = (n % 4 == 0 && n / 4 <= 64).then(|| {
+        let quarter = (n.is_multiple_of(4) && n / 4 <= 64).then(|| {
             (1..n / 4)
                 .map(|b| {
                     let a = std::f64::consts::TAU * b as f64 / n as f64;

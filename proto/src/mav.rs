@@ -209,7 +209,6 @@ pub fn ack(command: mav::MavCmd, accepted: bool) -> MavMessage {
     MavMessage::COMMAND_ACK(mav::COMMAND_ACK_DATA {
         command,
         result: if accepted { mav::MavResult::MAV_RESULT_ACCEPTED } else { mav::MavResult::MAV_RESULT_DENIED },
-        ..mav::COMMAND_ACK_DATA::DEFAULT
     })
 }
 

@@ -52,8 +52,7 @@ async fn pair(
     stop: Arc<AtomicBool>,
 ) -> (dynav_bridge::bridge::Bridge, std::thread::JoinHandle<Result<VirtualDroneSummary, dynav_sim::SimError>>) {
     let (bport, vport) = (free_udp(), free_udp());
-    let mut bc = BridgeConfig::default();
-    bc.agent_id = k;
+    let mut bc = BridgeConfig { agent_id: k, ..BridgeConfig::default() };
     bc.ros.layout = RosLayout::Ros2dds { namespace: format!("uav{k}") };
     bc.mavlink.listen = format!("127.0.0.1:{bport}");
     let bridge = dynav_bridge::bridge::start(&s.drone, bc).await.expect("bridge");

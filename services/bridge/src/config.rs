@@ -161,7 +161,7 @@ impl BridgeConfig {
         if self.mavlink.setpoint_hz < 20.0 {
             return bad(format!("mavlink.setpoint_hz = {} is below 20 Hz", self.mavlink.setpoint_hz));
         }
-        if !(self.a_max > 0.0) {
+        if self.a_max.is_nan() || self.a_max <= 0.0 {
             return bad("a_max must be positive".into());
         }
         let f = &self.failsafe;

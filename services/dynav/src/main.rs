@@ -247,16 +247,15 @@ fn run_sim(args: SimArgs) -> Result<()> {
     }
     let scenario = args.scenario.parse().context("--scenario")?;
     if args.virtual_drone {
-        return sitl_cmd::run_virtual_drone(
+        let vc = sitl_cmd::virtual_drone_config(
             cfg,
             scenario,
             args.seed,
             args.episodes,
             args.mavlink_listen,
-            args.mavlink_peer,
-            args.zenoh.to_bus(),
-            runtime()?,
-        );
+            &args.mavlink_peer,
+        )?;
+        return sitl_cmd::run_virtual_drone(vc, args.zenoh.to_bus(), runtime()?);
     }
     let service = dynav_sim::service::ServiceConfig {
         sim: cfg,

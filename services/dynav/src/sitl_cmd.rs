@@ -256,23 +256,30 @@ async fn sitl(
     Ok(())
 }
 
-/// `dynav sim --virtual-drone`.
-pub fn run_virtual_drone(
+/// The virtual drone's settings from `dynav sim --virtual-drone` arguments.
+///
+/// # Errors
+/// If `mavlink_peer` is not an `ip:port`.
+pub fn virtual_drone_config(
     sim: dynav_sim::config::SimConfig,
     scenario: Scenario,
     seed: u64,
     episodes: Option<u64>,
     mavlink_listen: String,
-    mavlink_peer: String,
-    bus_cfg: BusConfig,
-    rt: tokio::runtime::Runtime,
-) -> Result<()> {
+    mavlink_peer: &str,
+) -> Result<VirtualDroneConfig> {
     let mut vc = VirtualDroneConfig::new(sim);
     vc.scenario = scenario;
     vc.seed = seed;
     vc.episodes = episodes;
     vc.mavlink_listen = mavlink_listen;
     vc.mavlink_peer = mavlink_peer.parse().with_context(|| format!("--mavlink-peer {mavlink_peer:?}"))?;
+    Ok(vc)
+}
+
+/// `dynav sim --virtual-drone`.
+pub fn run_virtual_drone(vc: VirtualDroneConfig, bus_cfg: BusConfig, rt: tokio::runtime::Runtime) -> Result<()> {
+    let scenario = vc.scenario;
     let session = rt.block_on(bus::open(&bus_cfg))?;
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();

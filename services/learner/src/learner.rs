@@ -381,10 +381,10 @@ impl Learner {
             if self.opts.progress {
                 eprintln!("{}", progress_line(&ts));
             }
-            if self.cfg.checkpoint.every_updates > 0 && self.updates % self.cfg.checkpoint.every_updates == 0 {
+            if self.cfg.checkpoint.every_updates > 0 && self.updates.is_multiple_of(self.cfg.checkpoint.every_updates) {
                 self.checkpoint(wall)?;
             }
-            let eval_due = self.cfg.eval.every_updates > 0 && self.updates % self.cfg.eval.every_updates == 0;
+            let eval_due = self.cfg.eval.every_updates > 0 && self.updates.is_multiple_of(self.cfg.eval.every_updates);
             if eval_due && eval_running.as_ref().is_none_or(|h| h.is_finished()) {
                 eval_running = Some(self.spawn_eval(session, rt, eval_tx.clone(), eval_stop.clone())?);
             }

@@ -210,7 +210,7 @@ pub fn gae(
     lambda: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     let n = bootstrap.len();
-    assert!(n > 0 && values.len() % n == 0, "values must hold whole steps of {n} envs");
+    assert!(n > 0 && values.len().is_multiple_of(n), "values must hold whole steps of {n} envs");
     assert!(rewards.len() == values.len() && terminated.len() == values.len() && truncated.len() == values.len());
     let t_len = values.len() / n;
     let mut adv = vec![0.0; values.len()];
