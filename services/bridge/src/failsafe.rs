@@ -295,7 +295,8 @@ mod tests {
 
     #[test]
     fn every_reason_is_detected() {
-        let f = Failsafe::new(FailsafeConfig::default());
+        let six = FailsafeConfig { max_speed: 6.0, ..FailsafeConfig::default() };
+        let f = Failsafe::new(six.clone());
         assert_eq!(f.problem(&Tick { odom_age_ms: None, ..good() }), Some(Reason::StaleOdometry));
         assert_eq!(f.problem(&Tick { odom_age_ms: Some(201), ..good() }), Some(Reason::StaleOdometry));
         assert_eq!(f.problem(&Tick { lidar_age_ms: None, ..good() }), Some(Reason::StaleLidar));
@@ -304,7 +305,7 @@ mod tests {
         assert_eq!(f.problem(&Tick { velocity: [5.0, 4.0], ..good() }), Some(Reason::OverSpeed));
         assert_eq!(f.problem(&good()), None);
         // Over-speed hysteresis: 5.5 m/s is fine nominally, not while braking from over-speed.
-        let mut g = Failsafe::new(FailsafeConfig::default());
+        let mut g = Failsafe::new(six);
         g.decide(&Tick { velocity: [6.5, 0.0], ..good() });
         assert_eq!(g.problem(&Tick { velocity: [5.5, 0.0], ..good() }), Some(Reason::OverSpeed));
     }

@@ -88,10 +88,11 @@ impl FromStr for Preset {
 
 /// The default preset.
 ///
-/// `small` for now: issue 4 asks for the largest preset that meets the training-time target
-/// (90 % success on scenario 1 within 2 h on 2 cores), and that is to be confirmed by
-/// training-time measurements once PPO runs.
-pub const DEFAULT_PRESET: Preset = Preset::Small;
+/// `tiny`: the preset measured to meet the training-time target (90 % success on scenario 1
+/// within 2 h on 2 cores; see models/dynav-default/README.md). `small` costs ~2.5x more per
+/// learner sample (`dynav bench train`) and has not been trained to the target here yet, so it is
+/// not the default until a run shows it.
+pub const DEFAULT_PRESET: Preset = Preset::Tiny;
 
 /// Sizes and initialisation of the policy network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,5 +1,5 @@
 //! dynav-learner: the policy network (burn) and its ONNX export to the policy contract
-//! (DESIGN §7). PPO, rollout workers and checkpoints come next (issue 4, items 3-5).
+//! (DESIGN §7), PPO, the learner service and its rollout workers, checkpoints, evaluation.
 //!
 //! * [`config`]: [`NetConfig`], the network's sizes as a named [`Preset`] (`paper`, `small`,
 //!   `tiny`) with optional overrides, TOML-friendly.
@@ -8,11 +8,18 @@
 //!   log-std and a critic. Seeded initialisation: the same config and seed give the same weights.
 //! * [`export`]: the ONNX ModelProto of a network, meeting `dynav_policy::spec` (dynamic batch,
 //!   named inputs and outputs, metadata); ONNX Runtime and the burn forward pass agree.
+//! * [`ppo`]: GAE, the clipped losses, Adam on flat parameters with a global gradient clip,
+//!   [`ppo::Trainer`]; ML-Agents' defaults.
+//! * [`worker`]: SEED-style rollout workers (VecEnv + the policy server's `act`, stochastic),
+//!   publishing `RolloutChunk`s; [`learner`]: the learner service (chunks in, PPO updates,
+//!   `PolicyUpdate` and `TrainStats` out, checkpoints, JSONL log, periodic evaluation);
+//!   [`local`]: all of it in one process; [`train`]: the training config.
+//! * [`eval`]: deterministic evaluation on the benchmark scenarios with a fixed seed set;
+//!   [`checkpoint`]: the checkpoint file; [`curve`]: the learning-curve SVG; [`bench`]: the
+//!   learner and whole-loop throughput table.
 //!
-//! **Default preset.** [`DEFAULT_PRESET`] is `small` for now. Issue 4 asks for the largest
-//! preset that meets the training-time target (90 % success on scenario 1 within 2 h on 2
-//! cores); that is to be confirmed by training-time measurements once PPO runs, and the default
-//! may change then.
+//! **Default preset.** [`DEFAULT_PRESET`] is `tiny`, the preset whose training run met the
+//! training-time target on this project's 2-core machine (models/dynav-default/README.md).
 //!
 //! **Inputs.** The network takes raw SI observations and scales them itself by fixed constants
 //! (the exported graph does the same with a `Mul` by a constant): velocity / [`VELOCITY_SCALE`]

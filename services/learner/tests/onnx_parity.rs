@@ -75,7 +75,7 @@ fn the_contract_check_accepts_the_export_and_the_names_match_the_spec() {
     meta.encoder.d_max = 8.0;
     let bytes = export_onnx(&net, &meta).expect("export");
     let model = PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("contract");
-    assert_eq!(model.meta().preset, "small");
+    assert_eq!(model.meta().preset, dynav_learner::DEFAULT_PRESET.name());
     assert_eq!(model.meta().obs_spec, dynav_proto::obs::obs_spec(&meta.encoder));
     assert_ne!(model.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
     assert_eq!(model.output_names(), spec::OUTPUTS.map(|(n, _)| n.to_string()));
