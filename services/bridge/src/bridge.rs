@@ -3,8 +3,8 @@
 //! * Sensors: PointCloud2 (lidar frame) and Odometry (W) on the configured ROS 2 keys, goals on
 //!   `dynav/agent/{id}/goal`. Each sub-scan goes into the obstacle-map encoder with the attitude
 //!   and position of the newest odometry — the same encoder, and the same call, as the simulator.
-//! * Policy loop (`control_hz`): one `act` query per decision, deterministic, with the
-//!   failsafe's deadline.
+//! * Policy loop: one `act` query per lidar sub-scan (at least every `1 / control_hz`),
+//!   deterministic, with the failsafe's deadline.
 //! * Setpoint loop (`mavlink.setpoint_hz`, a thread of its own so a slow query never thins the
 //!   stream): the failsafe decides between the policy's acceleration and braking to hover, the
 //!   altitude hold adds the vertical component, and the result goes to PX4 in NED. Offboard entry
@@ -205,6 +205,9 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
     }));
     let stats = Arc::new(BridgeStats::default());
     let stop = Arc::new(AtomicBool::new(false));
+    // A decision per lidar sub-scan (the paper's control rate is the sub-scan rate); the policy
+    // loop also wakes on its own period, so a silent lidar still reaches the failsafe.
+    let scan_ready = Arc::new(tokio::sync::Notify::new());
     let transitions = Arc::new(Mutex::new(Vec::new()));
     let bus = |e: zenoh::Error| BridgeError::Bus(e.to_string());
 
@@ -233,7 +236,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
         );
     }
     {
-        let (sh, st) = (shared.clone(), stats.clone());
+        let (sh, st, ready) = (shared.clone(), stats.clone(), scan_ready.clone());
         subs.push(
             session
                 .declare_subscriber(pc2_key.clone())
@@ -253,6 +256,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                         g.lidar_at = Some(Instant::now());
                         st.scans.fetch_add(1, Ordering::Relaxed);
                     }
+                    ready.notify_one();
                 })
                 .await
                 .map_err(bus)?,
@@ -363,11 +367,10 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
         let period = Duration::from_secs_f32(1.0 / cfg.control_hz);
         let policy = cfg.policy.clone();
         let a_max = cfg.a_max;
+        let ready = scan_ready.clone();
         tasks.push(tokio::spawn(async move {
-            let mut tick = tokio::time::interval(period);
-            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
             while !stop.load(Ordering::Relaxed) {
-                tick.tick().await;
+                let _ = tokio::time::timeout(period, ready.notified()).await;
                 let req = {
                     let Ok(g) = sh.lock() else { break };
                     let (Some(o), Some(goal), Some(_)) = (g.odom, g.goal, g.lidar_at) else { continue };
@@ -390,10 +393,9 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                 }
                 let answer = match tokio::time::timeout(deadline, client.act(&req)).await {
                     Ok(Ok(r)) => match r.accel_of(0) {
+                        // Per axis, as the simulator clips a policy's action.
                         Some(a) if asked.elapsed() <= deadline => {
-                            let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
-                            let s = if n > a_max { a_max / n } else { 1.0 };
-                            Ok([a[0] * s, a[1] * s])
+                            Ok([a[0].clamp(-a_max, a_max), a[1].clamp(-a_max, a_max)])
                         }
                         Some(_) => Err(Reason::PolicyDeadline),
                         None => Err(Reason::PolicyError("empty reply".into())),

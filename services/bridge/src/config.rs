@@ -97,7 +97,7 @@ pub struct BridgeConfig {
     pub policy: String,
     /// Policy decisions per second.
     pub control_hz: f32,
-    /// Largest horizontal acceleration commanded, m/s^2 (the policy's a_max).
+    /// Largest horizontal acceleration commanded per axis, m/s^2 (the policy's a_max).
     pub a_max: f32,
     /// Initial goal `[x, y]` in W (also settable on `dynav/agent/{id}/goal`); none = wait.
     pub goal: Option<[f32; 2]>,

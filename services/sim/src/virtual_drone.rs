@@ -272,12 +272,12 @@ fn fly(
                 last_goal = Instant::now() - Duration::from_secs(2);
             }
         }
-        // Sensors, as the drone's ROS 2 drivers publish them.
+        // Sensors, as the drone's ROS 2 drivers publish them: the pose of the scan first, so the
+        // bridge encodes the sub-scan with the attitude it was taken at.
         let stamp = now_ns();
         let d = env.drone();
         let att = d.attitude();
         let t0 = stamp as f64 * 1e-9;
-        put(points_pub, &PointCloud2::from_livox(Header::new(stamp, "livox_frame"), env.points(), t0, 5e-6));
         put(
             odom_pub,
             &Odometry::new(
@@ -293,6 +293,7 @@ fn fly(
                 },
             ),
         );
+        put(points_pub, &PointCloud2::from_livox(Header::new(stamp, "livox_frame"), env.points(), t0, 5e-6));
         if last_goal.elapsed() >= Duration::from_secs(1) {
             let g = env.goal();
             put(
