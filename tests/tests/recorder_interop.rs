@@ -28,7 +28,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-const RAW_KEY: &str = "dynav/train/stats";
+const RAW_KEY: &str = "dynav/lab/notes";
 const RAW_PAYLOAD: &[u8] = b"raw-stats-1";
 
 struct Session {

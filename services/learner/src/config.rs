@@ -3,7 +3,7 @@
 //! In TOML (`[network]` of a learner config, or a file of its own):
 //!
 //! ```toml
-//! preset = "small"        # paper | small | tiny; the sizes below default to the preset's
+//! preset = "tiny"         # paper | small | tiny; the sizes below default to the preset's
 //! # channels = [8, 16, 16] # output channels of each IMPALA stack
 //! # blocks = 1             # residual blocks per stack
 //! # dense = 128            # width of the dense layer after the encoder
@@ -272,7 +272,7 @@ mod tests {
             (t.channels.as_slice(), t.blocks, t.dense, t.mlp.as_slice()),
             (&[4, 8, 8][..], 1, 64, &[64, 64][..])
         );
-        assert_eq!(NetConfig::default(), s);
+        assert_eq!(NetConfig::default(), t, "the default preset is tiny");
         assert_eq!(p.spatial_sides(36), vec![18, 9, 5]);
     }
 

@@ -340,6 +340,8 @@ mod tests {
         assert!(k.ty.is_none());
         assert!(k.unknown_reason.as_deref().unwrap_or_default().contains("no embedded .msg"), "{k:?}");
         let k = r.resolve("dynav/train/stats");
+        assert_eq!(k.ty.as_ref().map(|t| t.ros_type.as_str()), Some("dynav_msgs/msg/TrainStats"));
+        let k = r.resolve("dynav/lab/notes");
         assert!(k.ty.is_none() && k.unknown_reason.is_some());
         let k = r.resolve("somewhere/else");
         assert!(k.unknown_reason.as_deref().unwrap_or_default().contains("--type"), "{k:?}");
