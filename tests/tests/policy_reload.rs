@@ -108,7 +108,8 @@ fn twenty_swaps_under_load_lose_nothing_and_never_mix_versions() {
         let wait_version = |v: u64| {
             let srv = &srv;
             async move {
-                for _ in 0..200 {
+                // Up to 10 s: a loaded CI machine can take seconds to load and swap a model.
+                for _ in 0..1000 {
                     if srv.version("live") == Some(v) {
                         return;
                     }

@@ -356,6 +356,8 @@ impl Learner {
             let progress = (self.env_steps as f32 / total as f32).clamp(0.0, 1.0);
             let stats = self.trainer.update(&buf, progress);
             buf.clear();
+            // The update's own time is not the workers' silence.
+            last_heard = Instant::now();
             self.env_steps += collected;
             self.updates += 1;
             self.version += 1;
