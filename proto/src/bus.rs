@@ -131,6 +131,11 @@ pub async fn open(bus: &BusConfig) -> Result<zenoh::Session, OpenError> {
     zenoh::open(zenoh_config(bus)?).await.map_err(|e| OpenError::Open(e.to_string()))
 }
 
+/// A free UDP port on 127.0.0.1 (MAVLink links of tests and `dynav sitl`).
+pub fn free_loopback_udp_port() -> std::io::Result<u16> {
+    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
 /// A free TCP port on 127.0.0.1 (for tests and embedded setups that must know the port).
 pub fn free_loopback_port() -> std::io::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;

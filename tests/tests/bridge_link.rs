@@ -22,10 +22,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-fn free_udp() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").expect("udp").local_addr().expect("addr").port()
-}
-
 struct Stack {
     link: ImpairedLink,
     ground: zenoh::Session,
@@ -51,7 +47,8 @@ async fn pair(
     vc: VirtualDroneConfig,
     stop: Arc<AtomicBool>,
 ) -> (dynav_bridge::bridge::Bridge, std::thread::JoinHandle<Result<VirtualDroneSummary, dynav_sim::SimError>>) {
-    let (bport, vport) = (free_udp(), free_udp());
+    let (bport, vport) =
+        (bus::free_loopback_udp_port().expect("udp port"), bus::free_loopback_udp_port().expect("udp port"));
     let mut bc = BridgeConfig { agent_id: k, ..BridgeConfig::default() };
     bc.ros.layout = RosLayout::Ros2dds { namespace: format!("uav{k}") };
     bc.mavlink.listen = format!("127.0.0.1:{bport}");

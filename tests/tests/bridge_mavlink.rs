@@ -20,7 +20,7 @@ use std::time::Duration;
 async fn pymavlink_autopilot_receives_ned_acceleration_setpoints_and_the_offboard_handshake() {
     let python = dynav_tests::python();
     let script = dynav_tests::workspace_root().join("tests/python/fake_px4.py");
-    let port = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp").local_addr().expect("addr").port();
+    let port = bus::free_loopback_udp_port().expect("udp port");
     let session = bus::open(&BusConfig::peer(
         vec![format!("tcp/127.0.0.1:{}", bus::free_loopback_port().expect("port"))],
         vec![],

@@ -12,6 +12,12 @@ pub struct Header {
     pub frame_id: String,
 }
 
+/// Wall-clock time in nanoseconds since the Unix epoch (0 if the clock is before it): the stamp
+/// of every message the services publish.
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
 impl Header {
     /// A header stamped `stamp_ns` nanoseconds after the clock's epoch, in frame `frame_id`.
     pub fn new(stamp_ns: u64, frame_id: impl Into<String>) -> Self {

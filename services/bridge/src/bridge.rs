@@ -22,7 +22,7 @@ use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, PointStamped, Vector3};
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::msg::RosMessage;
 use dynav_proto::{cdr, keys};
 use mavlink::dialects::common::{MavMessage, MavModeFlag};
@@ -121,10 +121,6 @@ impl Bridge {
             let _ = tokio::task::spawn_blocking(move || t.join()).await;
         }
     }
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn decode<T: RosMessage>(payload: &[u8], what: &str) -> Option<T> {

@@ -68,11 +68,6 @@ pub struct BridgeArgs {
     pub zenoh: crate::ZenohArgs,
 }
 
-fn free_udp_port() -> Result<u16> {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
-    Ok(s.local_addr()?.port())
-}
-
 fn bridge_base(path: &Option<PathBuf>) -> Result<BridgeConfig> {
     Ok(match path {
         Some(p) => {
@@ -170,7 +165,7 @@ async fn sitl(
     let mut handles = Vec::new();
     for k in 0..drones {
         let quota = args.episodes / drones + usize::from(k < args.episodes % drones);
-        let (bport, vport) = (free_udp_port()?, free_udp_port()?);
+        let (bport, vport) = (bus::free_loopback_udp_port()?, bus::free_loopback_udp_port()?);
         let mut bc = base.clone();
         bc.agent_id = k as u32;
         bc.policy = policy.clone();

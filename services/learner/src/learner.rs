@@ -21,7 +21,7 @@ use crate::{curve, export_onnx, ExportMeta};
 use burn::tensor::Device;
 use dynav_policy::PolicyClient;
 use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
@@ -525,10 +525,6 @@ impl Learner {
             workers: workers as u32,
         }
     }
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn write_json_line<T: serde::Serialize>(

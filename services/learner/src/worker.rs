@@ -11,7 +11,7 @@
 use crate::train::TrainError;
 use dynav_policy::PolicyClient;
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats, COMMAND_LEN, STATE_LEN};
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::{EpisodeMetrics, Outcome};
@@ -64,10 +64,6 @@ pub struct WorkerSummary {
     pub env_steps: u64,
     /// Act queries that failed and were retried.
     pub act_retries: u64,
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// The act request for every observation of `batch`.

@@ -24,7 +24,7 @@ use dynav_proto::bus::BusConfig;
 use dynav_proto::cdr;
 use dynav_proto::keys::{self, Key, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActExchange, ActReply, ActRequest, PolicyInfo, PolicyStatus, PolicyUpdate};
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::std_msgs::{now_ns, Header};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -176,10 +176,6 @@ impl Server {
         })
         .await;
     }
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 fn encode<T: serde::Serialize>(msg: &T) -> Vec<u8> {

@@ -28,7 +28,7 @@ use dynav_proto::mav::{self, Link};
 use dynav_proto::msg::geometry_msgs::{Point, PointStamped, Pose, Quaternion, Twist, Vector3};
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::PointCloud2;
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::{cdr, keys};
 use mavlink::dialects::common::{MavCmd, MavFrame, MavMessage};
 use std::net::SocketAddr;
@@ -158,10 +158,6 @@ fn brake(v: [f32; 2]) -> [f32; 2] {
     } else {
         a
     }
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'_>, msg: &T) {
