@@ -52,6 +52,8 @@ async fn pair(
     let mut bc = BridgeConfig { agent_id: k, ..BridgeConfig::default() };
     bc.ros.layout = RosLayout::Ros2dds { namespace: format!("uav{k}") };
     bc.mavlink.listen = format!("127.0.0.1:{bport}");
+    bc.mavlink.peer = format!("127.0.0.1:{vport}");
+    bc.offboard.auto_engage = true;
     let bridge = dynav_bridge::bridge::start(&s.drone, bc).await.expect("bridge");
     let mut vc = vc;
     vc.agent_id = k;

@@ -173,3 +173,99 @@ fn twenty_swaps_under_load_lose_nothing_and_never_mix_versions() {
         srv.shutdown().await;
     });
 }
+
+/// `info` reports a swapped-in model at once (not after the next act batch); `info` for a name
+/// nobody serves gets an error reply at once (not silence until the timeout); an update that
+/// claims version u64::MAX is refused, so the next legitimate update still swaps in.
+#[test]
+fn info_follows_a_swap_unknown_names_are_answered_and_absurd_versions_are_refused() {
+    let dir = dynav_tests::TempDir::new("policy-info");
+    let obs = dynav_tests::default_obs_spec();
+    let specs: Vec<_> = [(1u64, "v1"), (2, "v2"), (3, "v3"), (u64::MAX, "vmax")]
+        .iter()
+        .map(|(v, f)| json!({"file": format!("{f}.onnx"), "preset": "small", "name": "live", "version": v, "obs_spec": obs, "seed": 7}))
+        .collect();
+    dynav_tests::make_policy_models(dir.path(), &serde_json::Value::Array(specs));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    rt.block_on(async {
+        let ep = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
+        let srv_session = open(BusConfig::peer(vec![ep.clone()], vec![])).await;
+        let mut cfg = ServerConfig::new(vec![ModelSource { name: "live".into(), path: dir.path().join("v1.onnx") }]);
+        cfg.watch = None;
+        let srv = server::start(&srv_session, cfg).await.expect("server");
+        let cli = open(BusConfig::peer(vec![], vec![ep])).await;
+        let client = PolicyClient::new(&cli, "live", Duration::from_secs(2)).expect("client");
+        let mut first = None;
+        for _ in 0..100 {
+            if let Ok(i) = client.info().await {
+                first = Some(i);
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        assert_eq!(first.expect("info").version, 1);
+        let refusals = cli.declare_subscriber("dynav/policy/live/status").await.expect("sub");
+        let publisher = cli.declare_publisher("dynav/policy/live/update").await.expect("pub");
+        let send = |f: &str, v: u64| {
+            let bytes = std::fs::read(dir.path().join(f)).expect("read model");
+            let msg = PolicyUpdate {
+                header: Header::default(),
+                policy: "live".into(),
+                version: v,
+                sha256: dynav_policy::runtime::sha256_bytes(&bytes),
+                onnx: bytes,
+            };
+            cdr::encode(&msg).expect("encode")
+        };
+        // No act request is made: info alone must show the swap.
+        let info_reaches = |v: u64| {
+            let client = &client;
+            async move {
+                for _ in 0..250 {
+                    if let Ok(i) = client.info().await {
+                        if i.version == v {
+                            return i;
+                        }
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                panic!("info never reported version {v}");
+            }
+        };
+        publisher.put(send("v2.onnx", 2)).await.expect("put");
+        let i = info_reaches(2).await;
+        let v2_sha = dynav_policy::runtime::sha256_bytes(&std::fs::read(dir.path().join("v2.onnx")).expect("read"));
+        assert_eq!(i.onnx_sha256, v2_sha, "the SHA follows the version");
+
+        // A name nobody serves: an answer naming what is served, well before the timeout.
+        let nobody = PolicyClient::new(&cli, "nobody", Duration::from_secs(3)).expect("client");
+        let asked = std::time::Instant::now();
+        let e = nobody.info().await.expect_err("nobody serves it");
+        assert!(asked.elapsed() < Duration::from_secs(2), "answered after {:?}", asked.elapsed());
+        let text = e.to_string();
+        assert!(text.contains("no policy named \"nobody\"") && text.contains("live"), "{text}");
+
+        // u64::MAX is refused; v3 still swaps in after it.
+        publisher.put(send("vmax.onnx", u64::MAX)).await.expect("put");
+        let mut refused = None;
+        for _ in 0..250 {
+            while let Ok(Some(s)) = refusals.try_recv() {
+                if let Ok(st) = cdr::decode::<PolicyStatus>(&s.payload().to_bytes()) {
+                    if st.event == PolicyStatus::EVENT_REFUSED {
+                        refused = Some(st);
+                    }
+                }
+            }
+            if refused.is_some() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let refused = refused.expect("the u64::MAX update is refused");
+        assert!(refused.detail.contains("jumps more than"), "{refused:?}");
+        publisher.put(send("v3.onnx", 3)).await.expect("put");
+        info_reaches(3).await;
+        assert_eq!(srv.version("live"), Some(3));
+        srv.shutdown().await;
+    });
+}

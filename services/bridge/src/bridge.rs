@@ -7,17 +7,21 @@
 //!   deterministic, with the failsafe's deadline.
 //! * Setpoint loop (`mavlink.setpoint_hz`, a thread of its own so a slow query never thins the
 //!   stream): the failsafe decides between the policy's acceleration and braking to hover, the
-//!   altitude hold adds the vertical component, and the result goes to PX4 in NED. Offboard entry
-//!   as PX4 wants it: stream first, then OFFBOARD and arm, repeated until the heartbeat shows both.
+//!   altitude hold adds the vertical component, and the result goes to PX4 in NED; without fresh
+//!   odometry it sends a zero-velocity setpoint instead (see [`crate::failsafe`]). Offboard entry,
+//!   only with `offboard.auto_engage` and only while every input is fresh: stream to a heard
+//!   autopilot first, then OFFBOARD and arm, repeated until the heartbeat shows both.
+//! * MAVLink: one fixed autopilot address and (system, component) id, optionally signed; anything
+//!   else is dropped, counted and logged. No autopilot heartbeat within its timeout is a failsafe.
 //! * Out: `dynav/agent/{id}/status` (AgentStatus: mode and, in `detail`, the failsafe reason; on
 //!   every transition and at 2 Hz), `accel_cmd` (the command actually sent, ENU), `obs_map`.
 
 use crate::config::BridgeConfig;
-use crate::failsafe::{Failsafe, Mode, Reason, Tick, Transition};
+use crate::failsafe::{EngageGate, Failsafe, Mode, OdomSample, PolicyReply, Reason, Setpoint, Tick, Transition};
 use dynav_policy::PolicyClient;
 use dynav_proto::encoder::ObstacleEncoder;
 use dynav_proto::frames::enu_to_ned;
-use dynav_proto::mav::{self, Link};
+use dynav_proto::mav::{self, Dropped, Link};
 use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, PointStamped, Vector3};
 use dynav_proto::msg::nav_msgs::Odometry;
@@ -87,6 +91,18 @@ pub struct BridgeStats {
     pub scans: AtomicU64,
     /// Goals refused (outside the fence).
     pub goals_refused: AtomicU64,
+    /// Autopilot heartbeats believed.
+    pub heartbeats: AtomicU64,
+    /// OFFBOARD + arm requests sent.
+    pub engage_requests: AtomicU64,
+}
+
+/// The autopilot as its heartbeats describe it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Vehicle {
+    armed: bool,
+    custom_mode: u32,
+    heard_at: Option<Instant>,
 }
 
 /// A running bridge.
@@ -94,6 +110,7 @@ pub struct BridgeStats {
 pub struct Bridge {
     stop: Arc<AtomicBool>,
     stats: Arc<BridgeStats>,
+    link: Arc<Link>,
     transitions: Arc<Mutex<Vec<(Instant, Transition)>>>,
     threads: Vec<std::thread::JoinHandle<()>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
@@ -104,6 +121,11 @@ impl Bridge {
     /// Counters.
     pub fn stats(&self) -> &Arc<BridgeStats> {
         &self.stats
+    }
+
+    /// The MAVLink link (its counters of dropped datagrams and frames).
+    pub fn link(&self) -> &Link {
+        &self.link
     }
 
     /// Every mode transition so far.
@@ -233,6 +255,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
     }
     {
         let (sh, st, ready) = (shared.clone(), stats.clone(), scan_ready.clone());
+        let odom_timeout = Duration::from_millis(cfg.failsafe.odom_timeout_ms);
         subs.push(
             session
                 .declare_subscriber(pc2_key.clone())
@@ -246,7 +269,8 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                         }
                     };
                     if let Ok(mut g) = sh.lock() {
-                        let Some(o) = g.odom else { return };
+                        // A sub-scan is rotated with the newest attitude: only while it is fresh.
+                        let Some(o) = g.odom.filter(|o| o.at.elapsed() <= odom_timeout) else { return };
                         let pos = V3::new(o.pos[0], o.pos[1], o.pos[2]);
                         g.encoder.push(&points, &o.att, &pos);
                         g.lidar_at = Some(Instant::now());
@@ -304,54 +328,24 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
     let accel_pub = publ(keys::agent_accel_cmd(id), false)?;
     let map_pub = publ(keys::agent_obs_map(id), false)?;
 
-    // MAVLink.
-    let peer = if cfg.mavlink.peer.is_empty() {
-        None
-    } else {
-        Some(
-            cfg.mavlink
-                .peer
-                .parse()
-                .map_err(|e| crate::config::ConfigError(format!("mavlink.peer {:?}: {e}", cfg.mavlink.peer)))?,
-        )
-    };
-    let link = Arc::new(Link::bind(&cfg.mavlink.listen, peer, cfg.mavlink.system_id, cfg.mavlink.component_id)?);
-    tracing::info!(listen = %cfg.mavlink.listen, "MAVLink link open");
-    let vehicle = Arc::new(Mutex::new((false, 0u32))); // (armed, custom_mode)
+    // MAVLink: the configured autopilot only.
+    let link = Arc::new(Link::open(cfg.mavlink.link()?)?);
+    tracing::info!(
+        listen = %cfg.mavlink.listen,
+        peer = %link.peer(),
+        signed = link.signed(),
+        "MAVLink link open to the autopilot {}/{}",
+        cfg.mavlink.target_system,
+        cfg.mavlink.target_component
+    );
+    let vehicle = Arc::new(Mutex::new(Vehicle::default()));
     let mut threads = Vec::new();
     {
-        let (link, vehicle, stop) = (link.clone(), vehicle.clone(), stop.clone());
+        let (link, vehicle, stop, st) = (link.clone(), vehicle.clone(), stop.clone(), stats.clone());
         threads.push(
             std::thread::Builder::new()
                 .name("dynav-bridge-mav-rx".into())
-                .spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        match link.recv() {
-                            Ok(msgs) => {
-                                for (_, m) in msgs {
-                                    match m {
-                                        MavMessage::HEARTBEAT(hb) => {
-                                            if let Ok(mut v) = vehicle.lock() {
-                                                *v = (
-                                                    hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
-                                                    hb.custom_mode,
-                                                );
-                                            }
-                                        }
-                                        MavMessage::COMMAND_ACK(a) => {
-                                            tracing::info!(command = ?a.command, result = ?a.result, "autopilot ack");
-                                        }
-                                        _ => {}
-                                    }
-                                }
-                            }
-                            Err(e) => {
-                                tracing::warn!("mavlink receive: {e}");
-                                std::thread::sleep(Duration::from_millis(100));
-                            }
-                        }
-                    }
-                })
+                .spawn(move || mav_receive(&link, &vehicle, &stop, &st))
                 .map_err(|e| BridgeError::Bus(format!("cannot start the MAVLink thread: {e}")))?,
         );
     }
@@ -417,17 +411,16 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
         let (sh, st, stop, link, vehicle, tr) =
             (shared.clone(), stats.clone(), stop.clone(), link.clone(), vehicle.clone(), transitions.clone());
         let cfg2 = cfg.clone();
-        let rt = tokio::runtime::Handle::current();
         threads.push(
             std::thread::Builder::new()
                 .name("dynav-bridge-setpoints".into())
                 .spawn(move || {
-                    setpoint_loop(&cfg2, &sh, &st, &stop, &link, &vehicle, &tr, &status_pub, &accel_pub, &map_pub, &rt)
+                    setpoint_loop(&cfg2, &sh, &st, &stop, &link, &vehicle, &tr, &status_pub, &accel_pub, &map_pub)
                 })
                 .map_err(|e| BridgeError::Bus(format!("cannot start the setpoint thread: {e}")))?,
         );
     }
-    Ok(Bridge { stop, stats, transitions, threads, tasks, _subs: subs })
+    Ok(Bridge { stop, stats, link, transitions, threads, tasks, _subs: subs })
 }
 
 fn status_msg(id: u32, mode: &Mode, engaged: bool, detail: String) -> AgentStatus {
@@ -457,6 +450,51 @@ fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'_>, msg: &T) {
     }
 }
 
+/// The MAVLink receive thread: heartbeats of the configured autopilot update `vehicle`; dropped
+/// traffic is logged (the first of each kind, then every 100th) and counted by the link.
+fn mav_receive(link: &Link, vehicle: &Mutex<Vehicle>, stop: &AtomicBool, st: &BridgeStats) {
+    let mut logged = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        match link.recv() {
+            Ok(r) => {
+                for d in r.dropped {
+                    logged += 1;
+                    if logged == 1 || logged.is_multiple_of(100) {
+                        let why = match d {
+                            Dropped::ForeignAddress(a) => format!("a datagram from {a}, not the autopilot's address"),
+                            Dropped::ForeignId(s, c) => format!("frames from system {s} component {c}"),
+                            Dropped::Unsigned => "frames not signed with the link's key".into(),
+                        };
+                        tracing::warn!(dropped_so_far = logged, "MAVLink: dropped {why}");
+                    }
+                }
+                for (_, m) in r.messages {
+                    match m {
+                        MavMessage::HEARTBEAT(hb) => {
+                            st.heartbeats.fetch_add(1, Ordering::Relaxed);
+                            if let Ok(mut v) = vehicle.lock() {
+                                *v = Vehicle {
+                                    armed: hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+                                    custom_mode: hb.custom_mode,
+                                    heard_at: Some(Instant::now()),
+                                };
+                            }
+                        }
+                        MavMessage::COMMAND_ACK(a) => {
+                            tracing::info!(command = ?a.command, result = ?a.result, "autopilot ack");
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            Err(e) => {
+                tracing::warn!("mavlink receive: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn setpoint_loop(
     cfg: &BridgeConfig,
@@ -464,20 +502,19 @@ fn setpoint_loop(
     st: &BridgeStats,
     stop: &AtomicBool,
     link: &Link,
-    vehicle: &Mutex<(bool, u32)>,
+    vehicle: &Mutex<Vehicle>,
     tr: &Mutex<Vec<(Instant, Transition)>>,
     status_pub: &zenoh::pubsub::Publisher<'_>,
     accel_pub: &zenoh::pubsub::Publisher<'_>,
     map_pub: &zenoh::pubsub::Publisher<'_>,
-    _rt: &tokio::runtime::Handle,
 ) {
     let period = Duration::from_secs_f32(1.0 / cfg.mavlink.setpoint_hz);
     let control = Duration::from_secs_f32(1.0 / cfg.control_hz);
-    let deadline = Duration::from_millis(cfg.failsafe.policy_deadline_ms);
     let target = (cfg.mavlink.target_system, cfg.mavlink.target_component);
-    let mut fs = Failsafe::new(cfg.failsafe.clone());
+    let hold_ms = (control + period).as_millis() as u64;
+    let mut fs = Failsafe::new(cfg.failsafe.clone(), cfg.altitude, hold_ms);
+    let mut gate = EngageGate::new((cfg.offboard.stream_before_s * 1e3) as u64, (cfg.offboard.retry_s * 1e3) as u64);
     let started = Instant::now();
-    let mut last_engage_try: Option<Instant> = None;
     let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut last_heartbeat = Instant::now() - Duration::from_secs(2);
     let mut last_map = Instant::now();
@@ -485,73 +522,65 @@ fn setpoint_loop(
     while !stop.load(Ordering::Relaxed) {
         next += period;
         let now = Instant::now();
-        let (tick, odom) = {
+        let ms = |t: Instant| now.saturating_duration_since(t).as_millis() as u64;
+        let v = vehicle.lock().map(|v| *v).unwrap_or_default();
+        let tick = {
             let Ok(g) = sh.lock() else { return };
-            let age = |t: Option<Instant>| t.map(|t| now.saturating_duration_since(t).as_millis() as u64);
-            let policy = match (&g.policy, g.inflight) {
-                (_, Some(since)) if now.saturating_duration_since(since) > deadline => Err(Reason::PolicyDeadline),
-                (Some((asked, r)), _) => {
-                    if now.saturating_duration_since(*asked) <= deadline + control + period {
-                        r.clone()
-                    } else {
-                        Err(Reason::PolicyDeadline)
-                    }
-                }
-                (None, _) => Err(Reason::PolicyDeadline),
-            };
-            let o = g.odom;
-            (
-                Tick {
-                    odom_age_ms: age(o.map(|o| o.at)),
-                    lidar_age_ms: age(g.lidar_at),
-                    has_goal: g.goal.is_some(),
-                    policy,
-                    position: o.map_or([0.0; 2], |o| [o.pos[0], o.pos[1]]),
-                    velocity: o.map_or([0.0; 2], |o| [o.vel[0], o.vel[1]]),
-                },
-                o,
-            )
+            Tick {
+                odom: g.odom.map(|o| OdomSample { age_ms: ms(o.at), position: o.pos, velocity: o.vel }),
+                lidar_age_ms: g.lidar_at.map(ms),
+                heartbeat_age_ms: v.heard_at.map(ms),
+                has_goal: g.goal.is_some(),
+                policy: g.policy.as_ref().map(|(asked, r)| PolicyReply { asked_ms: ms(*asked), answer: r.clone() }),
+                inflight_ms: g.inflight.map(ms),
+            }
         };
-        let (h, change) = fs.decide(&tick);
-        let vz_ok = odom.map_or(0.0, |o| cfg.altitude.accel(o.pos[2], o.vel[2]));
-        let accel_enu = [h[0], h[1], vz_ok];
-        let (armed, custom_mode) = vehicle.lock().map(|v| *v).unwrap_or((false, 0));
-        let engaged = armed && mav::px4_main_mode(custom_mode) == mav::PX4_MAIN_OFFBOARD;
+        let heard = tick.heartbeat_age_ms.is_some_and(|a| a <= cfg.failsafe.heartbeat_timeout_ms);
+        let (setpoint, change) = fs.decide(&tick);
+        let engaged = heard && v.armed && mav::px4_main_mode(v.custom_mode) == mav::PX4_MAIN_OFFBOARD;
+        let t_ms = started.elapsed().as_millis() as u32;
+        let (msg, h) = match setpoint {
+            Setpoint::Accel(a) => (mav::accel_setpoint(t_ms, target, enu_to_ned(a)), [a[0], a[1]]),
+            Setpoint::HoldVelocity => (mav::velocity_hold(t_ms, target), [0.0; 2]),
+        };
         if let Ok(mut g) = sh.lock() {
             g.cmd_prev = h;
         }
-        let t_ms = started.elapsed().as_millis() as u32;
-        match link.send(&mav::accel_setpoint(t_ms, target, enu_to_ned(accel_enu))) {
-            Ok(true) => {
+        let streamed = match link.send(&msg) {
+            Ok(()) => {
                 st.setpoints.fetch_add(1, Ordering::Relaxed);
+                true
             }
-            Ok(false) => {}
-            Err(e) => tracing::warn!("setpoint: {e}"),
-        }
+            Err(e) => {
+                tracing::warn!("setpoint: {e}");
+                false
+            }
+        };
         if last_heartbeat.elapsed() >= Duration::from_secs(1) {
             let _ = link.send(&mav::companion_heartbeat());
             last_heartbeat = Instant::now();
         }
-        // Offboard entry: after streaming long enough, ask until the heartbeat shows it.
-        if cfg.offboard.auto_engage
-            && !engaged
-            && st.setpoints.load(Ordering::Relaxed) > 0
-            && started.elapsed().as_secs_f32() >= cfg.offboard.stream_before_s
-            && last_engage_try.is_none_or(|t| t.elapsed().as_secs_f32() >= cfg.offboard.retry_s)
-        {
-            tracing::info!(armed, mode = mav::px4_main_mode(custom_mode), "requesting OFFBOARD and arming");
+        // Offboard entry: only when asked to, with every input fresh, after streaming to a heard
+        // autopilot long enough; repeated until the heartbeat shows it.
+        let nominal = fs.mode() == &Mode::Nominal;
+        if gate.poll(ms(started), heard, streamed, nominal, engaged) && cfg.offboard.auto_engage {
+            tracing::info!(armed = v.armed, mode = mav::px4_main_mode(v.custom_mode), "requesting OFFBOARD and arming");
             let _ = link.send(&mav::set_offboard(target));
             let _ = link.send(&mav::arm(target, true));
-            last_engage_try = Some(Instant::now());
+            st.engage_requests.fetch_add(1, Ordering::Relaxed);
         }
+        let detail_of = |m: &Mode| match m {
+            Mode::Nominal => "nominal: flying on policy commands".to_string(),
+            Mode::Hover(Reason::StaleOdometry) => {
+                format!("failsafe hover: {} (the autopilot holds zero velocity)", Reason::StaleOdometry)
+            }
+            Mode::Hover(r) => format!("failsafe hover: {r}"),
+        };
         if let Some(c) = &change {
             if matches!(c.from, Mode::Nominal) {
                 st.engagements.fetch_add(1, Ordering::Relaxed);
             }
-            let detail = match &c.to {
-                Mode::Nominal => "nominal: flying on policy commands".to_string(),
-                Mode::Hover(r) => format!("failsafe hover: {r}"),
-            };
+            let detail = detail_of(&c.to);
             tracing::info!(from = ?c.from, to = ?c.to, "{detail}");
             if let Ok(mut t) = tr.lock() {
                 t.push((now, c.clone()));
@@ -559,23 +588,21 @@ fn setpoint_loop(
             put(status_pub, &status_msg(cfg.agent_id, fs.mode(), engaged, detail));
             last_status = Instant::now();
         } else if last_status.elapsed() >= Duration::from_millis(500) {
-            let detail = match fs.mode() {
-                Mode::Nominal => "nominal".to_string(),
-                Mode::Hover(r) => format!("failsafe hover: {r}"),
-            };
-            put(status_pub, &status_msg(cfg.agent_id, fs.mode(), engaged, detail));
+            put(status_pub, &status_msg(cfg.agent_id, fs.mode(), engaged, detail_of(fs.mode())));
             last_status = Instant::now();
         }
-        put(
-            accel_pub,
-            &AccelStamped {
-                header: Header::new(now_ns(), "world"),
-                accel: Accel {
-                    linear: Vector3::new(accel_enu[0] as f64, accel_enu[1] as f64, accel_enu[2] as f64),
-                    angular: Vector3::default(),
+        if let Setpoint::Accel(a) = setpoint {
+            put(
+                accel_pub,
+                &AccelStamped {
+                    header: Header::new(now_ns(), "world"),
+                    accel: Accel {
+                        linear: Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64),
+                        angular: Vector3::default(),
+                    },
                 },
-            },
-        );
+            );
+        }
         if last_map.elapsed() >= control {
             last_map = Instant::now();
             let img = sh.lock().ok().and_then(|g| {

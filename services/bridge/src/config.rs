@@ -35,37 +35,80 @@ impl Default for RosConfig {
     }
 }
 
-/// The MAVLink link to the autopilot.
+/// The MAVLink link to the autopilot: one fixed peer; datagrams from any other address and
+/// frames from any other system/component id are dropped and counted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MavlinkConfig {
-    /// Local UDP address to bind (PX4 SITL's offboard link sends to 14540).
+    /// Local UDP address to bind (PX4 SITL's onboard link sends to 14540). Loopback by default:
+    /// bind the interface that reaches the autopilot, never all of them without need.
     pub listen: String,
-    /// Send to this address (`udpout`); empty = reply to the autopilot's datagrams (`udpin`).
+    /// The autopilot's UDP address `ip:port` (PX4 SITL's onboard link sends from 14580). Setpoints
+    /// go there and nowhere else; the bridge never learns its peer from traffic.
     pub peer: String,
     /// Our system id.
     pub system_id: u8,
     /// Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
-    /// The autopilot's system id.
+    /// The autopilot's system id (frames from other ids are dropped).
     pub target_system: u8,
-    /// The autopilot's component id.
+    /// The autopilot's component id (frames from other ids are dropped).
     pub target_component: u8,
     /// Setpoint stream rate, Hz (PX4 needs > 2 Hz; the issue asks >= 20).
     pub setpoint_hz: f32,
+    /// MAVLink 2 message signing: a file holding the 32-byte key shared with the autopilot as 64
+    /// hex digits; empty = unsigned. With a key, every frame sent is signed and unsigned or
+    /// wrongly signed frames are dropped.
+    pub signing_key_file: String,
+    /// Link id written into our signatures.
+    pub signing_link_id: u8,
 }
 
 impl Default for MavlinkConfig {
     fn default() -> Self {
         Self {
-            listen: "0.0.0.0:14540".into(),
-            peer: String::new(),
+            listen: "127.0.0.1:14540".into(),
+            peer: "127.0.0.1:14580".into(),
             system_id: 1,
             component_id: 191,
             target_system: 1,
             target_component: 1,
             setpoint_hz: 50.0,
+            signing_key_file: String::new(),
+            signing_link_id: 0,
         }
+    }
+}
+
+impl MavlinkConfig {
+    /// The link to open: the configured peer, the autopilot's ids, and the signing key read from
+    /// its file.
+    ///
+    /// # Errors
+    /// [`ConfigError`] if the peer is not `ip:port` or the key file cannot be read or parsed.
+    pub fn link(&self) -> Result<dynav_proto::mav::LinkConfig, ConfigError> {
+        let peer = self
+            .peer
+            .parse()
+            .map_err(|e| ConfigError(format!("mavlink.peer = {:?} is not an ip:port: {e}", self.peer)))?;
+        let signing = if self.signing_key_file.is_empty() {
+            None
+        } else {
+            let text = std::fs::read_to_string(&self.signing_key_file)
+                .map_err(|e| ConfigError(format!("mavlink.signing_key_file {:?}: {e}", self.signing_key_file)))?;
+            Some(
+                dynav_proto::mav::Signing::from_hex(&text, self.signing_link_id)
+                    .map_err(|e| ConfigError(format!("mavlink.signing_key_file {:?}: {e}", self.signing_key_file)))?,
+            )
+        };
+        Ok(dynav_proto::mav::LinkConfig {
+            local: self.listen.clone(),
+            peer,
+            system_id: self.system_id,
+            component_id: self.component_id,
+            accept_from: Some((self.target_system, self.target_component)),
+            signing,
+        })
     }
 }
 
@@ -73,9 +116,11 @@ impl Default for MavlinkConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OffboardConfig {
-    /// Stream setpoints this long before asking for OFFBOARD (PX4 wants more than 1 s).
+    /// Stream setpoints this long to a heard autopilot before asking for OFFBOARD (PX4 wants more
+    /// than 1 s), counted from the first heartbeat heard while streaming.
     pub stream_before_s: f32,
-    /// Ask for OFFBOARD and arm by itself (else an operator does, e.g. from QGroundControl).
+    /// Ask for OFFBOARD and arm by itself, once odometry, lidar, goal, policy and the autopilot's
+    /// heartbeat are all fresh (off by default: an operator engages, e.g. from QGroundControl).
     pub auto_engage: bool,
     /// Repeat the mode and arm commands this often until the heartbeat shows both.
     pub retry_s: f32,
@@ -83,7 +128,7 @@ pub struct OffboardConfig {
 
 impl Default for OffboardConfig {
     fn default() -> Self {
-        Self { stream_before_s: 1.5, auto_engage: true, retry_s: 1.0 }
+        Self { stream_before_s: 1.5, auto_engage: false, retry_s: 1.0 }
     }
 }
 
@@ -173,6 +218,22 @@ impl BridgeConfig {
                 return bad(format!("goal {g:?} is outside the geofence {:?}..{:?}", f.fence_min, f.fence_max));
             }
         }
+        if !(self.offboard.stream_before_s >= 1.0 && self.offboard.stream_before_s.is_finite()) {
+            return bad(format!(
+                "offboard.stream_before_s = {} must be at least 1 s (PX4 refuses OFFBOARD sooner)",
+                self.offboard.stream_before_s
+            ));
+        }
+        if !(self.offboard.retry_s > 0.0 && self.offboard.retry_s.is_finite()) {
+            return bad(format!("offboard.retry_s = {} must be positive", self.offboard.retry_s));
+        }
+        if f.heartbeat_timeout_ms == 0 || f.odom_timeout_ms == 0 || f.lidar_timeout_ms == 0 {
+            return bad("failsafe timeouts must be positive".into());
+        }
+        self.mavlink
+            .peer
+            .parse::<std::net::SocketAddr>()
+            .map_err(|e| ConfigError(format!("mavlink.peer = {:?} is not an ip:port: {e}", self.mavlink.peer)))?;
         if !matches!(self.ros.twist_frame.as_str(), "world" | "body") {
             return bad(format!("ros.twist_frame = {:?}: expected world or body", self.ros.twist_frame));
         }
@@ -201,5 +262,34 @@ mod tests {
         let e =
             BridgeConfig::from_toml("[ros]\nlayout = { kind = \"rmw_zenoh\", domain = 3 }\ntwist = 1\n").unwrap_err();
         assert!(e.to_string().contains("unknown field"), "{e}");
+        let e = BridgeConfig::from_toml("[mavlink]\npeer = \"\"\n").unwrap_err().to_string();
+        assert!(e.contains("mavlink.peer"), "{e}");
+    }
+
+    #[test]
+    fn defaults_are_safe() {
+        let c = BridgeConfig::default();
+        assert!(!c.offboard.auto_engage, "the bridge must not arm by itself unless asked to");
+        let link = c.mavlink.link().unwrap();
+        assert!(link.local.starts_with("127.0.0.1:"), "{}", link.local);
+        assert_eq!(link.peer, "127.0.0.1:14580".parse().unwrap());
+        assert_eq!(link.accept_from, Some((1, 1)));
+        assert!(link.signing.is_none());
+    }
+
+    #[test]
+    fn the_signing_key_comes_from_its_file() {
+        let dir = std::env::temp_dir().join(format!("dynav-bridge-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (good, bad) = (dir.join("good.key"), dir.join("bad.key"));
+        std::fs::write(&good, format!("{}\n", "42".repeat(32))).unwrap();
+        std::fs::write(&bad, "42").unwrap();
+        let mut m = MavlinkConfig { signing_key_file: good.display().to_string(), ..MavlinkConfig::default() };
+        assert_eq!(m.link().unwrap().signing.map(|s| s.key), Some([0x42; 32]));
+        m.signing_key_file = bad.display().to_string();
+        assert!(m.link().unwrap_err().to_string().contains("64 hex digits"));
+        m.signing_key_file = dir.join("missing.key").display().to_string();
+        assert!(m.link().is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -52,7 +52,7 @@ async fn demo(args: &DemoArgs, tmp: &std::path::Path) -> Result<()> {
             args.agents, args.episodes
         );
         let summary = dynav_sim::service::demo(peer, args.agents, args.episodes, args.seed, args.rate, None).await?;
-        print!("{}", summary.format_table());
+        out!("{}", summary.format_table());
         return Ok(());
     }
     let model = match &args.model {
@@ -92,7 +92,7 @@ async fn demo(args: &DemoArgs, tmp: &std::path::Path) -> Result<()> {
     srv.shutdown().await;
     let _ = server_session.close().await;
     let summary = summary?;
-    print!("{}", summary.format_table());
+    out!("{}", summary.format_table());
     if summary.policy_failures > 0 {
         anyhow::bail!("{} policy queries failed or timed out", summary.policy_failures);
     }

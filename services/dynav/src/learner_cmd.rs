@@ -51,7 +51,7 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
     let net = PolicyNet::new(&net_cfg, sim.drone.a_max, args.seed, &dynav_learner::cpu_device())?;
     let meta = ExportMeta { name: name.clone(), version: args.version, encoder: sim.encoder.clone() };
     dynav_learner::write_onnx(&net, &meta, &args.output)?;
-    println!(
+    outln!(
         "wrote {}: policy {name:?} version {}, preset {}, {} parameters, a_max {} m/s^2, seed {}",
         args.output.display(),
         args.version,

@@ -5,6 +5,32 @@ use clap::{Args, Parser, Subcommand};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
+/// `print!` for the CLI's output: a closed pipe (`dynav inspect FILE | head`) ends the process
+/// quietly with status 0 instead of panicking as `print!` does.
+macro_rules! out {
+    ($($t:tt)*) => { $crate::write_stdout(format_args!($($t)*)) };
+}
+
+/// `println!` for the CLI's output; see [`out!`].
+macro_rules! outln {
+    () => { $crate::write_stdout(format_args!("\n")) };
+    ($($t:tt)*) => { $crate::write_stdout(format_args!("{}\n", format_args!($($t)*))) };
+}
+
+/// Writes to stdout; on a closed pipe exits 0 (the reader has what it wanted), on any other
+/// write error exits 1 with a message.
+pub(crate) fn write_stdout(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut o = std::io::stdout().lock();
+    if let Err(e) = o.write_fmt(args).and_then(|()| o.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("dynav: cannot write to stdout: {e}");
+        std::process::exit(1);
+    }
+}
+
 mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
@@ -162,7 +188,7 @@ struct SimArgs {
     #[arg(long)]
     virtual_drone: bool,
     /// Virtual drone: local MAVLink UDP address (PX4 SITL's).
-    #[arg(long, default_value = "0.0.0.0:14580", requires = "virtual_drone")]
+    #[arg(long, default_value = "127.0.0.1:14580", requires = "virtual_drone")]
     mavlink_listen: String,
     /// Virtual drone: the offboard computer's MAVLink address.
     #[arg(long, default_value = "127.0.0.1:14540", requires = "virtual_drone")]
@@ -192,7 +218,7 @@ fn main() -> Result<()> {
             let cfg = load_config(&config)?;
             let opts = dynav_sim::bench::Options { steps, fidelity_frames, ..Default::default() };
             let rows = dynav_sim::bench::run(&cfg, &opts, |stage| eprintln!("bench: {stage} ..."))?;
-            print!("{}", dynav_sim::bench::format_table(&rows));
+            out!("{}", dynav_sim::bench::format_table(&rows));
             Ok(())
         }
         Command::Sim(args) => run_sim(args),
@@ -212,7 +238,7 @@ fn main() -> Result<()> {
                 dynav_learner::bench::Options { loop_presets: presets, loop_updates, minibatch, ..Default::default() };
             let rt = runtime()?;
             let rows = dynav_learner::bench::run(&sim, &opts, &rt, |stage| eprintln!("bench: {stage} ..."))?;
-            print!("{}", dynav_learner::bench::format_table(&rows));
+            out!("{}", dynav_learner::bench::format_table(&rows));
             Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
@@ -279,7 +305,35 @@ fn run_sim(args: SimArgs) -> Result<()> {
             }
         });
         let summary = dynav_sim::service::run(service, stop).await?;
-        print!("{}", summary.format_table());
+        out!("{}", summary.format_table());
         anyhow::Ok(())
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn bridge_args(args: &[&str]) -> Result<sitl_cmd::BridgeArgs, clap::Error> {
+        let argv: Vec<&str> = ["dynav", "bridge"].iter().chain(args).copied().collect();
+        match Cli::try_parse_from(argv)?.command {
+            Command::Bridge(b) => Ok(b),
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn bridge_goal_is_given_as_x_comma_y() {
+        assert_eq!(bridge_args(&["--goal", "8,0"]).unwrap().goal, Some([8.0, 0.0]));
+        assert_eq!(bridge_args(&["--goal=-3.5,12"]).unwrap().goal, Some([-3.5, 12.0]));
+        assert_eq!(bridge_args(&["--goal", "-3.5, 12"]).unwrap().goal, Some([-3.5, 12.0]));
+        assert_eq!(bridge_args(&[]).unwrap().goal, None);
+        for bad in ["8", "8,0,1", "a,0", "nan,0", "8;0"] {
+            let e = bridge_args(&["--goal", bad]).unwrap_err().to_string();
+            assert!(e.contains("--goal"), "{bad}: {e}");
+        }
+        assert!(!bridge_args(&[]).unwrap().auto_engage);
+        assert!(bridge_args(&["--auto-engage"]).unwrap().auto_engage);
+    }
 }

@@ -245,7 +245,7 @@ pub fn record(args: RecordArgs) -> Result<()> {
     done.stop();
     let _ = ticker.join();
     let report = result?;
-    print!("{}", report.format());
+    out!("{}", report.format());
     Ok(())
 }
 
@@ -275,7 +275,7 @@ fn against(args: ReplayArgs, policy: &str) -> Result<()> {
         }))
     };
     let report = against::run(cfg, stop_on_signals())?;
-    print!("{}", report.format());
+    out!("{}", report.format());
     Ok(())
 }
 
@@ -296,14 +296,14 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
     cfg.settle = dynav_recorder::parse_duration(&args.settle).context("--settle")?;
     cfg.bus = args.zenoh.to_bus();
     let report = dynav_recorder::replay::run(cfg, stop_on_signals())?;
-    print!("{}", report.format());
+    out!("{}", report.format());
     Ok(())
 }
 
 fn recover(file: &std::path::Path, out: Option<PathBuf>, compression: Compression, force: bool) -> Result<()> {
     let out = out.unwrap_or_else(|| file.to_owned());
     let report = dynav_recorder::recover::recover(file, &out, compression, force)?;
-    print!("{}", report.format());
+    out!("{}", report.format());
     Ok(())
 }
 
@@ -316,7 +316,7 @@ pub fn inspect(args: InspectArgs) -> Result<()> {
         bail!("--out and --force only apply with --recover");
     }
     let report = dynav_recorder::inspect::inspect(&args.file)?;
-    print!("{report}");
+    out!("{report}");
     if report.needs_recovery() {
         std::process::exit(2);
     }
@@ -337,6 +337,6 @@ pub fn bench(args: BenchRecordArgs) -> Result<()> {
         ..Default::default()
     };
     let rows = dynav_recorder::bench::run(&opts, |stage| eprintln!("bench: {stage} ..."))?;
-    print!("{}", dynav_recorder::bench::format_table(&rows));
+    out!("{}", dynav_recorder::bench::format_table(&rows));
     Ok(())
 }

@@ -40,6 +40,10 @@ pub struct ServeArgs {
     /// Do not reload a model file when it changes.
     #[arg(long)]
     pub no_watch: bool,
+    /// Refuse an update whose version is more than this past the served one (a learner counts one
+    /// version per update).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub max_version_step: u64,
     #[command(flatten)]
     pub zenoh: crate::ZenohArgs,
 }
@@ -75,6 +79,7 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.max_request_batch = args.max_request_batch;
     cfg.options = opts;
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
+    cfg.max_version_step = args.max_version_step;
     rt.block_on(server::run(cfg, async {
         let _ = tokio::signal::ctrl_c().await;
         tracing::info!("interrupted: stopping");
@@ -115,7 +120,7 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         max_wait: Duration::from_micros(args.max_wait_us),
     };
     let rows = rt.block_on(dynav_policy::bench::run(&args.models, &opts, |s| eprintln!("bench: {s} ...")))?;
-    print!("{}", dynav_policy::bench::format_table(&rows));
+    out!("{}", dynav_policy::bench::format_table(&rows));
     Ok(())
 }
 
@@ -123,19 +128,19 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 pub fn print_contract(sim: &dynav_sim::config::SimConfig) {
     use dynav_policy::spec;
     let obs = dynav_proto::obs::obs_spec(&sim.encoder);
-    println!("inputs (f32, N = dynamic batch):");
+    outln!("inputs (f32, N = dynamic batch):");
     for (name, shape) in spec::INPUTS {
-        println!("  {name:<14} [N, {}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "));
+        outln!("  {name:<14} [N, {}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "));
     }
-    println!("outputs (f32):");
-    println!("  {:<14} [N, 2]  tanh-squashed mean action in [-1, 1] (x a_max = m/s^2)", spec::OUTPUT_MEAN);
-    println!("  {:<14} [2]     log std of the Gaussian before the tanh", spec::OUTPUT_LOG_STD);
-    println!("  {:<14} [N, 1]  critic value", spec::OUTPUT_VALUE);
-    println!("metadata_props:");
-    println!("  {:<20} policy name", spec::META_NAME);
-    println!("  {:<20} model version (u64, increasing)", spec::META_VERSION);
-    println!("  {:<20} network preset", spec::META_PRESET);
-    println!("  {:<20} {}", spec::META_A_MAX, sim.drone.a_max);
-    println!("  {:<20} {obs}", spec::META_OBS_SPEC);
-    println!("  {:<20} {}", spec::META_OBS_SPEC_HASH, dynav_proto::obs::fnv1a_hex(&obs));
+    outln!("outputs (f32):");
+    outln!("  {:<14} [N, 2]  tanh-squashed mean action in [-1, 1] (x a_max = m/s^2)", spec::OUTPUT_MEAN);
+    outln!("  {:<14} [2]     log std of the Gaussian before the tanh", spec::OUTPUT_LOG_STD);
+    outln!("  {:<14} [N, 1]  critic value", spec::OUTPUT_VALUE);
+    outln!("metadata_props:");
+    outln!("  {:<20} policy name", spec::META_NAME);
+    outln!("  {:<20} model version (u64, increasing)", spec::META_VERSION);
+    outln!("  {:<20} network preset", spec::META_PRESET);
+    outln!("  {:<20} {}", spec::META_A_MAX, sim.drone.a_max);
+    outln!("  {:<20} {obs}", spec::META_OBS_SPEC);
+    outln!("  {:<20} {}", spec::META_OBS_SPEC_HASH, dynav_proto::obs::fnv1a_hex(&obs));
 }

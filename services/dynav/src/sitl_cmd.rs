@@ -61,11 +61,31 @@ pub struct BridgeArgs {
     /// Bridge config (TOML); default: the embedded services/bridge/config/default.toml.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Goal `x,y` in the world frame (else it waits for dynav/agent/{id}/goal).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
-    pub goal: Option<Vec<f32>>,
+    /// Goal `x,y` in the world frame, e.g. `--goal 8,0` (else it waits for dynav/agent/{id}/goal).
+    #[arg(long, value_name = "X,Y", value_parser = parse_xy, allow_hyphen_values = true)]
+    pub goal: Option<[f32; 2]>,
+    /// Request OFFBOARD and arming by itself once every input is fresh (overrides the config's
+    /// `offboard.auto_engage`; off by default: an operator engages).
+    #[arg(long)]
+    pub auto_engage: bool,
     #[command(flatten)]
     pub zenoh: crate::ZenohArgs,
+}
+
+/// Parses `x,y` (two finite numbers, comma-separated) into a point.
+///
+/// # Errors
+/// A message naming what is wrong.
+pub fn parse_xy(text: &str) -> Result<[f32; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts[..] else {
+        return Err(format!("expected two numbers x,y (e.g. 8,0), got {text:?}"));
+    };
+    let num = |v: &str| match v.parse::<f32>() {
+        Ok(n) if n.is_finite() => Ok(n),
+        _ => Err(format!("{v:?} is not a finite number")),
+    };
+    Ok([num(x)?, num(y)?])
 }
 
 fn bridge_base(path: &Option<PathBuf>) -> Result<BridgeConfig> {
@@ -81,8 +101,11 @@ fn bridge_base(path: &Option<PathBuf>) -> Result<BridgeConfig> {
 /// `dynav bridge`.
 pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let mut cfg = bridge_base(&args.config)?;
-    if let Some(g) = &args.goal {
-        cfg.goal = Some([g[0], g[1]]);
+    if let Some(g) = args.goal {
+        cfg.goal = Some(g);
+    }
+    if args.auto_engage {
+        cfg.offboard.auto_engage = true;
     }
     cfg.validate()?;
     rt.block_on(async {
@@ -93,7 +116,7 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         let s = b.stats().clone();
         b.shutdown().await;
         let _ = session.close().await;
-        println!(
+        outln!(
             "setpoints {}, policy answers {} ok / {} missed, failsafe engagements {}, scans {}",
             s.setpoints.load(Ordering::Relaxed),
             s.policy_ok.load(Ordering::Relaxed),
@@ -172,9 +195,12 @@ async fn sitl(
         bc.goal = None;
         bc.ros.layout = RosLayout::Ros2dds { namespace: format!("uav{k}") };
         bc.mavlink.listen = format!("127.0.0.1:{bport}");
-        bc.mavlink.peer = String::new();
+        bc.mavlink.peer = format!("127.0.0.1:{vport}");
+        // The virtual drones have no operator: the bridges engage them once everything is fresh.
+        bc.offboard.auto_engage = true;
         bc.a_max = sim.drone.a_max;
         bc.encoder = sim.encoder.clone();
+        let signing = bc.mavlink.link()?.signing;
         bridges.push(bridge::start(&bridge_session, bc).await?);
         let mut vc = VirtualDroneConfig::new(sim.clone());
         vc.scenario = scenario;
@@ -185,6 +211,7 @@ async fn sitl(
         vc.odom_key = format!("uav{k}/Odometry");
         vc.mavlink_listen = format!("127.0.0.1:{vport}");
         vc.mavlink_peer = std::net::SocketAddr::from(([127, 0, 0, 1], bport));
+        vc.mavlink_signing = signing;
         let (session, stop) = (drone_session.clone(), stop.clone());
         handles.push(std::thread::spawn(move || virtual_drone::run(&session, &vc, &stop)));
     }
@@ -217,8 +244,8 @@ async fn sitl(
         missed += b.stats().policy_missed.load(Ordering::Relaxed);
         b.shutdown().await;
     }
-    print!("{}", format_episodes(&episodes));
-    println!(
+    out!("{}", format_episodes(&episodes));
+    outln!(
         "bridge failsafe engagements {engagements} {reasons:?}, policy replies missed {missed}, offboard losses {losses}, final speeds {:?} m/s",
         final_speeds.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>()
     );
@@ -231,7 +258,7 @@ async fn sitl(
         let direct = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim2, scenario, n, drones, seed, &flag))
             .await??;
         if let Some((r, _)) = direct {
-            println!(
+            outln!(
                 "through the bridge: success {:.1}% ({} episodes); direct evaluation, same policy and seeds: {:.1}%; difference {:+.1} points",
                 through_bridge.success_rate * 100.0,
                 through_bridge.episodes,
@@ -292,7 +319,7 @@ pub fn run_virtual_drone(vc: VirtualDroneConfig, bus_cfg: BusConfig, rt: tokio::
         let _ = session.close().await;
     });
     let rows: Vec<(u32, _)> = s.episodes.into_iter().map(|m| (0, m)).collect();
-    print!("{}", format_episodes(&rows));
-    println!("setpoints received {}, offboard losses {}", s.setpoints, s.offboard_losses);
+    out!("{}", format_episodes(&rows));
+    outln!("setpoints received {}, offboard losses {}", s.setpoints, s.offboard_losses);
     Ok(())
 }

@@ -211,7 +211,7 @@ fn stop_on_ctrl_c(rt: &tokio::runtime::Runtime, stop: Arc<AtomicBool>) {
 }
 
 fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
-    println!(
+    outln!(
         "{} after {} env steps, {} updates, policy version {}, {:.0} s of training ({} chunks used, {} dropped as stale)",
         if s.finished { "finished" } else { "stopped" },
         s.env_steps,
@@ -221,7 +221,7 @@ fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
         s.chunks_used,
         s.chunks_dropped
     );
-    println!(
+    outln!(
         "model {}  checkpoint {}  log {}  curve {}",
         run.model().display(),
         run.checkpoint().display(),
@@ -240,7 +240,7 @@ pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             let run = RunDir { dir: run_dir };
             let name = run.dir.file_name().and_then(|s| s.to_str()).unwrap_or("run").to_string();
             dynav_learner::curve::write_svg(&run.log(), &run.curve(), &name)?;
-            println!("wrote {}", run.curve().display());
+            outln!("wrote {}", run.curve().display());
             Ok(())
         }
     }
@@ -319,7 +319,7 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         let _ = session.close().await;
     });
     let s = s?;
-    println!("worker {}: {} chunks, {} env steps, {} act retries", spec.name, s.chunks, s.env_steps, s.act_retries);
+    outln!("worker {}: {} chunks, {} env steps, {} act retries", spec.name, s.chunks, s.env_steps, s.act_retries);
     Ok(())
 }
 
@@ -394,8 +394,8 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         let _ = b.close().await;
         let _ = a.close().await;
     });
-    println!("model {} (policy {name:?}), seeds from {}, deterministic actions", args.model.display(), args.seed);
-    print!("{}", format_results(&results));
+    outln!("model {} (policy {name:?}), seeds from {}, deterministic actions", args.model.display(), args.seed);
+    out!("{}", format_results(&results));
     if let Some(p) = &args.json {
         let v = serde_json::json!({ "model": args.model, "policy": name, "seed": args.seed, "results": results });
         std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;

@@ -199,3 +199,33 @@ fn recorder_cli_errors_are_clear() {
         assert!(stderr.contains(want), "{args:?}: {stderr}");
     }
 }
+
+/// `dynav inspect FILE | head` closes the pipe before dynav writes: it must end quietly with
+/// status 0, not panic (exit 101) as `println!` does on a broken pipe. The same holds for every
+/// command's output (`dynav policy contract` here).
+#[test]
+fn a_closed_stdout_pipe_ends_quietly() {
+    let dir = Dir::new("pipe");
+    let file = dir.0.join("small.mcap");
+    {
+        let f = std::fs::File::create(&file).expect("create");
+        let mut w = mcap::WriteOptions::new().profile("ros2").create(std::io::BufWriter::new(f)).expect("writer");
+        let schema = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data\n").expect("schema");
+        let ch = w.add_channel(schema, "dynav/lab/notes", "cdr", &Default::default()).expect("channel");
+        for t in 1..=10u64 {
+            let h = mcap::records::MessageHeader { channel_id: ch, sequence: t as u32, log_time: t, publish_time: t };
+            w.write_to_known_channel(&h, &[0, 1, 0, 0, 2, 0, 0, 0, b'x', 0]).expect("message");
+        }
+        w.finish().expect("finish");
+    }
+    let runs: [Vec<std::ffi::OsString>; 2] =
+        [vec!["inspect".into(), file.clone().into()], vec!["policy".into(), "contract".into()]];
+    for args in runs {
+        let mut child = dynav().args(&args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start dynav");
+        drop(child.stdout.take()); // the reader is gone before anything is written
+        let out = wait_with_timeout(child, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {err}");
+    }
+}

@@ -52,6 +52,14 @@ pub enum ClientError {
         /// What is wrong with it.
         detail: String,
     },
+    /// The server answered with a Zenoh error reply (e.g. `info` for a policy it does not serve).
+    #[error("{key} answered with an error: {message}")]
+    ErrorReply {
+        /// The key asked.
+        key: String,
+        /// The server's message.
+        message: String,
+    },
     /// The server answered with an error status.
     #[error("{key} refused the request ({status_name}): {message}")]
     Refused {
@@ -120,9 +128,9 @@ impl PolicyClient {
         };
         match reply.result() {
             Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-            Err(e) => Err(ClientError::BadReply {
+            Err(e) => Err(ClientError::ErrorReply {
                 key: key.to_string(),
-                detail: format!("error reply: {}", String::from_utf8_lossy(&e.payload().to_bytes())),
+                message: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
             }),
         }
     }

@@ -82,6 +82,10 @@ pub struct ServerConfig {
     pub options: ModelOptions,
     /// Poll interval of the model-file watcher (`None` = do not watch).
     pub watch: Option<Duration>,
+    /// Largest version step one update may take over the served version. A learner counts one
+    /// version per update, so a far larger jump is a corrupt or hostile update — accepted, it would
+    /// make every legitimate update "not newer" until a restart.
+    pub max_version_step: u64,
 }
 
 impl ServerConfig {
@@ -97,6 +101,7 @@ impl ServerConfig {
             queue_capacity: 4096,
             options: ModelOptions::default(),
             watch: Some(Duration::from_millis(500)),
+            max_version_step: 1_000_000,
         }
     }
 }
@@ -124,10 +129,23 @@ struct Job {
     received: Instant,
 }
 
+/// What the inference thread is handed, in order: requests, and models to swap in. A swap
+/// travels with the requests so that it is applied as soon as it arrives (not at the next
+/// request), after everything queued before it.
+// Requests are nearly all of the traffic: boxing them to shrink the rare swap's variant would
+// only add an allocation per request.
+#[allow(clippy::large_enum_variant)]
+enum Work {
+    Job(Job),
+    Swap(Box<PolicyModel>),
+}
+
 struct Served {
     name: String,
-    jobs: SyncSender<Job>,
-    swaps: mpsc::Sender<PolicyModel>,
+    jobs: SyncSender<Work>,
+    /// The newest version accepted for swapping (it may not be served yet).
+    accepted: Mutex<u64>,
+    max_version_step: u64,
     stats: Arc<PolicyStats>,
     info: Arc<Mutex<PolicyInfo>>,
     status: zenoh::pubsub::Publisher<'static>,
@@ -220,7 +238,13 @@ fn info_of(name: &str, m: &PolicyModel, max_batch: u32) -> PolicyInfo {
 
 /// Checks that `new` may replace the model described by `current` (and, for updates, that it is
 /// the version the update claims).
-fn check_swap(current: &PolicyInfo, new: &PolicyModel, claimed: Option<u64>) -> Result<(), String> {
+fn check_swap(
+    current: &PolicyInfo,
+    accepted: u64,
+    max_step: u64,
+    new: &PolicyModel,
+    claimed: Option<u64>,
+) -> Result<(), String> {
     let meta = new.meta();
     if meta.obs_spec_hash != current.obs_spec_hash {
         return Err(format!(
@@ -233,8 +257,14 @@ fn check_swap(current: &PolicyInfo, new: &PolicyModel, claimed: Option<u64>) -> 
             return Err(format!("the update says version {v} but the model's metadata says {}", meta.version));
         }
     }
-    if meta.version <= current.version {
-        return Err(format!("version {} is not newer than the served version {}", meta.version, current.version));
+    if meta.version <= accepted {
+        return Err(format!("version {} is not newer than the served version {accepted}", meta.version));
+    }
+    if meta.version - accepted > max_step {
+        return Err(format!(
+            "version {} jumps more than {max_step} versions past the served version {accepted}",
+            meta.version
+        ));
     }
     if (meta.a_max - current.a_max).abs() > 1e-6 {
         return Err(format!("a_max {} differs from the served model's {}", meta.a_max, current.a_max));
@@ -279,18 +309,17 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
             );
         }
         let info = Arc::new(Mutex::new(info_of(&src.name, &model, cfg.max_request_batch)));
+        let model_version = model.meta().version;
         let key = |t| keys::policy(&src.name, t).map_err(|e| ServerError::Config(e.to_string()));
         let status = session.declare_publisher(key(PolicyTopic::Status)?).await.map_err(bus)?;
         let exchange = session.declare_publisher(key(PolicyTopic::Exchange)?).await.map_err(bus)?;
         let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
-        let (swap_tx, swap_rx) = mpsc::channel();
         let stats = Arc::new(PolicyStats::default());
         let (done_tx, done_rx) = mpsc::channel();
         let worker = Worker {
             name: src.name.clone(),
             model,
             jobs: jobs_rx,
-            swaps: swap_rx,
             stats: stats.clone(),
             info: info.clone(),
             done: done_tx,
@@ -311,10 +340,12 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
                 .map_err(|e| ServerError::Config(format!("cannot start the inference thread: {e}")))?,
         );
         exact_queryables.push((src.name.clone(), key(PolicyTopic::Act)?, key(PolicyTopic::Info)?));
+        let accepted = Mutex::new(model_version);
         let s = Served {
             name: src.name.clone(),
             jobs: jobs_tx,
-            swaps: swap_tx,
+            accepted,
+            max_version_step: cfg.max_version_step,
             stats,
             info,
             status,
@@ -372,6 +403,27 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
             let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
             let _ =
                 query.reply(query.key_expr().clone(), error_reply(&name, ActReply::STATUS_UNKNOWN_POLICY, msg)).await;
+        }
+    }));
+
+    // The same for info: a name nobody serves gets an error reply naming what is served, not
+    // silence until the client's timeout.
+    let catch_all_info =
+        session.declare_queryable(format!("{}/policy/*/info", keys::ROOT)).complete(false).await.map_err(bus)?;
+    let s2 = served.clone();
+    tasks.push(tokio::spawn(async move {
+        while let Ok(query) = catch_all_info.recv_async().await {
+            let name = match Key::parse(query.key_expr().as_str()) {
+                Ok(Key::Policy { name, .. }) => name,
+                _ => continue,
+            };
+            if s2.contains_key(&name) {
+                continue;
+            }
+            let mut have: Vec<&String> = s2.keys().collect();
+            have.sort();
+            let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
+            let _ = query.reply_err(msg.into_bytes()).await;
         }
     }));
 
@@ -440,7 +492,10 @@ fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: 
             return;
         }
     };
-    if let Err(e) = check_swap(&current, &model, claimed) {
+    // Checked and queued under one lock, so two candidates cannot both pass against the same
+    // version and swap in out of order.
+    let Ok(mut accepted) = s.accepted.lock() else { return };
+    if let Err(e) = check_swap(&current, *accepted, s.max_version_step, &model, claimed) {
         s.stats.refused.fetch_add(1, Ordering::Relaxed);
         publish_status(
             s,
@@ -451,9 +506,11 @@ fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: 
         return;
     }
     let version = model.meta().version;
-    if s.swaps.send(model).is_err() {
+    if s.jobs.send(Work::Swap(Box::new(model))).is_err() {
         return; // shutting down
     }
+    *accepted = version;
+    drop(accepted);
     publish_status(s, PolicyStatus::EVENT_LOADED, version, format!("loaded {what}: version {version}"));
 }
 
@@ -521,24 +578,21 @@ async fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
             return;
         }
     };
-    match s.jobs.try_send(Job { query, request, received }) {
-        Ok(()) => {}
-        Err(TrySendError::Full(job)) => {
-            let r = refuse(ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later".into());
-            let _ = job.query.reply(job.query.key_expr().clone(), r).await;
-        }
-        Err(TrySendError::Disconnected(job)) => {
-            let r = refuse(ActReply::STATUS_INTERNAL, "the server is shutting down".into());
-            let _ = job.query.reply(job.query.key_expr().clone(), r).await;
-        }
+    let (status, msg, work) = match s.jobs.try_send(Work::Job(Job { query, request, received })) {
+        Ok(()) => return,
+        Err(TrySendError::Full(w)) => (ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later", w),
+        Err(TrySendError::Disconnected(w)) => (ActReply::STATUS_INTERNAL, "the server is shutting down", w),
+    };
+    if let Work::Job(job) = work {
+        let r = refuse(status, msg.into());
+        let _ = job.query.reply(job.query.key_expr().clone(), r).await;
     }
 }
 
 struct Worker {
     name: String,
     model: PolicyModel,
-    jobs: Receiver<Job>,
-    swaps: Receiver<PolicyModel>,
+    jobs: Receiver<Work>,
     stats: Arc<PolicyStats>,
     info: Arc<Mutex<PolicyInfo>>,
     done: mpsc::Sender<Done>,
@@ -609,16 +663,21 @@ impl Worker {
             let first = match carry.take() {
                 Some(j) => j,
                 None => match self.jobs.recv() {
-                    Ok(j) => j,
+                    Ok(Work::Job(j)) => j,
+                    Ok(Work::Swap(m)) => {
+                        self.swap(*m);
+                        continue;
+                    }
                     Err(_) => return,
                 },
             };
             let mut batch = vec![first];
             let mut n: usize = batch[0].request.batch as usize;
             let deadline = batch[0].received + self.max_wait;
+            let mut swap = None;
             while n < self.max_batch {
                 let next = match self.jobs.try_recv() {
-                    Ok(j) => Some(j),
+                    Ok(w) => Some(w),
                     Err(TryRecvError::Disconnected) => None,
                     Err(TryRecvError::Empty) => {
                         let left = deadline.saturating_duration_since(Instant::now());
@@ -629,7 +688,15 @@ impl Worker {
                         }
                     }
                 };
-                let Some(j) = next else { break };
+                let j = match next {
+                    Some(Work::Job(j)) => j,
+                    // The batch so far was asked of the model served until now.
+                    Some(Work::Swap(m)) => {
+                        swap = Some(m);
+                        break;
+                    }
+                    None => break,
+                };
                 if n + j.request.batch as usize > self.max_batch {
                     carry = Some(j);
                     break;
@@ -637,19 +704,23 @@ impl Worker {
                 n += j.request.batch as usize;
                 batch.push(j);
             }
-            // Between batches: the newest ready model replaces the current one.
-            while let Ok(m) = self.swaps.try_recv() {
-                let version = m.meta().version;
-                if let Ok(mut info) = self.info.lock() {
-                    let max_batch = info.max_batch;
-                    *info = info_of(&self.name, &m, max_batch);
-                }
-                self.model = m;
-                self.stats.swaps.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(policy = %self.name, version, "swapped in");
-            }
             self.serve(batch, n, &mut maps, &mut states, &mut commands);
+            if let Some(m) = swap {
+                self.swap(*m);
+            }
         }
+    }
+
+    /// Serves `m` from now on; `info` reports it at once.
+    fn swap(&mut self, m: PolicyModel) {
+        let version = m.meta().version;
+        if let Ok(mut info) = self.info.lock() {
+            let max_batch = info.max_batch;
+            *info = info_of(&self.name, &m, max_batch);
+        }
+        self.model = m;
+        self.stats.swaps.fetch_add(1, Ordering::Relaxed);
+        tracing::debug!(policy = %self.name, version, "swapped in");
     }
 
     fn serve(

@@ -11,7 +11,8 @@
 //!   HEARTBEAT (quadrotor, PX4 custom mode, armed flag) at 1 Hz, LOCAL_POSITION_NED and
 //!   ATTITUDE at the control rate, COMMAND_LONG arm/disarm and DO_SET_MODE answered with
 //!   COMMAND_ACK, SET_POSITION_TARGET_LOCAL_NED acceleration setpoints (frame LOCAL_NED, type
-//!   mask with the acceleration bits used) flown by the simulated inner loop. OFFBOARD is
+//!   mask 3135) flown by the simulated inner loop, and velocity setpoints (type mask 3527)
+//!   tracked with the simulator's own state, as PX4 tracks them with its EKF. OFFBOARD is
 //!   granted only while setpoints stream (PX4's rule); when they stop for longer than
 //!   `offboard_loss_s` (COM_OF_LOSS_T) it falls back to AUTO_LOITER and brakes to hover.
 //! * Episodes: the world stays frozen until the vehicle is armed in OFFBOARD; after an episode
@@ -56,8 +57,11 @@ pub struct VirtualDroneConfig {
     pub odom_key: String,
     /// Local MAVLink UDP address (PX4 SITL binds 14580).
     pub mavlink_listen: String,
-    /// Where the offboard computer listens (PX4 SITL sends to 14540).
+    /// Where the offboard computer listens (PX4 SITL sends to 14540); the only address whose
+    /// datagrams are accepted.
     pub mavlink_peer: SocketAddr,
+    /// MAVLink 2 signing of the link (`None`: unsigned).
+    pub mavlink_signing: Option<mav::Signing>,
     /// COM_OF_LOSS_T: setpoints older than this end OFFBOARD, s.
     pub offboard_loss_s: f32,
     /// Frozen time at the start of every episode after the first, s.
@@ -77,8 +81,9 @@ impl VirtualDroneConfig {
             agent_id: 0,
             points_key: "livox/lidar".into(),
             odom_key: "Odometry".into(),
-            mavlink_listen: "0.0.0.0:14580".into(),
+            mavlink_listen: "127.0.0.1:14580".into(),
             mavlink_peer: SocketAddr::from(([127, 0, 0, 1], 14540)),
+            mavlink_signing: None,
             offboard_loss_s: 1.0,
             settle_s: 2.0,
             rate: 1.0,
@@ -99,13 +104,22 @@ pub struct VirtualDroneSummary {
     pub final_speed: f32,
 }
 
+/// What an offboard setpoint asks for (ENU).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Target {
+    /// An acceleration, m/s^2.
+    Accel([f32; 3]),
+    /// A velocity, m/s, tracked with the autopilot's own estimate.
+    Velocity([f32; 3]),
+}
+
 #[derive(Debug, Default)]
 struct Autopilot {
     armed: bool,
     main_mode: u32,
     sub_mode: u32,
-    /// Newest setpoint: when, and the acceleration in ENU.
-    setpoint: Option<(Instant, [f32; 3])>,
+    /// Newest setpoint: when, and what.
+    setpoint: Option<(Instant, Target)>,
     setpoints: u64,
 }
 
@@ -114,12 +128,19 @@ fn handle(ap: &Mutex<Autopilot>, link: &Link, msg: MavMessage, loss: Duration) {
     match msg {
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
             let bits = sp.type_mask.bits();
-            let accel_used = bits & (64 | 128 | 256) == 0 && bits & 512 == 0;
-            if sp.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED && accel_used {
-                a.setpoint = Some((Instant::now(), ned_to_enu([sp.afx, sp.afy, sp.afz])));
-                a.setpoints += 1;
-            } else {
-                tracing::warn!(type_mask = bits, frame = ?sp.coordinate_frame, "virtual drone ignores a setpoint that is not an acceleration in LOCAL_NED");
+            let target = match bits {
+                mav::ACCEL_ONLY => Some(Target::Accel(ned_to_enu([sp.afx, sp.afy, sp.afz]))),
+                mav::VELOCITY_ONLY => Some(Target::Velocity(ned_to_enu([sp.vx, sp.vy, sp.vz]))),
+                _ => None,
+            };
+            match target {
+                Some(t) if sp.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED => {
+                    a.setpoint = Some((Instant::now(), t));
+                    a.setpoints += 1;
+                }
+                _ => {
+                    tracing::warn!(type_mask = bits, frame = ?sp.coordinate_frame, "virtual drone ignores a setpoint that is neither an acceleration nor a velocity in LOCAL_NED")
+                }
             }
         }
         MavMessage::COMMAND_LONG(c) => {
@@ -150,9 +171,11 @@ fn handle(ap: &Mutex<Autopilot>, link: &Link, msg: MavMessage, loss: Duration) {
     }
 }
 
-fn brake(v: [f32; 2]) -> [f32; 2] {
-    let a = [-1.5 * v[0], -1.5 * v[1]];
-    let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
+/// The autopilot's own velocity loop (PX4's, simplified): `a = 1.5 (v_sp - v)`, at most 3 m/s^2.
+/// Holding zero velocity is the brake of AUTO_LOITER.
+fn track_velocity(v_sp: [f32; 2], v: [f32; 2]) -> [f32; 2] {
+    let a = [1.5 * (v_sp[0] - v[0]), 1.5 * (v_sp[1] - v[1])];
+    let n = a[0].hypot(a[1]);
     if n > 3.0 {
         [a[0] * 3.0 / n, a[1] * 3.0 / n]
     } else {
@@ -179,7 +202,15 @@ pub fn run(
 ) -> Result<VirtualDroneSummary, SimError> {
     let bus = |e: zenoh::Error| SimError::Bus(e.to_string());
     let link = Arc::new(
-        Link::bind(&cfg.mavlink_listen, Some(cfg.mavlink_peer), 1, 1).map_err(|e| SimError::Bus(e.to_string()))?,
+        Link::open(mav::LinkConfig {
+            local: cfg.mavlink_listen.clone(),
+            peer: cfg.mavlink_peer,
+            system_id: 1,
+            component_id: 1,
+            accept_from: None,
+            signing: cfg.mavlink_signing.clone(),
+        })
+        .map_err(|e| SimError::Bus(e.to_string()))?,
     );
     let points_pub = session.declare_publisher(cfg.points_key.clone()).wait().map_err(bus)?;
     let odom_pub = session.declare_publisher(cfg.odom_key.clone()).wait().map_err(bus)?;
@@ -195,7 +226,7 @@ pub fn run(
             .spawn(move || {
                 while !rx_stop.load(Ordering::Relaxed) {
                     match link.recv() {
-                        Ok(msgs) => msgs.into_iter().for_each(|(_, m)| handle(&ap, &link, m, loss)),
+                        Ok(r) => r.messages.into_iter().for_each(|(_, m)| handle(&ap, &link, m, loss)),
                         Err(e) => {
                             tracing::warn!("virtual drone mavlink: {e}");
                             std::thread::sleep(Duration::from_millis(100));
@@ -254,8 +285,9 @@ fn fly(
         if flying && armed {
             let v = env.drone().vel;
             let a = match setpoint {
-                Some((_, acc)) if offboard => [acc[0], acc[1]],
-                _ => brake([v[0], v[1]]),
+                Some((_, Target::Accel(acc))) if offboard => [acc[0], acc[1]],
+                Some((_, Target::Velocity(vs))) if offboard => track_velocity([vs[0], vs[1]], [v[0], v[1]]),
+                _ => track_velocity([0.0; 2], [v[0], v[1]]),
             };
             let info = env.step([a[0] / a_max, a[1] / a_max]);
             if let Some(m) = info.metrics {
