@@ -41,6 +41,10 @@ pub struct CheckpointMeta {
     pub rng_word_pos: String,
     /// Parameter count.
     pub params: usize,
+    /// Running statistics of the value targets (`ppo.normalize_values`); absent in checkpoints
+    /// written before value normalisation.
+    #[serde(default)]
+    pub value_norm: Option<crate::ppo::ValueNorm>,
 }
 
 /// A loaded checkpoint.
@@ -167,6 +171,7 @@ mod tests {
             rng_stream: 0,
             rng_word_pos: String::new(),
             params: 0,
+            value_norm: Some(crate::ppo::ValueNorm { count: 4.0, mean: 5.0, m2: 500.0 }),
         };
         let ck = Checkpoint::capture(meta, &p, &adam, &rng);
         ck.save(&path).unwrap();

@@ -10,7 +10,12 @@
 //! # mlp = [128, 128]       # hidden widths of the MLP after the concatenation
 //! # init_log_std = 0.0     # initial value of the learned log-std
 //! # actor_gain = 0.01      # scale of the actor head's initial weights
+//! # map_input = "distance" # "proximity": the encoder sees 1 - map (obstacles high, free 0)
+//! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)
 //! ```
+//!
+//! `map_input` and `sector_padding` change what the network computes inside, not the policy
+//! contract: the ONNX model still takes the encoder's map as it is.
 //!
 //! A configuration whose sizes differ from its preset's is labelled `custom` (that label is
 //! what the exported model's `dynav.preset` says).
@@ -36,6 +41,29 @@ pub enum ConfigError {
     /// The TOML text could not be parsed.
     #[error("network config: {0}")]
     Toml(String),
+}
+
+/// What the first convolution sees of the obstacle map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapInput {
+    /// The map as the encoder gives it: distance / d_max, 1 = free.
+    #[default]
+    Distance,
+    /// `1 - map`: 0 = free, near obstacles high, so that max-pooling keeps the nearest obstacle
+    /// of a region instead of its freest sector.
+    Proximity,
+}
+
+/// Padding of the sector (row) axis of every convolution and max-pool.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SectorPadding {
+    /// Zeros (max-pool: ignored), as on an image.
+    #[default]
+    Zeros,
+    /// Wrap around: the rows are azimuth sectors, and sector 36 neighbours sector 1.
+    Circular,
 }
 
 /// The named network sizes.
@@ -112,6 +140,10 @@ pub struct NetConfig {
     pub init_log_std: f32,
     /// Scale of the actor head's initial weights (small, so the initial policy is near zero mean).
     pub actor_gain: f32,
+    /// What the first convolution sees of the map.
+    pub map_input: MapInput,
+    /// Padding of the sector axis.
+    pub sector_padding: SectorPadding,
 }
 
 impl Default for NetConfig {
@@ -124,7 +156,17 @@ impl NetConfig {
     /// The configuration of a preset.
     pub fn preset(p: Preset) -> Self {
         let (channels, blocks, dense, mlp) = p.sizes();
-        Self { preset: Some(p), channels, blocks, dense, mlp, init_log_std: 0.0, actor_gain: 0.01 }
+        Self {
+            preset: Some(p),
+            channels,
+            blocks,
+            dense,
+            mlp,
+            init_log_std: 0.0,
+            actor_gain: 0.01,
+            map_input: MapInput::Distance,
+            sector_padding: SectorPadding::Zeros,
+        }
     }
 
     /// The label written to the model's `dynav.preset`: the preset's name, or `custom`.
@@ -195,6 +237,10 @@ struct RawNetConfig {
     init_log_std: Option<f32>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     actor_gain: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    map_input: Option<MapInput>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sector_padding: Option<SectorPadding>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -225,6 +271,12 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.actor_gain {
             c.actor_gain = v;
         }
+        if let Some(v) = r.map_input {
+            c.map_input = v;
+        }
+        if let Some(v) = r.sector_padding {
+            c.sector_padding = v;
+        }
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -246,6 +298,8 @@ impl From<NetConfig> for RawNetConfig {
             mlp: Some(c.mlp),
             init_log_std: Some(c.init_log_std),
             actor_gain: Some(c.actor_gain),
+            map_input: Some(c.map_input),
+            sector_padding: Some(c.sector_padding),
         }
     }
 }

@@ -8,10 +8,14 @@
 //! * outputs `accel_mean` [N,2], `log_std` [2], `value` [N,1];
 //! * ops: Conv (pads 1), MaxPool (3x3, strides 2, pads 1), Relu, Add, Flatten, Gemm (burn's
 //!   `[in, out]` weights, `transB = 0`), Mul by the constant input scales, Concat, Tanh, Identity;
+//!   with `map_input = "proximity"` a Sub (`1 - map`) first; with `sector_padding = "circular"`
+//!   each Conv and MaxPool pads the time axis only and is preceded by the sector wrap (two
+//!   Slices of the last and first row, Concat on axis 2);
 //! * opset 17, IR version 8;
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
 
+use crate::config::{MapInput, SectorPadding};
 use crate::net::{command_scale, state_scale, PolicyNet};
 use burn::module::Param;
 use burn::tensor::Tensor;
@@ -151,9 +155,53 @@ fn int(name: &str, value: i64) -> AttributeProto {
 struct Graph {
     nodes: Vec<NodeProto>,
     inits: Vec<TensorProto>,
+    /// Wrap the sector axis before every Conv and MaxPool.
+    circular: bool,
 }
 
 impl Graph {
+    fn init_i64(&mut self, name: &str, data: Vec<i64>) -> String {
+        if !self.inits.iter().any(|t| t.name == name) {
+            let mut t = TensorProto::new();
+            t.name = name.to_string();
+            t.data_type = DataType::INT64 as i32;
+            t.dims = vec![data.len() as i64];
+            t.int64_data = data;
+            self.inits.push(t);
+        }
+        name.to_string()
+    }
+
+    /// The sector wrap of `x` (see `net::wrap_sectors`) when the graph is circular, else `x`.
+    fn wrap(&mut self, x: &str, name: &str) -> String {
+        if !self.circular {
+            return x.to_string();
+        }
+        let axis = self.init_i64("wrap.axes", vec![2]);
+        let (last_s, last_e) =
+            (self.init_i64("wrap.last.starts", vec![-1]), self.init_i64("wrap.last.ends", vec![i64::MAX]));
+        let (first_s, first_e) =
+            (self.init_i64("wrap.first.starts", vec![0]), self.init_i64("wrap.first.ends", vec![1]));
+        let top =
+            self.op("Slice", &format!("{name}.top"), &[x, &last_s, &last_e, &axis], &format!("{name}.top.out"), vec![]);
+        let bottom = self.op(
+            "Slice",
+            &format!("{name}.bottom"),
+            &[x, &first_s, &first_e, &axis],
+            &format!("{name}.bottom.out"),
+            vec![],
+        );
+        self.op("Concat", name, &[&top, x, &bottom], &format!("{name}.out"), vec![int("axis", 2)])
+    }
+
+    fn pads(&self) -> [i64; 4] {
+        if self.circular {
+            [0, 1, 0, 1]
+        } else {
+            [1, 1, 1, 1]
+        }
+    }
+
     fn init(&mut self, name: &str, dims: &[usize], data: Vec<f32>) -> String {
         let mut t = TensorProto::new();
         t.name = name.to_string();
@@ -192,8 +240,10 @@ impl Graph {
         if let Some(b) = &conv.bias {
             inputs.push(self.param(&format!("{prefix}.bias"), b)?);
         }
+        let x = self.wrap(x, &format!("{prefix}.wrap"));
+        inputs[0] = x;
         let inputs: Vec<&str> = inputs.iter().map(String::as_str).collect();
-        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &[1, 1, 1, 1]), ints("strides", &[1, 1])];
+        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &self.pads()), ints("strides", &[1, 1])];
         Ok(self.op("Conv", prefix, &inputs, &format!("{prefix}.out"), attrs))
     }
 
@@ -224,13 +274,19 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     if meta.name.is_empty() || meta.name.chars().any(char::is_control) {
         return Err(ExportError::Name(meta.name.clone()));
     }
-    let mut g = Graph { nodes: Vec::new(), inits: Vec::new() };
+    let circular = net.config.sector_padding == SectorPadding::Circular;
+    let mut g = Graph { nodes: Vec::new(), inits: Vec::new(), circular };
     let mut x = INPUT_MAP.to_string();
+    if net.config.map_input == MapInput::Proximity {
+        let one = g.init("map.one", &[1], vec![1.0]);
+        x = g.op("Sub", "map.proximity", &[&one, &x], "map.proximity.out", vec![]);
+    }
     for (i, stack) in net.stacks.iter().enumerate() {
         let p = format!("stack{i}");
         x = g.conv(&x, &format!("{p}.conv"), &stack.conv)?;
-        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &[1, 1, 1, 1]), ints("strides", &[2, 2])];
-        x = g.op("MaxPool", &format!("{p}.pool"), &[&x], &format!("{p}.pool.out"), attrs);
+        let x_in = g.wrap(&x, &format!("{p}.pool.wrap"));
+        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &g.pads()), ints("strides", &[2, 2])];
+        x = g.op("MaxPool", &format!("{p}.pool"), &[&x_in], &format!("{p}.pool.out"), attrs);
         for (j, b) in stack.blocks.iter().enumerate() {
             let q = format!("{p}.block{j}");
             let r = g.relu(&x, &format!("{q}.relu1"));

@@ -15,7 +15,7 @@
 use crate::checkpoint::{Checkpoint, CheckpointMeta};
 use crate::eval::{evaluate, ScenarioResult};
 use crate::net::PolicyNet;
-use crate::ppo::{gae, RolloutBuffer, Trainer, UpdateStats};
+use crate::ppo::{explained_variance, gae, RolloutBuffer, Trainer, UpdateStats, ValueNorm};
 use crate::train::{TrainConfig, TrainError};
 use crate::{curve, export_onnx, ExportMeta};
 use burn::tensor::Device;
@@ -120,6 +120,7 @@ pub struct Learner {
     chunks_used: u64,
     chunks_dropped: u64,
     wall_before: f64,
+    value_norm: ValueNorm,
 }
 
 fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
@@ -165,7 +166,16 @@ impl Learner {
             .map_err(|e| TrainError::Net(e.to_string()))?;
         let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);
         let (mut version, mut env_steps, mut updates, mut used, mut dropped, mut wall) = (1, 0, 0, 0, 0, 0.0);
+        let mut value_norm = ValueNorm::default();
         if let Some(c) = &ckpt {
+            match c.meta.value_norm {
+                Some(n) => value_norm = n,
+                None if cfg.ppo.normalize_values && c.meta.updates > 0 => tracing::warn!(
+                    "the checkpoint has no value-target statistics (written before value normalisation): \
+                     the critic's scale is learnt again from the next update"
+                ),
+                None => {}
+            }
             let mut adam = trainer.adam.clone();
             adam.m = c.m.clone();
             adam.v = c.v.clone();
@@ -199,6 +209,7 @@ impl Learner {
             chunks_used: used,
             chunks_dropped: dropped,
             wall_before: wall,
+            value_norm,
         };
         l.write_model()?;
         Ok(l)
@@ -232,6 +243,31 @@ impl Learner {
         std::fs::write(&tmp, &bytes).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| TrainError::io(&path, e))
     }
 
+    /// Measures the critic on `buf` (explained variance of the raw returns by the behaviour
+    /// values) and, with `normalize`, adds the returns to the running statistics and replaces
+    /// them by their normalised form, the critic's targets.
+    fn prepare_value_targets(&mut self, buf: &mut RolloutBuffer, normalize: bool) -> CriticStats {
+        let raw: Vec<f32> = if normalize {
+            buf.values.iter().map(|&v| self.value_norm.denormalize(v)).collect()
+        } else {
+            buf.values.clone()
+        };
+        let ev = explained_variance(&raw, &buf.returns);
+        let n = buf.returns.len().max(1) as f64;
+        let return_mean = buf.returns.iter().map(|&r| r as f64).sum::<f64>() / n;
+        if normalize {
+            self.value_norm.update(&buf.returns);
+            let norm = self.value_norm;
+            buf.returns.iter_mut().for_each(|r| *r = norm.normalize(*r));
+        }
+        CriticStats {
+            explained_variance: ev,
+            return_mean,
+            target_mean: self.value_norm.mean,
+            target_std: self.value_norm.std(),
+        }
+    }
+
     fn checkpoint(&mut self, wall: f64) -> Result<(), TrainError> {
         let meta = CheckpointMeta {
             config_toml: self.cfg.to_toml(),
@@ -246,6 +282,7 @@ impl Learner {
             rng_stream: 0,
             rng_word_pos: String::new(),
             params: 0,
+            value_norm: Some(self.value_norm),
         };
         Checkpoint::capture(meta, &self.trainer.params, &self.trainer.adam, &self.trainer.rng)
             .save(&self.run.checkpoint())?;
@@ -346,7 +383,8 @@ impl Learner {
             }
             workers.insert(chunk.worker.clone());
             ep.add(&chunk);
-            append_chunk(&mut buf, &chunk, ppo.gamma, ppo.lambda);
+            let norm = ppo.normalize_values.then_some(&self.value_norm);
+            append_chunk(&mut buf, &chunk, ppo.gamma, ppo.lambda, norm);
             self.chunks_used += 1;
             if buf.len() < ppo.buffer {
                 continue;
@@ -354,6 +392,7 @@ impl Learner {
             // An update.
             let collected = buf.len() as u64;
             let progress = (self.env_steps as f32 / total as f32).clamp(0.0, 1.0);
+            let critic = self.prepare_value_targets(&mut buf, ppo.normalize_values);
             let stats = self.trainer.update(&buf, progress);
             buf.clear();
             // The update's own time is not the workers' silence.
@@ -379,9 +418,9 @@ impl Learner {
             if let Ok(p) = cdr::encode(&ts) {
                 let _ = stats_pub.put(p).wait();
             }
-            write_json_line(&mut log, "update", &ts, &log_path)?;
+            write_json_line(&mut log, "update", &ts, &critic.fields(), &log_path)?;
             if self.opts.progress {
-                eprintln!("{}", progress_line(&ts));
+                eprintln!("{}, EV {:.2}", progress_line(&ts), critic.explained_variance);
             }
             if self.cfg.checkpoint.every_updates > 0 && self.updates.is_multiple_of(self.cfg.checkpoint.every_updates) {
                 self.checkpoint(wall)?;
@@ -527,16 +566,40 @@ impl Learner {
     }
 }
 
+/// How well the critic predicted one buffer's returns, and the value-target statistics.
+#[derive(Debug, Clone, Copy)]
+struct CriticStats {
+    explained_variance: f32,
+    return_mean: f64,
+    target_mean: f64,
+    target_std: f64,
+}
+
+impl CriticStats {
+    fn fields(&self) -> [(&'static str, f64); 4] {
+        [
+            ("explained_variance", self.explained_variance as f64),
+            ("return_mean", self.return_mean),
+            ("value_target_mean", self.target_mean),
+            ("value_target_std", self.target_std),
+        ]
+    }
+}
+
 fn write_json_line<T: serde::Serialize>(
     log: &mut std::fs::File,
     kind: &str,
     v: &T,
+    extra: &[(&str, f64)],
     path: &Path,
 ) -> Result<(), TrainError> {
     let mut value = serde_json::to_value(v).map_err(|e| TrainError::Config(format!("log line: {e}")))?;
     if let Some(o) = value.as_object_mut() {
         o.remove("header");
         o.insert("kind".into(), serde_json::Value::String(kind.into()));
+        for (k, x) in extra {
+            o.insert((*k).into(), serde_json::json!(x));
+        }
     }
     writeln!(log, "{value}").map_err(|e| TrainError::io(path, e))
 }
@@ -595,10 +658,13 @@ impl EpisodeTally {
 }
 
 /// Computes GAE over a (validated) chunk and appends its steps to `buf`.
-pub fn append_chunk(buf: &mut RolloutBuffer, c: &RolloutChunk, gamma: f32, lambda: f32) {
+pub fn append_chunk(buf: &mut RolloutBuffer, c: &RolloutChunk, gamma: f32, lambda: f32, norm: Option<&ValueNorm>) {
     let term: Vec<bool> = c.terminated.iter().map(|&x| x != 0).collect();
     let trunc: Vec<bool> = c.truncated.iter().map(|&x| x != 0).collect();
-    let (adv, ret) = gae(&c.reward, &c.value, &term, &trunc, &c.bootstrap_value, gamma, lambda);
+    // With value normalisation the network's values are in normalised units: GAE runs on raw ones.
+    let raw = |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| norm.map_or(x, |n| n.denormalize(x))).collect() };
+    let (values, bootstrap) = (raw(&c.value), raw(&c.bootstrap_value));
+    let (adv, ret) = gae(&c.reward, &values, &term, &trunc, &bootstrap, gamma, lambda);
     buf.maps.extend_from_slice(&c.obstacle_map);
     buf.states.extend_from_slice(&c.state);
     buf.commands.extend_from_slice(&c.command);
@@ -607,4 +673,43 @@ pub fn append_chunk(buf: &mut RolloutBuffer, c: &RolloutChunk, gamma: f32, lambd
     buf.values.extend_from_slice(&c.value);
     buf.advantages.extend(adv);
     buf.returns.extend(ret);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One env, two steps, the second terminal: with the values normalised (mean 5, std 2),
+    /// GAE must see the raw values 6 and 4.
+    #[test]
+    fn gae_runs_on_denormalised_values() {
+        let chunk = RolloutChunk {
+            n_envs: 1,
+            steps: 2,
+            obstacle_map: vec![1.0; 2 * 1296],
+            state: vec![0.0; 8],
+            command: vec![0.0; 4],
+            action: vec![0.0; 4],
+            log_prob: vec![0.0; 2],
+            value: vec![0.5, -0.5],
+            reward: vec![1.0, -10.0],
+            terminated: vec![0, 1],
+            truncated: vec![0, 0],
+            policy_version: vec![1, 1],
+            bootstrap_value: vec![0.0],
+            ..RolloutChunk::default()
+        };
+        let mut norm = ValueNorm::default();
+        norm.update(&[3.0, 7.0]); // mean 5, population std 2
+        let mut buf = RolloutBuffer::default();
+        append_chunk(&mut buf, &chunk, 0.5, 1.0, Some(&norm));
+        // delta_1 = -10 - 4 = -14; delta_0 = 1 + 0.5 * 4 - 6 = -3; A_0 = -3 + 0.5 * -14 = -10.
+        assert_eq!(buf.advantages, vec![-10.0, -14.0]);
+        assert_eq!(buf.returns, vec![-4.0, -10.0], "returns are raw: A + V_raw");
+        assert_eq!(buf.values, vec![0.5, -0.5], "the behaviour values stay in network units for the clip");
+        // Without normalisation the same numbers are taken as raw values.
+        let mut raw = RolloutBuffer::default();
+        append_chunk(&mut raw, &chunk, 0.5, 1.0, None);
+        assert_eq!(raw.advantages, vec![1.0 + 0.5 * -0.5 - 0.5 + 0.5 * (-10.0 + 0.5), -9.5]);
+    }
 }

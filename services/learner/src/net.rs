@@ -22,7 +22,7 @@
 //! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
 //! config, `a_max` and seed give the same weights, bit for bit.
 
-use crate::config::{ConfigError, NetConfig};
+use crate::config::{ConfigError, MapInput, NetConfig, SectorPadding};
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
@@ -140,7 +140,7 @@ impl Init {
         (0..n).map(|_| self.rng.random_range(-bound..=bound)).collect()
     }
 
-    fn conv(&mut self, cin: usize, cout: usize, device: &Device) -> Conv2d {
+    fn conv(&mut self, cin: usize, cout: usize, padding: PaddingConfig2d, device: &Device) -> Conv2d {
         let fan_in = cin * 9;
         let bound = 1.0 / (fan_in as f32).sqrt();
         let w = self.uniforms(cout * fan_in, bound);
@@ -152,7 +152,7 @@ impl Init {
             kernel_size: [3, 3],
             dilation: [1, 1],
             groups: 1,
-            padding: PaddingConfig2d::Explicit(1, 1, 1, 1),
+            padding,
         }
     }
 
@@ -172,14 +172,26 @@ impl Init {
     }
 }
 
-fn pool() -> MaxPool2d {
-    MaxPool2d {
-        stride: [2, 2],
-        kernel_size: [3, 3],
-        padding: PaddingConfig2d::Explicit(1, 1, 1, 1),
-        dilation: [1, 1],
-        ceil_mode: false,
+/// Padding of the 3x3 convolutions and max-pools: 1 on every side, or, with a circular sector
+/// axis, 1 on the time axis only (the rows are wrapped by [`wrap_sectors`] before).
+fn padding(sectors: SectorPadding) -> PaddingConfig2d {
+    match sectors {
+        SectorPadding::Zeros => PaddingConfig2d::Explicit(1, 1, 1, 1),
+        SectorPadding::Circular => PaddingConfig2d::Explicit(0, 1, 0, 1),
     }
+}
+
+/// `[N, C, H, W]` -> `[N, C, H + 2, W]`: the last row above the first and the first below the
+/// last, so that a 3x3 window at sector 1 sees sector 36.
+pub fn wrap_sectors(x: Tensor<4>) -> Tensor<4> {
+    let [n, c, h, w] = x.dims();
+    let top = x.clone().slice([0..n, 0..c, h - 1..h, 0..w]);
+    let bottom = x.clone().slice([0..n, 0..c, 0..1, 0..w]);
+    Tensor::cat(vec![top, x, bottom], 2)
+}
+
+fn pool(sectors: SectorPadding) -> MaxPool2d {
+    MaxPool2d { stride: [2, 2], kernel_size: [3, 3], padding: padding(sectors), dilation: [1, 1], ceil_mode: false }
 }
 
 /// The multiplicative scale of the state inputs `[v_x, v_y, a_prev_x, a_prev_y]`.
@@ -203,12 +215,13 @@ impl PolicyNet {
         let mut init = Init { rng: ChaCha8Rng::seed_from_u64(seed) };
         let mut stacks = Vec::with_capacity(config.channels.len());
         let mut cin = 1;
+        let pad = || padding(config.sector_padding);
         for &c in &config.channels {
-            let conv = init.conv(cin, c, device);
+            let conv = init.conv(cin, c, pad(), device);
             let blocks = (0..config.blocks)
-                .map(|_| ResBlock { conv1: init.conv(c, c, device), conv2: init.conv(c, c, device) })
+                .map(|_| ResBlock { conv1: init.conv(c, c, pad(), device), conv2: init.conv(c, c, pad(), device) })
                 .collect();
-            stacks.push(Stack { conv, pool: pool(), blocks });
+            stacks.push(Stack { conv, pool: pool(config.sector_padding), blocks });
             cin = c;
         }
         let side = config.spatial_sides(OBS_MAP_ROWS);
@@ -248,11 +261,16 @@ impl PolicyNet {
         command: Tensor<2>,
     ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
         let device = state.device();
-        let mut x = map;
+        let circular = self.config.sector_padding == SectorPadding::Circular;
+        let wrap = |x: Tensor<4>| if circular { wrap_sectors(x) } else { x };
+        let mut x = match self.config.map_input {
+            MapInput::Distance => map,
+            MapInput::Proximity => map.neg().add_scalar(1.0),
+        };
         for stack in &self.stacks {
-            x = stack.pool.forward(stack.conv.forward(x));
+            x = stack.pool.forward(wrap(stack.conv.forward(wrap(x))));
             for b in &stack.blocks {
-                let r = b.conv2.forward(relu(b.conv1.forward(relu(x.clone()))));
+                let r = b.conv2.forward(wrap(relu(b.conv1.forward(wrap(relu(x.clone()))))));
                 x = x + r;
             }
         }
@@ -305,6 +323,39 @@ impl PolicyNet {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sector_wrap_puts_the_last_row_above_and_the_first_below() {
+        let d = Device::flex();
+        let x = Tensor::<4>::from_data(TensorData::new((0..8).map(|v| v as f32).collect::<Vec<_>>(), [1, 1, 4, 2]), &d);
+        let got = wrap_sectors(x).into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(got, vec![6.0, 7.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn circular_padding_makes_sector_1_see_sector_36() {
+        // An obstacle only in sector 36: with circular padding the first stack's output at
+        // sector 1 depends on it, with zero padding it does not.
+        let d = Device::flex();
+        let reading = |sectors: SectorPadding| {
+            let cfg = NetConfig { sector_padding: sectors, map_input: MapInput::Proximity, ..NetConfig::default() };
+            let net = PolicyNet::new(&cfg, 6.0, 3, &d).unwrap();
+            let run = |obstacle: bool| {
+                let mut m = vec![1.0f32; OBS_MAP_LEN];
+                if obstacle {
+                    m[35 * OBS_MAP_COLS] = 0.1; // sector 36, newest column
+                }
+                let x = Tensor::<4>::from_data(TensorData::new(m, [1, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), &d);
+                let x = x.neg().add_scalar(1.0);
+                let x = if sectors == SectorPadding::Circular { wrap_sectors(x) } else { x };
+                let y = net.stacks[0].conv.forward(x);
+                y.slice([0..1, 0..1, 0..1, 0..1]).into_data().try_into_vec::<f32>().unwrap()[0]
+            };
+            (run(false) - run(true)).abs()
+        };
+        assert!(reading(SectorPadding::Circular) > 1e-4);
+        assert_eq!(reading(SectorPadding::Zeros), 0.0);
+    }
     use crate::config::Preset;
 
     fn inputs(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {

@@ -91,8 +91,14 @@ pub struct PpoConfig {
     pub time_horizon: usize,
     /// Weight of the value loss (ML-Agents: 0.5).
     pub value_coef: f32,
-    /// Clip the value change like the ratio (ML-Agents does).
+    /// Clip the value change like the ratio (ML-Agents does). With `normalize_values` the clip
+    /// acts on normalised values (as CleanRL clips only after normalisation); on raw returns of
+    /// -10..+25 a 0.2 clip lets the critic move 0.2 per update and it never catches up.
     pub clip_value: bool,
+    /// Learn the critic on normalised targets: the returns' running mean and standard deviation
+    /// ([`ValueNorm`]) map them to ~N(0, 1), and the network's `value` output is in those units
+    /// (denormalised for GAE). NavRL and MAPPO do this; without it the value loss stays at ~7.
+    pub normalize_values: bool,
     /// Normalise advantages per minibatch.
     pub normalize_advantages: bool,
     /// Global gradient-norm clip (0 = off).
@@ -125,6 +131,7 @@ impl Default for PpoConfig {
             time_horizon: 64,
             value_coef: 0.5,
             clip_value: true,
+            normalize_values: true,
             normalize_advantages: true,
             max_grad_norm: 0.5,
             adam_beta1: 0.9,
@@ -133,6 +140,78 @@ impl Default for PpoConfig {
             max_policy_lag: 1,
         }
     }
+}
+
+/// Running mean and variance of every value target seen (Chan et al.'s parallel update of
+/// Welford's sums), for [`PpoConfig::normalize_values`]. Before the first update it is the
+/// identity (mean 0, standard deviation 1).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ValueNorm {
+    /// Targets seen.
+    pub count: f64,
+    /// Their mean.
+    pub mean: f64,
+    /// Sum of squared deviations from the mean.
+    pub m2: f64,
+}
+
+impl ValueNorm {
+    /// Smallest standard deviation used (a constant return must not blow the targets up).
+    pub const MIN_STD: f64 = 1e-2;
+
+    /// Adds a batch of targets.
+    pub fn update(&mut self, xs: &[f32]) {
+        if xs.is_empty() {
+            return;
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().map(|&x| x as f64).sum::<f64>() / n;
+        let m2 = xs.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>();
+        let total = self.count + n;
+        let delta = mean - self.mean;
+        self.m2 += m2 + delta * delta * self.count * n / total;
+        self.mean += delta * n / total;
+        self.count = total;
+    }
+
+    /// The standard deviation (1 before any target, at least [`Self::MIN_STD`]).
+    pub fn std(&self) -> f64 {
+        if self.count < 1.0 {
+            1.0
+        } else {
+            (self.m2 / self.count).sqrt().max(Self::MIN_STD)
+        }
+    }
+
+    /// A raw value in normalised units.
+    pub fn normalize(&self, x: f32) -> f32 {
+        ((x as f64 - self.mean) / self.std()) as f32
+    }
+
+    /// A normalised value (the network's output) in raw units.
+    pub fn denormalize(&self, y: f32) -> f32 {
+        (y as f64 * self.std() + self.mean) as f32
+    }
+}
+
+/// `1 - Var(target - pred) / Var(target)`: 1 for a perfect critic, 0 for one that predicts the
+/// mean, negative for worse; 0 when the targets do not vary.
+pub fn explained_variance(pred: &[f32], target: &[f32]) -> f32 {
+    let n = pred.len().min(target.len());
+    if n < 2 {
+        return 0.0;
+    }
+    let var = |it: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = it.collect();
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+    };
+    let vt = var(&mut target[..n].iter().map(|&t| t as f64));
+    if vt <= 0.0 {
+        return 0.0;
+    }
+    let vr = var(&mut pred[..n].iter().zip(&target[..n]).map(|(&p, &t)| t as f64 - p as f64));
+    (1.0 - vr / vt) as f32
 }
 
 /// The scheduled values at one point of the run.
@@ -689,6 +768,35 @@ impl Trainer {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn value_norm_by_hand() {
+        let mut n = ValueNorm::default();
+        assert_eq!((n.normalize(3.0), n.denormalize(3.0)), (3.0, 3.0), "identity before any target");
+        // [-10, 0, 10, 20]: mean 5, population variance 125.
+        n.update(&[-10.0, 0.0]);
+        n.update(&[10.0, 20.0]);
+        assert!((n.mean - 5.0).abs() < 1e-12 && (n.m2 / n.count - 125.0).abs() < 1e-9, "{n:?}");
+        let sd = 125f32.sqrt();
+        assert!((n.normalize(20.0) - 15.0 / sd).abs() < 1e-6);
+        assert!((n.denormalize(n.normalize(-7.5)) + 7.5).abs() < 1e-5);
+        // A constant target does not divide by zero.
+        let mut c = ValueNorm::default();
+        c.update(&[4.0; 10]);
+        assert_eq!(c.std(), ValueNorm::MIN_STD);
+        assert!((c.normalize(4.01) - 1.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn explained_variance_by_hand() {
+        let t = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(explained_variance(&t, &t), 1.0);
+        assert_eq!(explained_variance(&[2.5; 4], &t), 0.0, "the mean explains nothing");
+        // Residuals [1, 1, -1, -1] (variance 1) on targets of variance 1.25: 1 - 1/1.25 = 0.2.
+        let ev = explained_variance(&[0.0, 1.0, 4.0, 5.0], &t);
+        assert!((ev - 0.2).abs() < 1e-6, "{ev}");
+        assert_eq!(explained_variance(&[1.0, 2.0], &[3.0, 3.0]), 0.0);
+    }
     use crate::config::{NetConfig, Preset};
 
     fn t1(v: &[f32]) -> Tensor<1> {

@@ -1,7 +1,9 @@
 //! The exported ONNX model against the burn forward pass: ONNX Runtime (through the policy
 //! server's own `PolicyModel`, which checks the contract on load) and burn agree within 1e-5
-//! on random raw-SI inputs, for every preset, at batch 1 and 7.
+//! on random raw-SI inputs, for every preset and every map input / sector padding, at batch 1
+//! and 7.
 
+use dynav_learner::config::{MapInput, SectorPadding};
 use dynav_learner::{export_onnx, ExportMeta, NetConfig, PolicyNet, Preset};
 use dynav_policy::model::{ModelOptions, PolicyModel};
 use dynav_policy::spec;
@@ -25,8 +27,17 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 fn onnx_runtime_and_burn_agree_for_every_preset() {
     let dev = dynav_learner::cpu_device();
     let mut worst = 0.0f32;
-    for (k, preset) in Preset::ALL.into_iter().enumerate() {
+    let variants = [
+        (MapInput::Distance, SectorPadding::Zeros),
+        (MapInput::Proximity, SectorPadding::Zeros),
+        (MapInput::Distance, SectorPadding::Circular),
+        (MapInput::Proximity, SectorPadding::Circular),
+    ];
+    let cases = Preset::ALL.into_iter().flat_map(|p| variants.map(|v| (p, v)));
+    for (k, (preset, (map_input, sector_padding))) in cases.enumerate() {
         let mut cfg = NetConfig::preset(preset);
+        cfg.map_input = map_input;
+        cfg.sector_padding = sector_padding;
         // A full-size actor head and a non-zero log-std, so the outputs are not all near 0.
         cfg.actor_gain = 1.0;
         cfg.init_log_std = -0.3;
@@ -50,8 +61,11 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
                 max_diff(&ort.value, &burn.value),
                 max_diff(&ort.log_std, &burn.log_std),
             ];
-            eprintln!("{preset} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}", d[0], d[1], d[2]);
-            assert!(d.iter().all(|&x| x <= 1e-5), "{preset} n={n}: {d:?}");
+            eprintln!(
+                "{preset} {map_input:?} {sector_padding:?} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}",
+                d[0], d[1], d[2]
+            );
+            assert!(d.iter().all(|&x| x <= 1e-5), "{preset} {map_input:?} {sector_padding:?} n={n}: {d:?}");
             assert_eq!(burn.log_std, [-0.3, -0.3]);
             // The outputs are not degenerate: the means vary across the batch and are inside (-1, 1).
             assert!(burn.accel_mean.iter().all(|a| a.abs() < 1.0));
