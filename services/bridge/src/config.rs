@@ -267,6 +267,14 @@ mod tests {
     }
 
     #[test]
+    fn the_drone_config_in_deploy_parses_and_is_safe() {
+        let c = BridgeConfig::from_toml(include_str!("../../../deploy/bridge/drone.toml")).unwrap();
+        assert!(!c.offboard.auto_engage, "the pilot engages a real aircraft");
+        assert!(c.mavlink.link().unwrap().local.starts_with("127.0.0.1:"));
+        assert_eq!(c.mavlink.link().unwrap().accept_from, Some((1, 1)));
+    }
+
+    #[test]
     fn defaults_are_safe() {
         let c = BridgeConfig::default();
         assert!(!c.offboard.auto_engage, "the bridge must not arm by itself unless asked to");

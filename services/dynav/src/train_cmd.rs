@@ -325,13 +325,17 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 
 /// Formats evaluation results as a Table III-like table.
 pub fn format_results(results: &[ScenarioResult]) -> String {
-    let mut s = String::from("scenario  episodes  success  collision  speed_m/s  R_l    time_s  versions\n");
+    let mut s =
+        String::from("scenario  episodes  success  95% interval    collision  speed_m/s  R_l    time_s  versions\n");
     for r in results {
+        let (lo, hi) = r.success_interval();
         s.push_str(&format!(
-            "{:<8}  {:>8}  {:>6.1}%  {:>8.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
+            "{:<8}  {:>8}  {:>6.1}%  [{:>5.1}, {:>5.1}]%  {:>8.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
             r.scenario,
             r.episodes,
             r.success_rate * 100.0,
+            lo * 100.0,
+            hi * 100.0,
             r.collision_rate * 100.0,
             r.average_speed,
             r.path_ratio,

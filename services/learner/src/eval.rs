@@ -51,6 +51,29 @@ impl ScenarioResult {
     }
 }
 
+impl ScenarioResult {
+    /// The 95 % Wilson score interval of the success rate.
+    pub fn success_interval(&self) -> (f64, f64) {
+        let k = (self.success_rate * self.episodes as f64).round() as u64;
+        wilson_interval(k, self.episodes as u64, 1.959964)
+    }
+}
+
+/// Wilson's score interval for `successes` of `n` Bernoulli trials at `z` standard deviations
+/// (1.96 for 95 %): unlike the normal approximation it stays inside [0, 1] and is not empty at
+/// 0 % or 100 %. `(0, 1)` for `n = 0`.
+pub fn wilson_interval(successes: u64, n: u64, z: f64) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (k, n) = (successes.min(n) as f64, n as f64);
+    let p = k / n;
+    let d = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / d;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / d;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
 /// Runs `episodes` deterministic episodes of `scenario` on `envs` envs (the first
 /// `ceil(episodes / envs)`-or-fewer episodes of each env, so the seed set does not depend on
 /// timing). Returns the result and the episodes, or `None` if stopped.
@@ -92,4 +115,22 @@ pub fn evaluate(
     let all: Vec<EpisodeMetrics> = done.into_iter().flatten().collect();
     let agg = aggregate(all.iter());
     Ok(Some((ScenarioResult::new(scenario, &agg, versions), all)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_by_hand() {
+        // 58 of 100 at z = 1.96: centre (0.58 + 0.0192) / 1.0384, half-width 0.0950.
+        let (lo, hi) = wilson_interval(58, 100, 1.959964);
+        assert!((lo - 0.482065).abs() < 1e-5 && (hi - 0.672016).abs() < 1e-5, "{lo} {hi}");
+        // 0 of 10 and 10 of 10 are not empty intervals.
+        let (lo, hi) = wilson_interval(0, 10, 1.959964);
+        assert!(lo == 0.0 && (hi - 0.277533).abs() < 1e-5, "{hi}");
+        let (lo, hi) = wilson_interval(10, 10, 1.959964);
+        assert!((lo - 0.722467).abs() < 1e-5 && hi <= 1.0, "{lo}");
+        assert_eq!(wilson_interval(0, 0, 1.96), (0.0, 1.0));
+    }
 }
