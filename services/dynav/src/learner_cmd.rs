@@ -62,3 +62,54 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
     );
     Ok(())
 }
+
+/// `dynav bench probe`: records observations, then trains and scores each network variant on
+/// the nearest-obstacle and blocked-path probes.
+pub fn probe(sim: &SimConfig, presets: &[Preset], samples: usize, epochs: usize, scenario: u8) -> Result<()> {
+    use dynav_learner::config::{MapInput, SectorPadding};
+    use dynav_learner::probe::{self, Probe};
+    if !(1..=5).contains(&scenario) {
+        bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
+    }
+    let sim = std::sync::Arc::new(sim.clone());
+    let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);
+    eprintln!("probe: recording {samples} + {} observations of scenario {scenario} ...", samples / 4);
+    let train = probe::record(&sim, sc, samples, 1)?;
+    let test = probe::record(&sim, sc, (samples / 4).max(1), 7_777)?;
+    let blocked = test.blocked.iter().filter(|&&b| b > 0.5).count() as f32 / test.len().max(1) as f32;
+    outln!(
+        "probe: {} training / {} held-out observations of scenario {scenario}, {epochs} epochs; {:.0} % of held-out ones blocked within {} m",
+        train.len(),
+        test.len(),
+        blocked * 100.0,
+        probe::BLOCKED_RANGE_M
+    );
+    outln!("preset  map_input  sectors   skip  range MAE (mean-guess)  bearing err  blocked acc (majority)  samples/s");
+    for &p in presets {
+        for (mi, sp, skip) in [
+            (MapInput::Distance, SectorPadding::Zeros, 0),
+            (MapInput::Proximity, SectorPadding::Zeros, 0),
+            (MapInput::Proximity, SectorPadding::Circular, 0),
+            (MapInput::Proximity, SectorPadding::Zeros, 4),
+        ] {
+            let cfg = NetConfig { map_input: mi, sector_padding: sp, map_skip: skip, ..NetConfig::preset(p) };
+            eprintln!("probe: {p} {mi:?} {sp:?} skip {skip} ...");
+            let a = probe::run(&cfg, Probe::Nearest, &train, &test, epochs, 5)?;
+            let b = probe::run(&cfg, Probe::Blocked, &train, &test, epochs, 5)?;
+            outln!(
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:>5.2} m ({:>4.2} m)        {:>6.1} deg  {:>6.1} % ({:>4.1} %)        {:>7.0}",
+                p.name(),
+                format!("{mi:?}").to_lowercase(),
+                format!("{sp:?}").to_lowercase(),
+                skip,
+                a.range_mae_m,
+                a.range_mae_baseline_m,
+                a.bearing_error_deg,
+                b.blocked_accuracy * 100.0,
+                b.blocked_baseline * 100.0,
+                (a.samples_per_s + b.samples_per_s) / 2.0
+            );
+        }
+    }
+    Ok(())
+}

@@ -113,6 +113,25 @@ enum BenchWhat {
     Record(record_cmd::BenchRecordArgs),
     /// Policy server: act round trip over Zenoh vs bare ONNX Runtime, batched throughput.
     Policy(serve_cmd::BenchPolicyArgs),
+    /// Supervised probes of the map reading (no RL): nearest obstacle and blocked path, per
+    /// network variant, on observations recorded from the simulator.
+    Probe {
+        /// Network presets, comma-separated.
+        #[arg(long, default_value = "tiny", value_delimiter = ',')]
+        presets: Vec<String>,
+        /// Training samples (the held-out set is a quarter of it, from other seeds).
+        #[arg(long, default_value_t = 12_000)]
+        samples: usize,
+        /// Passes over the training samples.
+        #[arg(long, default_value_t = 3)]
+        epochs: usize,
+        /// Benchmark scenario the observations come from.
+        #[arg(long, default_value_t = 2)]
+        scenario: u8,
+        /// Simulator config (TOML); default: the embedded one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Simulator throughput, per-part breakdown, encoder time, thread scaling, lidar fidelity.
     Sim {
         /// Decisions for the single-thread throughput figure.
@@ -242,6 +261,11 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
+        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, config } } => {
+            let sim = load_config(&config)?;
+            let presets = presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
+            learner_cmd::probe(&sim, &presets, samples, epochs, scenario)
+        }
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),
         Command::Eval(args) => train_cmd::eval(args, runtime()?),

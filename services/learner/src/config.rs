@@ -12,6 +12,7 @@
 //! # actor_gain = 0.01      # scale of the actor head's initial weights
 //! # map_input = "distance" # "proximity": the encoder sees 1 - map (obstacles high, free 0)
 //! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)
+//! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
 //! ```
 //!
 //! `map_input` and `sector_padding` change what the network computes inside, not the policy
@@ -144,6 +145,10 @@ pub struct NetConfig {
     pub map_input: MapInput,
     /// Padding of the sector axis.
     pub sector_padding: SectorPadding,
+    /// The newest `map_skip` columns of the (transformed) map, 36 values each, are concatenated
+    /// to the MLP's input beside the encoder's features: a per-sector reading of the nearest
+    /// obstacles that no pooling has merged (0 = off).
+    pub map_skip: usize,
 }
 
 impl Default for NetConfig {
@@ -166,6 +171,7 @@ impl NetConfig {
             actor_gain: 0.01,
             map_input: MapInput::Distance,
             sector_padding: SectorPadding::Zeros,
+            map_skip: 0,
         }
     }
 
@@ -202,6 +208,9 @@ impl NetConfig {
         }
         if !(self.actor_gain.is_finite() && self.actor_gain > 0.0 && self.actor_gain <= 10.0) {
             return bad("actor_gain", "must be in (0, 10]");
+        }
+        if self.map_skip > 36 {
+            return bad("map_skip", "must be at most the map's 36 columns");
         }
         Ok(())
     }
@@ -241,6 +250,8 @@ struct RawNetConfig {
     map_input: Option<MapInput>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     sector_padding: Option<SectorPadding>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    map_skip: Option<usize>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -277,6 +288,9 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.sector_padding {
             c.sector_padding = v;
         }
+        if let Some(v) = r.map_skip {
+            c.map_skip = v;
+        }
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -300,6 +314,7 @@ impl From<NetConfig> for RawNetConfig {
             actor_gain: Some(c.actor_gain),
             map_input: Some(c.map_input),
             sector_padding: Some(c.sector_padding),
+            map_skip: Some(c.map_skip),
         }
     }
 }

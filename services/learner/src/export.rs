@@ -10,7 +10,8 @@
 //!   `[in, out]` weights, `transB = 0`), Mul by the constant input scales, Concat, Tanh, Identity;
 //!   with `map_input = "proximity"` a Sub (`1 - map`) first; with `sector_padding = "circular"`
 //!   each Conv and MaxPool pads the time axis only and is preceded by the sector wrap (two
-//!   Slices of the last and first row, Concat on axis 2);
+//!   Slices of the last and first row, Concat on axis 2); with `map_skip = k` a Slice of the
+//!   newest k columns, Flattened into the Concat after the state and command;
 //! * opset 17, IR version 8;
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
@@ -281,6 +282,16 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
         let one = g.init("map.one", &[1], vec![1.0]);
         x = g.op("Sub", "map.proximity", &[&one, &x], "map.proximity.out", vec![]);
     }
+    // The newest `map_skip` columns, sector-major, straight to the MLP.
+    let skip = if net.config.map_skip > 0 {
+        let starts = g.init_i64("skip.starts", vec![0]);
+        let ends = g.init_i64("skip.ends", vec![net.config.map_skip as i64]);
+        let axes = g.init_i64("skip.axes", vec![3]);
+        let cols = g.op("Slice", "skip.columns", &[&x, &starts, &ends, &axes], "skip.columns.out", vec![]);
+        Some(g.op("Flatten", "skip.flatten", &[&cols], "skip.flatten.out", vec![int("axis", 1)]))
+    } else {
+        None
+    };
     for (i, stack) in net.stacks.iter().enumerate() {
         let p = format!("stack{i}");
         x = g.conv(&x, &format!("{p}.conv"), &stack.conv)?;
@@ -304,7 +315,11 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     let c_scale = g.init("command_scale", &[command_scale().len()], command_scale().to_vec());
     let s = g.op("Mul", "state.scale", &[INPUT_STATE, &s_scale], "state.scaled", vec![]);
     let c = g.op("Mul", "command.scale", &[INPUT_COMMAND, &c_scale], "command.scaled", vec![]);
-    let mut z = g.op("Concat", "concat", &[&features, &s, &c], "concat.out", vec![int("axis", 1)]);
+    let mut parts = vec![features.as_str(), s.as_str(), c.as_str()];
+    if let Some(k) = &skip {
+        parts.push(k.as_str());
+    }
+    let mut z = g.op("Concat", "concat", &parts, "concat.out", vec![int("axis", 1)]);
     for (i, layer) in net.mlp.iter().enumerate() {
         let h = g.gemm(&z, &format!("mlp{i}"), layer, None)?;
         z = g.relu(&h, &format!("mlp{i}.relu"));

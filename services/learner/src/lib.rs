@@ -41,6 +41,7 @@ pub mod learner;
 pub mod local;
 pub mod net;
 pub mod ppo;
+pub mod probe;
 pub mod train;
 pub mod worker;
 

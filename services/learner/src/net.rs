@@ -228,7 +228,7 @@ impl PolicyNet {
         let side_w = config.spatial_sides(OBS_MAP_COLS);
         let feat = cin * side.last().copied().unwrap_or(OBS_MAP_ROWS) * side_w.last().copied().unwrap_or(OBS_MAP_COLS);
         let dense = init.hidden(feat, config.dense, device);
-        let mut width = config.dense + STATE_LEN + COMMAND_LEN;
+        let mut width = config.dense + STATE_LEN + COMMAND_LEN + OBS_MAP_ROWS * config.map_skip;
         let mut mlp = Vec::with_capacity(config.mlp.len());
         for &w in &config.mlp {
             mlp.push(init.hidden(width, w, device));
@@ -263,10 +263,16 @@ impl PolicyNet {
         let device = state.device();
         let circular = self.config.sector_padding == SectorPadding::Circular;
         let wrap = |x: Tensor<4>| if circular { wrap_sectors(x) } else { x };
-        let mut x = match self.config.map_input {
+        let x_in = match self.config.map_input {
             MapInput::Distance => map,
             MapInput::Proximity => map.neg().add_scalar(1.0),
         };
+        let k = self.config.map_skip;
+        let skip = (k > 0).then(|| {
+            let n = x_in.dims()[0];
+            x_in.clone().slice([0..n, 0..1, 0..OBS_MAP_ROWS, 0..k]).reshape([n, OBS_MAP_ROWS * k])
+        });
+        let mut x = x_in;
         for stack in &self.stacks {
             x = stack.pool.forward(wrap(stack.conv.forward(wrap(x))));
             for b in &stack.blocks {
@@ -278,7 +284,9 @@ impl PolicyNet {
         let s_scale =
             Tensor::<2>::from_data(TensorData::new(state_scale(self.a_max).to_vec(), [1, STATE_LEN]), &device);
         let c_scale = Tensor::<2>::from_data(TensorData::new(command_scale().to_vec(), [1, COMMAND_LEN]), &device);
-        let mut z = Tensor::cat(vec![features, state * s_scale, command * c_scale], 1);
+        let mut parts = vec![features, state * s_scale, command * c_scale];
+        parts.extend(skip);
+        let mut z = Tensor::cat(parts, 1);
         for layer in &self.mlp {
             z = relu(layer.forward(z));
         }

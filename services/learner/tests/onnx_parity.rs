@@ -28,16 +28,17 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
     let dev = dynav_learner::cpu_device();
     let mut worst = 0.0f32;
     let variants = [
-        (MapInput::Distance, SectorPadding::Zeros),
-        (MapInput::Proximity, SectorPadding::Zeros),
-        (MapInput::Distance, SectorPadding::Circular),
-        (MapInput::Proximity, SectorPadding::Circular),
+        (MapInput::Distance, SectorPadding::Zeros, 0),
+        (MapInput::Proximity, SectorPadding::Zeros, 2),
+        (MapInput::Distance, SectorPadding::Circular, 1),
+        (MapInput::Proximity, SectorPadding::Circular, 0),
     ];
     let cases = Preset::ALL.into_iter().flat_map(|p| variants.map(|v| (p, v)));
-    for (k, (preset, (map_input, sector_padding))) in cases.enumerate() {
+    for (k, (preset, (map_input, sector_padding, map_skip))) in cases.enumerate() {
         let mut cfg = NetConfig::preset(preset);
         cfg.map_input = map_input;
         cfg.sector_padding = sector_padding;
+        cfg.map_skip = map_skip;
         // A full-size actor head and a non-zero log-std, so the outputs are not all near 0.
         cfg.actor_gain = 1.0;
         cfg.init_log_std = -0.3;
@@ -62,7 +63,7 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
                 max_diff(&ort.log_std, &burn.log_std),
             ];
             eprintln!(
-                "{preset} {map_input:?} {sector_padding:?} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}",
+                "{preset} {map_input:?} {sector_padding:?} skip {map_skip} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}",
                 d[0], d[1], d[2]
             );
             assert!(d.iter().all(|&x| x <= 1e-5), "{preset} {map_input:?} {sector_padding:?} n={n}: {d:?}");

@@ -1,0 +1,288 @@
+//! Supervised probes of the network's reading of the obstacle map (no RL): can a network of a
+//! given configuration learn, from the observation alone, what an avoiding policy must know?
+//!
+//! Observations are recorded from simulator episodes flown by a smooth random walk biased
+//! towards the goal. Labels come from the newest map column and the command:
+//!
+//! * **nearest**: range of the nearest obstacle in the newest column (m) and its bearing (the
+//!   sector's centre, as a unit vector, zero when nothing is within `d_max`); the network's actor
+//!   head regresses the bearing vector, its value head the range;
+//! * **blocked**: whether the sector towards the goal or one of its two neighbours holds an
+//!   obstacle closer than 3 m; the value head regresses 0/1.
+//!
+//! The network is trained with Adam on the mean squared error of those outputs and scored on
+//! held-out episodes of other seeds: range MAE, bearing error, blocked accuracy against always
+//! answering the majority class.
+
+use crate::config::NetConfig;
+use crate::net::PolicyNet;
+use crate::ppo::{clip_global_norm, flatten_grads, flatten_params, load_params, Adam};
+use crate::train::TrainError;
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
+use dynav_sim::config::SimConfig;
+use dynav_sim::env::Env;
+use dynav_sim::scenario::Scenario;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::f32::consts::TAU;
+use std::sync::Arc;
+
+/// Obstacles closer than this, towards the goal, make the path "blocked", m.
+pub const BLOCKED_RANGE_M: f32 = 3.0;
+
+/// Recorded observations with their labels.
+#[derive(Debug, Clone, Default)]
+pub struct ProbeData {
+    /// `[S, 1296]` maps.
+    pub maps: Vec<f32>,
+    /// `[S, 4]` states.
+    pub states: Vec<f32>,
+    /// `[S, 2]` commands.
+    pub commands: Vec<f32>,
+    /// Nearest range in the newest column, m (`d_max` when none).
+    pub range: Vec<f32>,
+    /// Bearing unit vector of the nearest obstacle (0 when none), `[S, 2]`.
+    pub bearing: Vec<f32>,
+    /// 1 if the way to the goal is blocked within [`BLOCKED_RANGE_M`].
+    pub blocked: Vec<f32>,
+}
+
+impl ProbeData {
+    /// Samples held.
+    pub fn len(&self) -> usize {
+        self.range.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.range.is_empty()
+    }
+}
+
+/// The labels of one observation: `(range m, bearing [x, y], blocked 0/1)`.
+pub fn labels(map: &[f32], command: [f32; 2], d_max: f32) -> (f32, [f32; 2], f32) {
+    let sectors = OBS_MAP_ROWS;
+    let newest = |s: usize| map[s * OBS_MAP_COLS];
+    let (arg, min) =
+        (0..sectors).map(|s| (s, newest(s))).fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    let width = TAU / sectors as f32;
+    let bearing = if min < 1.0 {
+        let th = (arg as f32 + 0.5) * width;
+        [th.cos(), th.sin()]
+    } else {
+        [0.0, 0.0]
+    };
+    let th_goal = command[1].atan2(command[0]).rem_euclid(TAU);
+    let g = ((th_goal / width) as usize).min(sectors - 1);
+    let near = BLOCKED_RANGE_M / d_max;
+    let blocked = [sectors - 1, 0, 1].iter().any(|&k| newest((g + k) % sectors) < near);
+    (min.min(1.0) * d_max, bearing, if blocked { 1.0 } else { 0.0 })
+}
+
+/// Records `samples` observations (every second decision) from episodes of `scenario` with
+/// seeds from `seed`.
+///
+/// # Errors
+/// [`TrainError::Sim`] if the environment cannot be built.
+pub fn record(sim: &Arc<SimConfig>, scenario: Scenario, samples: usize, seed: u64) -> Result<ProbeData, TrainError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut env = Env::new(sim.clone(), scenario, seed)?;
+    let mut d = ProbeData::default();
+    let (mut map, mut state, mut cmd) = (vec![0.0; OBS_MAP_LEN], [0.0; STATE_LEN], [0.0; COMMAND_LEN]);
+    let mut a = [0.0f32; 2];
+    let mut episode = 0u64;
+    let mut k = 0u64;
+    while d.len() < samples {
+        env.observe(&mut map, &mut state, &mut cmd);
+        if k % 2 == 1 {
+            let (r, b, bl) = labels(&map, cmd, sim.encoder.d_max);
+            d.maps.extend_from_slice(&map);
+            d.states.extend_from_slice(&state);
+            d.commands.extend_from_slice(&cmd);
+            d.range.push(r);
+            d.bearing.extend_from_slice(&b);
+            d.blocked.push(bl);
+        }
+        k += 1;
+        // A smooth random walk, pulled towards the goal.
+        let n = cmd[0].hypot(cmd[1]).max(1e-3);
+        for (i, ai) in a.iter_mut().enumerate() {
+            *ai = (0.8 * *ai + 0.35 * rng.random_range(-1.0..1.0f32) + 0.15 * cmd[i] / n).clamp(-1.0, 1.0);
+        }
+        if env.step(a).done() {
+            episode += 1;
+            env.reset(seed.wrapping_mul(1_000_003).wrapping_add(episode))?;
+            a = [0.0; 2];
+        }
+    }
+    Ok(d)
+}
+
+/// Which probe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Probe {
+    /// Range and bearing of the nearest obstacle.
+    Nearest,
+    /// Way to the goal blocked within 3 m.
+    Blocked,
+}
+
+/// Scores of one probe on the held-out data.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProbeScore {
+    /// Nearest: mean absolute range error, m.
+    pub range_mae_m: f32,
+    /// Nearest: the same for always answering the mean range.
+    pub range_mae_baseline_m: f32,
+    /// Nearest: mean bearing error where an obstacle is in range, degrees.
+    pub bearing_error_deg: f32,
+    /// Blocked: accuracy.
+    pub blocked_accuracy: f32,
+    /// Blocked: accuracy of always answering the majority class.
+    pub blocked_baseline: f32,
+    /// Training samples per second (forward + backward + Adam).
+    pub samples_per_s: f32,
+}
+
+fn batch_tensors(d: &ProbeData, idx: &[usize], dev: &Device) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
+    let n = idx.len();
+    let (mut m, mut s, mut c) = (Vec::with_capacity(n * OBS_MAP_LEN), Vec::new(), Vec::new());
+    for &i in idx {
+        m.extend_from_slice(&d.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN]);
+        s.extend_from_slice(&d.states[i * STATE_LEN..(i + 1) * STATE_LEN]);
+        c.extend_from_slice(&d.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
+    }
+    (
+        Tensor::<4>::from_data(TensorData::new(m, [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), dev),
+        Tensor::<2>::from_data(TensorData::new(s, [n, STATE_LEN]), dev),
+        Tensor::<2>::from_data(TensorData::new(c, [n, COMMAND_LEN]), dev),
+    )
+}
+
+/// Trains a fresh network of `cfg` on `train` for `epochs` and scores it on `test`.
+///
+/// # Errors
+/// [`TrainError::Net`] if the network cannot be built.
+pub fn run(
+    cfg: &NetConfig,
+    probe: Probe,
+    train: &ProbeData,
+    test: &ProbeData,
+    epochs: usize,
+    seed: u64,
+) -> Result<ProbeScore, TrainError> {
+    let dev = Device::flex().autodiff();
+    let mut net = PolicyNet::new(cfg, 6.0, seed, &dev).map_err(|e| TrainError::Net(e.to_string()))?;
+    let mut params = flatten_params(&net);
+    let mut adam = Adam::new(params.len(), 0.9, 0.999, 1e-8);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37);
+    let mut idx: Vec<usize> = (0..train.len()).collect();
+    let mb = 256.min(train.len().max(1));
+    let started = std::time::Instant::now();
+    let mut seen = 0usize;
+    let d_max = 10.0f32;
+    for _ in 0..epochs {
+        idx.shuffle(&mut rng);
+        for chunk in idx.chunks_exact(mb) {
+            let n = chunk.len();
+            let (m, s, c) = batch_tensors(train, chunk, &dev);
+            let (mu, _, value) = net.forward_heads(m, s, c);
+            let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [n, 2]), &dev);
+            let t1 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [n, 1]), &dev);
+            let loss = match probe {
+                Probe::Nearest => {
+                    let b: Vec<f32> =
+                        chunk.iter().flat_map(|&i| [train.bearing[2 * i], train.bearing[2 * i + 1]]).collect();
+                    let r: Vec<f32> = chunk.iter().map(|&i| train.range[i] / d_max).collect();
+                    (mu - t2(b)).powi_scalar(2).mean() + (value - t1(r)).powi_scalar(2).mean()
+                }
+                Probe::Blocked => {
+                    let y: Vec<f32> = chunk.iter().map(|&i| train.blocked[i]).collect();
+                    (value - t1(y)).powi_scalar(2).mean()
+                }
+            };
+            let grads = loss.backward();
+            let mut g = flatten_grads(&net, &grads);
+            clip_global_norm(&mut g, 1.0);
+            adam.step(&mut params, &g, 1e-3);
+            net = load_params(net, &params, true).map_err(|e| TrainError::Net(e.to_string()))?;
+            seen += n;
+        }
+    }
+    let samples_per_s = seen as f32 / started.elapsed().as_secs_f32().max(1e-9);
+    // Score on the held-out set.
+    let eval = net.valid();
+    let cpu = Device::flex();
+    let mut score = ProbeScore { samples_per_s, ..ProbeScore::default() };
+    let all: Vec<usize> = (0..test.len()).collect();
+    let (mut abs, mut base_abs, mut ang, mut n_ang, mut correct) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
+    let mean_range = test.range.iter().sum::<f32>() / test.len().max(1) as f32;
+    for chunk in all.chunks(512) {
+        let (m, s, c) = batch_tensors(test, chunk, &cpu);
+        let (mu, _, value) = eval.forward_heads(m, s, c);
+        let mu = mu.into_data().try_into_vec::<f32>().unwrap_or_default();
+        let value = value.into_data().try_into_vec::<f32>().unwrap_or_default();
+        for (j, &i) in chunk.iter().enumerate() {
+            match probe {
+                Probe::Nearest => {
+                    abs += (value[j] * d_max - test.range[i]).abs() as f64;
+                    base_abs += (mean_range - test.range[i]).abs() as f64;
+                    let (bx, by) = (test.bearing[2 * i], test.bearing[2 * i + 1]);
+                    if bx != 0.0 || by != 0.0 {
+                        let d = (mu[2 * j + 1].atan2(mu[2 * j]) - by.atan2(bx)).rem_euclid(TAU);
+                        ang += d.min(TAU - d).to_degrees() as f64;
+                        n_ang += 1;
+                    }
+                }
+                Probe::Blocked => {
+                    if (value[j] > 0.5) == (test.blocked[i] > 0.5) {
+                        correct += 1;
+                    }
+                }
+            }
+        }
+    }
+    let n = test.len().max(1) as f64;
+    match probe {
+        Probe::Nearest => {
+            score.range_mae_m = (abs / n) as f32;
+            score.range_mae_baseline_m = (base_abs / n) as f32;
+            score.bearing_error_deg = (ang / n_ang.max(1) as f64) as f32;
+        }
+        Probe::Blocked => {
+            score.blocked_accuracy = (correct as f64 / n) as f32;
+            let pos = test.blocked.iter().filter(|&&b| b > 0.5).count() as f64 / n;
+            score.blocked_baseline = pos.max(1.0 - pos) as f32;
+        }
+    }
+    Ok(score)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_by_hand() {
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        assert_eq!(labels(&m, [5.0, 0.0], 10.0), (10.0, [0.0, 0.0], 0.0), "nothing in range");
+        // Sector 9 (90-100 deg) at 2 m, an older column nearer (ignored).
+        m[9 * OBS_MAP_COLS] = 0.2;
+        m[3 * OBS_MAP_COLS + 5] = 0.05;
+        let (r, b, blocked) = labels(&m, [0.0, 5.0], 10.0);
+        assert!((r - 2.0).abs() < 1e-6);
+        assert!((b[0] - 95f32.to_radians().cos()).abs() < 1e-6 && (b[1] - 95f32.to_radians().sin()).abs() < 1e-6);
+        assert_eq!(blocked, 1.0, "the goal at 90 deg is sector 9");
+        // Goal at 120 deg (sector 12): sector 9 is not a neighbour.
+        let c = [120f32.to_radians().cos(), 120f32.to_radians().sin()];
+        assert_eq!(labels(&m, c, 10.0).2, 0.0);
+        // Wrap: goal at 355 deg (sector 35), obstacle in sector 0 at 1 m.
+        let mut w = vec![1.0f32; OBS_MAP_LEN];
+        w[0] = 0.1;
+        let c = [355f32.to_radians().cos(), 355f32.to_radians().sin()];
+        assert_eq!(labels(&w, c, 10.0).2, 1.0);
+    }
+}
