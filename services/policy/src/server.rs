@@ -385,47 +385,10 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         }));
     }
 
-    // Catch-all for names this server does not serve (incomplete: real servers win).
-    let catch_all =
-        session.declare_queryable(format!("{}/policy/*/act", keys::ROOT)).complete(false).await.map_err(bus)?;
-    let s2 = served.clone();
-    tasks.push(tokio::spawn(async move {
-        while let Ok(query) = catch_all.recv_async().await {
-            let name = match Key::parse(query.key_expr().as_str()) {
-                Ok(Key::Policy { name, .. }) => name,
-                _ => continue,
-            };
-            if s2.contains_key(&name) {
-                continue; // its own queryable answers
-            }
-            let mut have: Vec<&String> = s2.keys().collect();
-            have.sort();
-            let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
-            let _ =
-                query.reply(query.key_expr().clone(), error_reply(&name, ActReply::STATUS_UNKNOWN_POLICY, msg)).await;
-        }
-    }));
-
-    // The same for info: a name nobody serves gets an error reply naming what is served, not
-    // silence until the client's timeout.
-    let catch_all_info =
-        session.declare_queryable(format!("{}/policy/*/info", keys::ROOT)).complete(false).await.map_err(bus)?;
-    let s2 = served.clone();
-    tasks.push(tokio::spawn(async move {
-        while let Ok(query) = catch_all_info.recv_async().await {
-            let name = match Key::parse(query.key_expr().as_str()) {
-                Ok(Key::Policy { name, .. }) => name,
-                _ => continue,
-            };
-            if s2.contains_key(&name) {
-                continue;
-            }
-            let mut have: Vec<&String> = s2.keys().collect();
-            have.sort();
-            let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
-            let _ = query.reply_err(msg.into_bytes()).await;
-        }
-    }));
+    // Catch-alls for names this server does not serve (incomplete: real servers win): an answer
+    // naming what is served, not silence until the client's timeout.
+    tasks.push(catch_all(session, &served, "act").await?);
+    tasks.push(catch_all(session, &served, "info").await?);
 
     // Updates published by the learner.
     let updates = session.declare_subscriber(format!("{}/policy/*/update", keys::ROOT)).await.map_err(bus)?;
@@ -472,6 +435,40 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         }
     }
     Ok(Server { served, stop, tasks, threads })
+}
+
+/// Answers `dynav/policy/*/{topic}` queries for names this server does not serve: `act` with an
+/// `ActReply` of status `STATUS_UNKNOWN_POLICY`, anything else with a Zenoh error reply.
+async fn catch_all(
+    session: &zenoh::Session,
+    served: &Arc<HashMap<String, Arc<Served>>>,
+    topic: &'static str,
+) -> Result<tokio::task::JoinHandle<()>, ServerError> {
+    let q = session
+        .declare_queryable(format!("{}/policy/*/{topic}", keys::ROOT))
+        .complete(false)
+        .await
+        .map_err(|e| ServerError::Bus(e.to_string()))?;
+    let served = served.clone();
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = q.recv_async().await {
+            let name = match Key::parse(query.key_expr().as_str()) {
+                Ok(Key::Policy { name, .. }) => name,
+                _ => continue,
+            };
+            if served.contains_key(&name) {
+                continue; // its own queryable answers
+            }
+            let mut have: Vec<&String> = served.keys().collect();
+            have.sort();
+            let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
+            let _ = if topic == "act" {
+                query.reply(query.key_expr().clone(), error_reply(&name, ActReply::STATUS_UNKNOWN_POLICY, msg)).await
+            } else {
+                query.reply_err(msg.into_bytes()).await
+            };
+        }
+    }))
 }
 
 fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: Option<u64>, what: &str) {
