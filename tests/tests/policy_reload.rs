@@ -96,7 +96,12 @@ fn twenty_swaps_under_load_lose_nothing_and_never_mix_versions() {
                 (n, last)
             }));
         }
-        let publisher = cli.declare_publisher("dynav/policy/live/update").await.expect("pub");
+        // Block, as the learner's publisher does: under the act load a default put may be dropped.
+        let publisher = cli
+            .declare_publisher("dynav/policy/live/update")
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("pub");
         let update = |v: u64, bytes: Vec<u8>, sha: Option<String>| PolicyUpdate {
             header: Header::default(),
             policy: "live".into(),
@@ -205,7 +210,12 @@ fn info_follows_a_swap_unknown_names_are_answered_and_absurd_versions_are_refuse
         }
         assert_eq!(first.expect("info").version, 1);
         let refusals = cli.declare_subscriber("dynav/policy/live/status").await.expect("sub");
-        let publisher = cli.declare_publisher("dynav/policy/live/update").await.expect("pub");
+        // Block, as the learner's publisher does: under the act load a default put may be dropped.
+        let publisher = cli
+            .declare_publisher("dynav/policy/live/update")
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("pub");
         let send = |f: &str, v: u64| {
             let bytes = std::fs::read(dir.path().join(f)).expect("read model");
             let msg = PolicyUpdate {

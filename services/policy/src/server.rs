@@ -311,7 +311,13 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         let info = Arc::new(Mutex::new(info_of(&src.name, &model, cfg.max_request_batch)));
         let model_version = model.meta().version;
         let key = |t| keys::policy(&src.name, t).map_err(|e| ServerError::Config(e.to_string()));
-        let status = session.declare_publisher(key(PolicyTopic::Status)?).await.map_err(bus)?;
+        // Status events are rare and an operator (or a test) must see every one: block rather
+        // than drop them when the act traffic fills the transmit queue (a put drops by default).
+        let status = session
+            .declare_publisher(key(PolicyTopic::Status)?)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .map_err(bus)?;
         let exchange = session.declare_publisher(key(PolicyTopic::Exchange)?).await.map_err(bus)?;
         let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
         let stats = Arc::new(PolicyStats::default());
