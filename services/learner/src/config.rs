@@ -13,9 +13,10 @@
 //! # map_input = "distance" # "proximity": the encoder sees 1 - map (obstacles high, free 0)
 //! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)
 //! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
+//! # frame = "world"        # "goal": the network sees the observation turned towards the goal
 //! ```
 //!
-//! `map_input` and `sector_padding` change what the network computes inside, not the policy
+//! `map_input`, `sector_padding` and `frame` change what the network computes inside, not the policy
 //! contract: the ONNX model still takes the encoder's map as it is.
 //!
 //! A configuration whose sizes differ from its preset's is labelled `custom` (that label is
@@ -65,6 +66,20 @@ pub enum SectorPadding {
     Zeros,
     /// Wrap around: the rows are azimuth sectors, and sector 36 neighbours sector 1.
     Circular,
+}
+
+/// The frame the network reads the observation in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Frame {
+    /// As the contract gives it: frame H, ENU-aligned (sector 0 starts at east).
+    #[default]
+    World,
+    /// Goal-aligned, by whole sectors: the map's rows are rotated so that the goal's sector is
+    /// the middle row, and velocity, last command and goal are rotated by the same angle; the
+    /// mean action is rotated back (see `net::GoalFrame`). The network is then equivariant to
+    /// rotations by whole sectors: "is the way to the goal free" is always read at the same rows.
+    Goal,
 }
 
 /// The named network sizes.
@@ -149,6 +164,8 @@ pub struct NetConfig {
     /// to the MLP's input beside the encoder's features: a per-sector reading of the nearest
     /// obstacles that no pooling has merged (0 = off).
     pub map_skip: usize,
+    /// The frame the network reads the observation in.
+    pub frame: Frame,
 }
 
 impl Default for NetConfig {
@@ -172,6 +189,7 @@ impl NetConfig {
             map_input: MapInput::Distance,
             sector_padding: SectorPadding::Zeros,
             map_skip: 0,
+            frame: Frame::World,
         }
     }
 
@@ -252,6 +270,8 @@ struct RawNetConfig {
     sector_padding: Option<SectorPadding>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     map_skip: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    frame: Option<Frame>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -291,6 +311,9 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.map_skip {
             c.map_skip = v;
         }
+        if let Some(v) = r.frame {
+            c.frame = v;
+        }
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -315,6 +338,7 @@ impl From<NetConfig> for RawNetConfig {
             map_input: Some(c.map_input),
             sector_padding: Some(c.sector_padding),
             map_skip: Some(c.map_skip),
+            frame: Some(c.frame),
         }
     }
 }
@@ -357,7 +381,11 @@ mod tests {
         assert!(NetConfig::from_toml("presets = \"tiny\"").unwrap_err().to_string().contains("presets"));
         assert!(NetConfig::from_toml("channels = []").unwrap_err().to_string().contains("channels"));
         assert!(NetConfig::from_toml("mlp = [64, 0]").unwrap_err().to_string().contains("mlp"));
-        for c in [NetConfig::preset(Preset::Paper), c] {
+        let goal = NetConfig::from_toml("preset = \"tiny\"\nframe = \"goal\"").unwrap();
+        assert_eq!((goal.label(), goal.frame), ("tiny", Frame::Goal));
+        assert_eq!(NetConfig::default().frame, Frame::World);
+        assert!(NetConfig::from_toml("frame = \"body\"").unwrap_err().to_string().contains("body"));
+        for c in [NetConfig::preset(Preset::Paper), c, goal] {
             let text = toml::to_string(&c).unwrap();
             assert_eq!(NetConfig::from_toml(&text).unwrap(), c, "{text}");
         }

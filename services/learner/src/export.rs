@@ -11,13 +11,17 @@
 //!   with `map_input = "proximity"` a Sub (`1 - map`) first; with `sector_padding = "circular"`
 //!   each Conv and MaxPool pads the time axis only and is preceded by the sector wrap (two
 //!   Slices of the last and first row, Concat on axis 2); with `map_skip = k` a Slice of the
-//!   newest k columns, Flattened into the Concat after the state and command;
+//!   newest k columns, Flattened into the Concat after the state and command; with
+//!   `frame = "goal"` the goal frame first (`net::GoalFrame`): MatMul of the command with the
+//!   sector centres, ArgMax, Add + Mod of the row offsets, Reshape + Expand + GatherElements of
+//!   the map rows, Gather of the rotation tables, and Reshape + MatMul + Reshape of the state, the
+//!   command and, at the end, the actor's pre-tanh mean;
 //! * opset 17, IR version 8;
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
 
-use crate::config::{MapInput, SectorPadding};
-use crate::net::{command_scale, state_scale, PolicyNet};
+use crate::config::{Frame, MapInput, SectorPadding};
+use crate::net::{command_scale, goal_frame_tables, sector_centres, state_scale, PolicyNet, GOAL_ROW};
 use burn::module::Param;
 use burn::tensor::Tensor;
 use dynav_proto::encoder::EncoderConfig;
@@ -268,7 +272,55 @@ impl Graph {
     fn relu(&mut self, x: &str, name: &str) -> String {
         self.op("Relu", name, &[x], &format!("{name}.out"), vec![])
     }
+
+    /// `x` `[N, 2 m]` through `Reshape [N, m, 2] -> MatMul r [N, 2, 2] -> Reshape [N, 2 m]`.
+    fn turn(&mut self, x: &str, r: &str, width: i64, name: &str) -> String {
+        let split = self.init_i64(&format!("{name}.split"), vec![-1, width / 2, 2]);
+        let join = self.init_i64(&format!("{name}.join"), vec![-1, width]);
+        let v = self.op("Reshape", &format!("{name}.split"), &[x, &split], &format!("{name}.split.out"), vec![]);
+        let v = self.op("MatMul", &format!("{name}.rotate"), &[&v, r], &format!("{name}.rotate.out"), vec![]);
+        self.op("Reshape", &format!("{name}.join"), &[&v, &join], &format!("{name}.out"), vec![])
+    }
 }
+
+/// The goal frame's nodes (see `net::GoalFrame`): the turned map, state and command, and the
+/// per-sample rotation back.
+struct GoalFrameNodes {
+    map: String,
+    state: String,
+    command: String,
+    back: String,
+}
+
+fn goal_frame(g: &mut Graph) -> GoalFrameNodes {
+    let n = OBS_ROWS;
+    let centres = g.init("goal.centres", &[2, n as usize], sector_centres());
+    let scores = g.op("MatMul", "goal.scores", &[INPUT_COMMAND, &centres], "goal.scores.out", vec![]);
+    let k = g.op("ArgMax", "goal.sector", &[&scores], "goal.sector.out", vec![int("axis", 1), int("keepdims", 1)]);
+    let shift = n - GOAL_ROW as i64;
+    let offsets = g.init_i64("goal.offsets", (shift..shift + n).collect());
+    let modulus = g.init_i64("goal.modulus", vec![n]);
+    let rows = g.op("Add", "goal.rows.add", &[&k, &offsets], "goal.rows.add.out", vec![]);
+    let rows = g.op("Mod", "goal.rows.mod", &[&rows, &modulus], "goal.rows.out", vec![]);
+    let rows_shape = g.init_i64("goal.rows.shape", vec![-1, 1, n, 1]);
+    let rows = g.op("Reshape", "goal.rows.reshape", &[&rows, &rows_shape], "goal.rows.reshape.out", vec![]);
+    let map_shape = g.op("Shape", "goal.map.shape", &[INPUT_MAP], "goal.map.shape.out", vec![]);
+    let rows = g.op("Expand", "goal.rows.expand", &[&rows, &map_shape], "goal.rows.expand.out", vec![]);
+    let map = g.op("GatherElements", "goal.map", &[INPUT_MAP, &rows], "goal.map.out", vec![int("axis", 2)]);
+    let flat = g.init_i64("goal.sector.flat", vec![-1]);
+    let k = g.op("Reshape", "goal.sector.reshape", &[&k, &flat], "goal.sector.flat.out", vec![]);
+    let (into, back) = goal_frame_tables();
+    let into = g.init("goal.into.table", &[n as usize, 2, 2], into);
+    let back = g.init("goal.back.table", &[n as usize, 2, 2], back);
+    let into = g.op("Gather", "goal.into", &[&into, &k], "goal.into.out", vec![int("axis", 0)]);
+    let back = g.op("Gather", "goal.back", &[&back, &k], "goal.back.out", vec![int("axis", 0)]);
+    let state = g.turn(INPUT_STATE, &into, 4, "goal.state");
+    let command = g.turn(INPUT_COMMAND, &into, 2, "goal.command");
+    GoalFrameNodes { map, state, command, back }
+}
+
+/// Sector rows of the contract's map.
+const OBS_ROWS: i64 = 36;
 
 /// Builds the ONNX ModelProto of `net` with `meta`.
 pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, ExportError> {
@@ -277,7 +329,11 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     }
     let circular = net.config.sector_padding == SectorPadding::Circular;
     let mut g = Graph { nodes: Vec::new(), inits: Vec::new(), circular };
-    let mut x = INPUT_MAP.to_string();
+    let frame = (net.config.frame == Frame::Goal).then(|| goal_frame(&mut g));
+    let (mut x, state_in, command_in) = match &frame {
+        Some(f) => (f.map.clone(), f.state.clone(), f.command.clone()),
+        None => (INPUT_MAP.to_string(), INPUT_STATE.to_string(), INPUT_COMMAND.to_string()),
+    };
     if net.config.map_input == MapInput::Proximity {
         let one = g.init("map.one", &[1], vec![1.0]);
         x = g.op("Sub", "map.proximity", &[&one, &x], "map.proximity.out", vec![]);
@@ -313,8 +369,8 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     let features = g.relu(&x, "dense.relu");
     let s_scale = g.init("state_scale", &[state_scale(net.a_max).len()], state_scale(net.a_max).to_vec());
     let c_scale = g.init("command_scale", &[command_scale().len()], command_scale().to_vec());
-    let s = g.op("Mul", "state.scale", &[INPUT_STATE, &s_scale], "state.scaled", vec![]);
-    let c = g.op("Mul", "command.scale", &[INPUT_COMMAND, &c_scale], "command.scaled", vec![]);
+    let s = g.op("Mul", "state.scale", &[&state_in, &s_scale], "state.scaled", vec![]);
+    let c = g.op("Mul", "command.scale", &[&command_in, &c_scale], "command.scaled", vec![]);
     let mut parts = vec![features.as_str(), s.as_str(), c.as_str()];
     if let Some(k) = &skip {
         parts.push(k.as_str());
@@ -324,7 +380,10 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
         let h = g.gemm(&z, &format!("mlp{i}"), layer, None)?;
         z = g.relu(&h, &format!("mlp{i}.relu"));
     }
-    let pre = g.gemm(&z, "actor", &net.actor, None)?;
+    let mut pre = g.gemm(&z, "actor", &net.actor, None)?;
+    if let Some(f) = &frame {
+        pre = g.turn(&pre, &f.back, 2, "goal.mean");
+    }
     g.op("Tanh", "actor.tanh", &[&pre], OUTPUT_MEAN, vec![]);
     g.gemm(&z, "critic", &net.critic, Some(OUTPUT_VALUE))?;
     let ls = g.param("log_std_param", &net.log_std)?;

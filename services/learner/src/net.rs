@@ -22,13 +22,13 @@
 //! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
 //! config, `a_max` and seed give the same weights, bit for bit.
 
-use crate::config::{ConfigError, MapInput, NetConfig, SectorPadding};
+use crate::config::{ConfigError, Frame, MapInput, NetConfig, SectorPadding};
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
 use burn::nn::{Linear, PaddingConfig2d};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -194,6 +194,94 @@ fn pool(sectors: SectorPadding) -> MaxPool2d {
     MaxPool2d { stride: [2, 2], kernel_size: [3, 3], padding: padding(sectors), dilation: [1, 1], ceil_mode: false }
 }
 
+/// Row of the goal's sector in the goal-aligned frame: the middle of the map, so that the way to
+/// the goal and its neighbours lie away from the zero-padded edges.
+pub const GOAL_ROW: usize = OBS_MAP_ROWS / 2;
+
+/// Unit vectors of the sector centres, `[2, 36]` row-major (the cosines, then the sines): the
+/// score `command . u_s` is largest for the sector the goal lies in (DESIGN §5: sector `s` covers
+/// azimuths `[2 pi s / 36, 2 pi (s + 1) / 36)`, its centre is at `2 pi (s + 1/2) / 36`).
+pub fn sector_centres() -> Vec<f32> {
+    let n = OBS_MAP_ROWS;
+    let angle = |s: usize| std::f64::consts::TAU * (s as f64 + 0.5) / n as f64;
+    let mut u: Vec<f32> = (0..n).map(|s| angle(s).cos() as f32).collect();
+    u.extend((0..n).map(|s| angle(s).sin() as f32));
+    u
+}
+
+/// The rotations of the goal-aligned frame, one per goal sector `k`: `[36, 2, 2]` row-major,
+/// in the row-vector convention (`v_row . into[k]` is the row of `R(-alpha_k) v`, `mu_row .
+/// back[k]` the row of `R(alpha_k) mu`), `alpha_k = 2 pi (k - GOAL_ROW) / 36`.
+pub fn goal_frame_tables() -> (Vec<f32>, Vec<f32>) {
+    let n = OBS_MAP_ROWS;
+    let (mut into, mut back) = (Vec::with_capacity(4 * n), Vec::with_capacity(4 * n));
+    for k in 0..n {
+        let alpha = std::f64::consts::TAU * (k as f64 - GOAL_ROW as f64) / n as f64;
+        let (s, c) = (alpha.sin() as f32, alpha.cos() as f32);
+        into.extend([c, -s, s, c]);
+        back.extend([c, s, -s, c]);
+    }
+    (into, back)
+}
+
+/// The goal-aligned frame of a batch ([`Frame::Goal`]). With `k` the goal's sector (the
+/// argmax of [`sector_centres`] scores, lowest index on a tie) and `alpha = 2 pi (k - 18) / 36`:
+/// row `j` of the turned map is sector `(j + k - 18) mod 36` of the original, so row `j` covers
+/// the azimuths `[2 pi j / 36, 2 pi (j + 1) / 36)` of the turned frame and the goal lies in row
+/// 18; every 2-vector of the state and the command is turned by `-alpha`; the mean action is
+/// turned back by `+alpha`. The value does not depend on the frame.
+#[derive(Debug, Clone)]
+pub struct GoalFrame {
+    rows: Tensor<4, Int>,
+    into: Tensor<3>,
+    back: Tensor<3>,
+}
+
+impl GoalFrame {
+    /// The frame of each row of `command` `[N, 2]` (raw, in metres).
+    pub fn new(command: &Tensor<2>) -> Self {
+        let device = command.device();
+        let [n, _] = command.dims();
+        let rows_n = OBS_MAP_ROWS;
+        let centres = Tensor::<2>::from_data(TensorData::new(sector_centres(), [2, rows_n]), &device);
+        let k = command.clone().matmul(centres).argmax(1); // [N, 1]
+        let shift = (rows_n - GOAL_ROW) as i64;
+        let offsets = Tensor::<1, Int>::arange(shift..shift + rows_n as i64, &device).reshape([1, rows_n]);
+        let rows = (k.clone() + offsets).remainder_scalar(rows_n as i64).reshape([n, 1, rows_n, 1]).expand([
+            n,
+            1,
+            rows_n,
+            OBS_MAP_COLS,
+        ]);
+        let (into, back) = goal_frame_tables();
+        let k = k.reshape([n]);
+        let table = |t: Vec<f32>| {
+            Tensor::<2>::from_data(TensorData::new(t, [rows_n, 4]), &device).select(0, k.clone()).reshape([n, 2, 2])
+        };
+        Self { rows, into: table(into), back: table(back) }
+    }
+
+    /// The map `[N, 1, 36, 36]` with its sector rows turned.
+    pub fn map(&self, map: Tensor<4>) -> Tensor<4> {
+        map.gather(2, self.rows.clone())
+    }
+
+    /// `x` `[N, 2 m]`, m consecutive 2-vectors per row, each turned by `-alpha`.
+    pub fn turn(&self, x: Tensor<2>) -> Tensor<2> {
+        Self::apply(x, &self.into)
+    }
+
+    /// The mean action `[N, 2]` turned back by `+alpha`.
+    pub fn turn_back(&self, mu: Tensor<2>) -> Tensor<2> {
+        Self::apply(mu, &self.back)
+    }
+
+    fn apply(x: Tensor<2>, r: &Tensor<3>) -> Tensor<2> {
+        let [n, w] = x.dims();
+        x.reshape([n, w / 2, 2]).matmul(r.clone()).reshape([n, w])
+    }
+}
+
 /// The multiplicative scale of the state inputs `[v_x, v_y, a_prev_x, a_prev_y]`.
 pub fn state_scale(a_max: f32) -> [f32; STATE_LEN] {
     [1.0 / VELOCITY_SCALE, 1.0 / VELOCITY_SCALE, 1.0 / a_max, 1.0 / a_max]
@@ -261,6 +349,11 @@ impl PolicyNet {
         command: Tensor<2>,
     ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
         let device = state.device();
+        let frame = (self.config.frame == Frame::Goal).then(|| GoalFrame::new(&command));
+        let (map, state, command) = match &frame {
+            Some(f) => (f.map(map), f.turn(state), f.turn(command)),
+            None => (map, state, command),
+        };
         let circular = self.config.sector_padding == SectorPadding::Circular;
         let wrap = |x: Tensor<4>| if circular { wrap_sectors(x) } else { x };
         let x_in = match self.config.map_input {
@@ -290,7 +383,12 @@ impl PolicyNet {
         for layer in &self.mlp {
             z = relu(layer.forward(z));
         }
-        (self.actor.forward(z.clone()), self.log_std.val(), self.critic.forward(z))
+        let mu = self.actor.forward(z.clone());
+        let mu = match &frame {
+            Some(f) => f.turn_back(mu),
+            None => mu,
+        };
+        (mu, self.log_std.val(), self.critic.forward(z))
     }
 
     /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2
@@ -365,6 +463,107 @@ mod tests {
         assert_eq!(reading(SectorPadding::Zeros), 0.0);
     }
     use crate::config::Preset;
+
+    fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_goal_frame_puts_the_goal_sector_in_the_middle_row_and_turns_the_vectors() {
+        let d = Device::flex();
+        // Goal at 95 deg, 2 m: sector 9, alpha = (9 - 18) * 10 deg = -90 deg.
+        let g = 95f32.to_radians();
+        let command = Tensor::<2>::from_data(TensorData::new(vec![2.0 * g.cos(), 2.0 * g.sin()], [1, 2]), &d);
+        let f = GoalFrame::new(&command);
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        m[9 * OBS_MAP_COLS] = 0.1; // sector 9, newest column
+        m[10 * OBS_MAP_COLS + 3] = 0.2; // sector 10, age 3
+        m[35 * OBS_MAP_COLS + 1] = 0.3; // sector 35 (350-360 deg), age 1
+        let turned = host(f.map(Tensor::<4>::from_data(TensorData::new(m, [1, 1, 36, 36]), &d)));
+        assert_eq!(turned[18 * OBS_MAP_COLS], 0.1);
+        assert_eq!(turned[19 * OBS_MAP_COLS + 3], 0.2);
+        // 350-360 deg + 90 deg = 80-90 deg: row 8.
+        assert_eq!(turned[8 * OBS_MAP_COLS + 1], 0.3);
+        assert_eq!(turned.iter().filter(|&&v| v < 1.0).count(), 3);
+        // Vectors turn by +90 deg: the goal to 185 deg, v = (1, 0) to (0, 1), a = (0, 2) to (-2, 0).
+        let c = host(f.turn(command));
+        let want = [2.0 * 185f32.to_radians().cos(), 2.0 * 185f32.to_radians().sin()];
+        assert!((c[0] - want[0]).abs() < 1e-5 && (c[1] - want[1]).abs() < 1e-5, "{c:?}");
+        let st = host(f.turn(Tensor::<2>::from_data(TensorData::new(vec![1.0, 0.0, 0.0, 2.0], [1, 4]), &d)));
+        for (got, want) in st.iter().zip([0.0, 1.0, -2.0, 0.0]) {
+            assert!((got - want).abs() < 1e-6, "{st:?}");
+        }
+        // And the mean comes back by -90 deg: (1, 0) in the turned frame is (0, -1).
+        let mu = host(f.turn_back(Tensor::<2>::from_data(TensorData::new(vec![1.0, 0.0], [1, 2]), &d)));
+        assert!(mu[0].abs() < 1e-6 && (mu[1] + 1.0).abs() < 1e-6, "{mu:?}");
+    }
+
+    #[test]
+    fn a_goal_frame_network_turns_its_mean_with_the_world_and_keeps_its_value() {
+        // The whole observation turned by 7 sectors (70 deg): map rows shifted by 7, every
+        // vector turned by 70 deg. The pre-tanh mean turns by 70 deg and the value stays.
+        let d = Device::flex();
+        let cfg = NetConfig { frame: Frame::Goal, actor_gain: 1.0, ..NetConfig::preset(Preset::Tiny) };
+        let net = PolicyNet::new(&cfg, 6.0, 4, &d).unwrap();
+        let (m, s, _) = inputs(1, 8);
+        let goal = 23f32.to_radians();
+        let c = vec![7.0 * goal.cos(), 7.0 * goal.sin()];
+        let turn = |v: &[f32], a: f32| -> Vec<f32> {
+            v.chunks(2).flat_map(|p| [a.cos() * p[0] - a.sin() * p[1], a.sin() * p[0] + a.cos() * p[1]]).collect()
+        };
+        let heads = |m: Vec<f32>, s: Vec<f32>, c: Vec<f32>| {
+            let (mu, _, v) = net.forward_heads(
+                Tensor::<4>::from_data(TensorData::new(m, [1, 1, 36, 36]), &d),
+                Tensor::<2>::from_data(TensorData::new(s, [1, 4]), &d),
+                Tensor::<2>::from_data(TensorData::new(c, [1, 2]), &d),
+            );
+            (host(mu), host(v))
+        };
+        let (mu, v) = heads(m.clone(), s.clone(), c.clone());
+        let shift = 7;
+        let mut m7 = vec![0.0; OBS_MAP_LEN];
+        for row in 0..OBS_MAP_ROWS {
+            let to = (row + shift) % OBS_MAP_ROWS;
+            m7[to * OBS_MAP_COLS..(to + 1) * OBS_MAP_COLS]
+                .copy_from_slice(&m[row * OBS_MAP_COLS..(row + 1) * OBS_MAP_COLS]);
+        }
+        let a = (10.0 * shift as f32).to_radians();
+        let (mu7, v7) = heads(m7, turn(&s, a), turn(&c, a));
+        let want = turn(&mu, a);
+        assert!(mu.iter().any(|x| x.abs() > 1e-2), "{mu:?}");
+        for (got, want) in mu7.iter().zip(&want) {
+            assert!((got - want).abs() < 1e-4, "{mu7:?} vs {want:?}");
+        }
+        assert!((v7[0] - v[0]).abs() < 1e-4, "{v7:?} vs {v:?}");
+    }
+
+    #[test]
+    fn a_world_frame_network_has_no_such_symmetry() {
+        let d = Device::flex();
+        let cfg = NetConfig { actor_gain: 1.0, ..NetConfig::preset(Preset::Tiny) };
+        let net = PolicyNet::new(&cfg, 6.0, 4, &d).unwrap();
+        let (m, s, _) = inputs(1, 8);
+        let heads = |m: Vec<f32>, s: Vec<f32>, c: Vec<f32>| {
+            let (mu, _, _) = net.forward_heads(
+                Tensor::<4>::from_data(TensorData::new(m, [1, 1, 36, 36]), &d),
+                Tensor::<2>::from_data(TensorData::new(s, [1, 4]), &d),
+                Tensor::<2>::from_data(TensorData::new(c, [1, 2]), &d),
+            );
+            host(mu)
+        };
+        // Turned by 18 sectors (180 deg): every vector negated, rows shifted by 18.
+        let mut m18 = vec![0.0; OBS_MAP_LEN];
+        for row in 0..OBS_MAP_ROWS {
+            let to = (row + 18) % OBS_MAP_ROWS;
+            m18[to * OBS_MAP_COLS..(to + 1) * OBS_MAP_COLS]
+                .copy_from_slice(&m[row * OBS_MAP_COLS..(row + 1) * OBS_MAP_COLS]);
+        }
+        let mu = heads(m.clone(), s.clone(), vec![4.0, 3.0]);
+        let neg = |v: &[f32]| v.iter().map(|x| -x).collect::<Vec<_>>();
+        let mu18 = heads(m18, neg(&s), vec![-4.0, -3.0]);
+        let gap = mu18.iter().zip(neg(&mu)).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(gap > 1e-3, "{mu18:?} vs {mu:?}");
+    }
 
     fn inputs(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let mut r = ChaCha8Rng::seed_from_u64(seed);

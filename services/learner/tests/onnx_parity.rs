@@ -1,9 +1,9 @@
 //! The exported ONNX model against the burn forward pass: ONNX Runtime (through the policy
 //! server's own `PolicyModel`, which checks the contract on load) and burn agree within 1e-5
-//! on random raw-SI inputs, for every preset and every map input / sector padding, at batch 1
-//! and 7.
+//! on random raw-SI inputs, for every preset and every map input / sector padding / frame, at
+//! batch 1 and 7.
 
-use dynav_learner::config::{MapInput, SectorPadding};
+use dynav_learner::config::{Frame, MapInput, SectorPadding};
 use dynav_learner::{export_onnx, ExportMeta, NetConfig, PolicyNet, Preset};
 use dynav_policy::model::{ModelOptions, PolicyModel};
 use dynav_policy::spec;
@@ -28,17 +28,20 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
     let dev = dynav_learner::cpu_device();
     let mut worst = 0.0f32;
     let variants = [
-        (MapInput::Distance, SectorPadding::Zeros, 0),
-        (MapInput::Proximity, SectorPadding::Zeros, 2),
-        (MapInput::Distance, SectorPadding::Circular, 1),
-        (MapInput::Proximity, SectorPadding::Circular, 0),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World),
+        (MapInput::Proximity, SectorPadding::Zeros, 2, Frame::World),
+        (MapInput::Distance, SectorPadding::Circular, 1, Frame::World),
+        (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal),
+        (MapInput::Proximity, SectorPadding::Circular, 2, Frame::Goal),
     ];
     let cases = Preset::ALL.into_iter().flat_map(|p| variants.map(|v| (p, v)));
-    for (k, (preset, (map_input, sector_padding, map_skip))) in cases.enumerate() {
+    for (k, (preset, (map_input, sector_padding, map_skip, frame))) in cases.enumerate() {
         let mut cfg = NetConfig::preset(preset);
         cfg.map_input = map_input;
         cfg.sector_padding = sector_padding;
         cfg.map_skip = map_skip;
+        cfg.frame = frame;
         // A full-size actor head and a non-zero log-std, so the outputs are not all near 0.
         cfg.actor_gain = 1.0;
         cfg.init_log_std = -0.3;
@@ -63,10 +66,10 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
                 max_diff(&ort.log_std, &burn.log_std),
             ];
             eprintln!(
-                "{preset} {map_input:?} {sector_padding:?} skip {map_skip} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}",
+                "{preset} {map_input:?} {sector_padding:?} skip {map_skip} {frame:?} n={n}: max |diff| accel_mean {:.2e} value {:.2e} log_std {:.2e}",
                 d[0], d[1], d[2]
             );
-            assert!(d.iter().all(|&x| x <= 1e-5), "{preset} {map_input:?} {sector_padding:?} n={n}: {d:?}");
+            assert!(d.iter().all(|&x| x <= 1e-5), "{preset} {map_input:?} {sector_padding:?} {frame:?} n={n}: {d:?}");
             assert_eq!(burn.log_std, [-0.3, -0.3]);
             // The outputs are not degenerate: the means vary across the batch and are inside (-1, 1).
             assert!(burn.accel_mean.iter().all(|a| a.abs() < 1.0));
