@@ -1,18 +1,26 @@
-//! The Zenoh key space of dynav (DESIGN §8): the one place that builds and parses keys.
+//! The Zenoh key space of dynav: the one place that builds and parses keys
+//! (`docs/architecture.md` lists the publisher and subscriber of each).
 //!
 //! ```text
-//! dynav/agent/{id}/points      sensor_msgs/PointCloud2    lidar sub-scan, body frame
-//! dynav/agent/{id}/odom        nav_msgs/Odometry
-//! dynav/agent/{id}/goal        geometry_msgs/PointStamped
-//! dynav/agent/{id}/obs_map     sensor_msgs/Image          obstacle map, for viewing
-//! dynav/agent/{id}/accel_cmd   geometry_msgs/AccelStamped the command actually applied
-//! dynav/agent/{id}/status      dynav_msgs/AgentStatus     episode events, failsafe state
-//! dynav/policy/{name}/act      queryable: ActRequest -> ActReply
-//! dynav/policy/{name}/info     queryable: model name, version, input/output spec
-//! dynav/policy/{name}/update   PolicyUpdate (ONNX bytes + version), learner -> servers
-//! dynav/train/rollout/{worker} RolloutChunk
-//! dynav/train/stats            TrainStats
+//! dynav/agent/{id}/points        sensor_msgs/PointCloud2     lidar sub-scan, body frame
+//! dynav/agent/{id}/odom          nav_msgs/Odometry
+//! dynav/agent/{id}/goal          geometry_msgs/PointStamped
+//! dynav/agent/{id}/obs_map       sensor_msgs/Image           obstacle map, for viewing
+//! dynav/agent/{id}/accel_cmd     geometry_msgs/AccelStamped  the command actually applied
+//! dynav/agent/{id}/status        dynav_msgs/AgentStatus      episode events, failsafe state
+//! dynav/policy/{name}/act        queryable: ActRequest -> ActReply
+//! dynav/policy/{name}/info       queryable: (no payload) -> PolicyInfo
+//! dynav/policy/{name}/update     dynav_msgs/PolicyUpdate     ONNX bytes + version, learner -> servers
+//! dynav/policy/{name}/status     dynav_msgs/PolicyStatus     loaded / refused / stopped, server -> anyone
+//! dynav/policy/{name}/exchange   dynav_msgs/ActExchange      each answered request with its reply
+//! dynav/train/rollout/{worker}   dynav_msgs/RolloutChunk
+//! dynav/train/stats              dynav_msgs/TrainStats
 //! ```
+//!
+//! Wildcards: [`ALL`] (`dynav/**`, the recorder's default), [`ALL_AGENTS`], [`ALL_POLICIES`],
+//! [`ALL_ROLLOUTS`], [`agent_all`] (one agent), [`every_agent`] and [`every_policy`] (one topic of
+//! all agents or policies). The bridge's sensor inputs are ROS 2 topics, not dynav keys: their
+//! keys are built by `dynav_bridge::ros` for zenoh-bridge-ros2dds or rmw_zenoh.
 //!
 //! Agent ids, policy names and worker names are single key chunks: non-empty, without `/`,
 //! without the Zenoh wildcard and reserved characters `*`, `$`, `#`, `?`, and without
@@ -421,6 +429,11 @@ pub fn every_agent(topic: AgentTopic) -> String {
     format!("{ROOT}/agent/*/{topic}")
 }
 
+/// `dynav/policy/*/{topic}`: one topic of every policy.
+pub fn every_policy(topic: PolicyTopic) -> String {
+    format!("{ROOT}/policy/*/{topic}")
+}
+
 /// `dynav/policy/{name}/{topic}`.
 ///
 /// # Errors
@@ -496,6 +509,9 @@ mod tests {
         assert_eq!(Key::TrainStats.to_string(), TRAIN_STATS);
         assert_eq!(agent_all(5)?, "dynav/agent/5/**");
         assert_eq!(every_agent(AgentTopic::Status), "dynav/agent/*/status");
+        assert_eq!(policy_status("paper")?, "dynav/policy/paper/status");
+        assert_eq!(policy_exchange("paper")?, "dynav/policy/paper/exchange");
+        assert_eq!(every_policy(PolicyTopic::Update), "dynav/policy/*/update");
         Ok(())
     }
 
@@ -566,6 +582,11 @@ mod tests {
         assert_eq!(t("dynav/agent/1/accel_cmd")?, Some("geometry_msgs/msg/AccelStamped"));
         assert_eq!(t("dynav/agent/1/status")?, Some("dynav_msgs/msg/AgentStatus"));
         assert_eq!(t("dynav/policy/p/act")?, Some("dynav_msgs/msg/ActRequest"));
+        assert_eq!(t("dynav/policy/p/info")?, None);
+        assert_eq!(t("dynav/policy/p/update")?, Some("dynav_msgs/msg/PolicyUpdate"));
+        assert_eq!(t("dynav/policy/p/status")?, Some("dynav_msgs/msg/PolicyStatus"));
+        assert_eq!(t("dynav/policy/p/exchange")?, Some("dynav_msgs/msg/ActExchange"));
+        assert_eq!(Key::parse("dynav/policy/p/info")?.reply_ros_type(), Some("dynav_msgs/msg/PolicyInfo"));
         assert_eq!(t("dynav/train/stats")?, Some("dynav_msgs/msg/TrainStats"));
         assert_eq!(t("dynav/train/rollout/w0")?, Some("dynav_msgs/msg/RolloutChunk"));
         let act = Key::parse("dynav/policy/p/act")?;

@@ -313,8 +313,10 @@ impl Learner {
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| TrainError::Bus(format!("declare {update_key}: {e}")))?;
+        // Workers pace themselves on these (chunks_per_version): one per update, never dropped.
         let stats_pub = session
             .declare_publisher(keys::TRAIN_STATS)
+            .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| TrainError::Bus(format!("declare {}: {e}", keys::TRAIN_STATS)))?;
         let log_path = self.run.log();

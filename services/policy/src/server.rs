@@ -393,11 +393,11 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
 
     // Catch-alls for names this server does not serve (incomplete: real servers win): an answer
     // naming what is served, not silence until the client's timeout.
-    tasks.push(catch_all(session, &served, "act").await?);
-    tasks.push(catch_all(session, &served, "info").await?);
+    tasks.push(catch_all(session, &served, PolicyTopic::Act).await?);
+    tasks.push(catch_all(session, &served, PolicyTopic::Info).await?);
 
     // Updates published by the learner.
-    let updates = session.declare_subscriber(format!("{}/policy/*/update", keys::ROOT)).await.map_err(bus)?;
+    let updates = session.declare_subscriber(keys::every_policy(PolicyTopic::Update)).await.map_err(bus)?;
     let s3 = served.clone();
     let opts = cfg.options.clone();
     tasks.push(tokio::spawn(async move {
@@ -448,10 +448,10 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
 async fn catch_all(
     session: &zenoh::Session,
     served: &Arc<HashMap<String, Arc<Served>>>,
-    topic: &'static str,
+    topic: PolicyTopic,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
     let q = session
-        .declare_queryable(format!("{}/policy/*/{topic}", keys::ROOT))
+        .declare_queryable(keys::every_policy(topic))
         .complete(false)
         .await
         .map_err(|e| ServerError::Bus(e.to_string()))?;
@@ -468,7 +468,7 @@ async fn catch_all(
             let mut have: Vec<&String> = served.keys().collect();
             have.sort();
             let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
-            let _ = if topic == "act" {
+            let _ = if topic == PolicyTopic::Act {
                 query.reply(query.key_expr().clone(), error_reply(&name, ActReply::STATUS_UNKNOWN_POLICY, msg)).await
             } else {
                 query.reply_err(msg.into_bytes()).await
