@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use dynav_learner::eval::{evaluate, ScenarioResult};
+use dynav_learner::eval::{evaluate, evaluate_pilot, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
 use dynav_learner::local::{run_local, start_server};
 use dynav_learner::train::TrainConfig;
@@ -12,6 +12,7 @@ use dynav_learner::worker::{run_worker, WorkerSpec};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{self, BusConfig};
 use dynav_sim::config::SimConfig;
+use dynav_sim::planner::Pilot;
 use dynav_sim::scenario::Scenario;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -135,8 +136,12 @@ pub struct WorkerArgs {
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     /// ONNX model (policy contract).
-    #[arg(long, value_name = "FILE")]
-    pub model: PathBuf,
+    #[arg(long, value_name = "FILE", required_unless_present = "planner", conflicts_with = "planner")]
+    pub model: Option<PathBuf>,
+    /// A hand-written pilot instead of a model, on the same episodes: hover, straight (blind,
+    /// 4 m/s) or sensor (velocity-obstacle planner on the same observation).
+    #[arg(long, value_name = "NAME")]
+    pub planner: Option<String>,
     /// Episodes per scenario.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
@@ -350,58 +355,64 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
 /// `dynav eval`.
 pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let sim = Arc::new(load_sim(&args.sim_config)?);
-    dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
-    let model = dynav_policy::model::PolicyModel::from_file(&args.model, &Default::default())
-        .with_context(|| format!("loading {}", args.model.display()))?;
-    let name = model.meta().name.clone();
-    drop(model);
     if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
         bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
     }
-    let port = bus::free_loopback_port().context("no free loopback port")?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let (a, b) = rt.block_on(async {
-        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-        anyhow::Ok((a, b))
-    })?;
-    let srv = rt.block_on(start_server(&a, &name, &args.model))?;
-    let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
     let stop = AtomicBool::new(false);
-    let mut results = Vec::new();
-    for &s in &args.scenarios {
-        eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
-        let started = std::time::Instant::now();
-        match evaluate(
-            &client,
-            rt.handle(),
-            sim.clone(),
-            Scenario::Benchmark(s),
-            args.episodes,
-            args.envs,
-            args.seed,
-            &stop,
-        )? {
-            Some((r, _)) => {
-                eprintln!(
-                    "eval: s{s}: success {:.1}% ({:.1} s)",
-                    r.success_rate * 100.0,
-                    started.elapsed().as_secs_f64()
-                );
-                results.push(r);
-            }
-            None => break,
+    let run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<ScenarioResult>>| -> Result<Vec<ScenarioResult>> {
+        let mut results = Vec::new();
+        for &s in &args.scenarios {
+            eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
+            let started = std::time::Instant::now();
+            let Some(r) = f(Scenario::Benchmark(s))? else { break };
+            eprintln!("eval: s{s}: success {:.1}% ({:.1} s)", r.success_rate * 100.0, started.elapsed().as_secs_f64());
+            results.push(r);
         }
-    }
-    rt.block_on(async {
-        srv.shutdown().await;
-        let _ = b.close().await;
-        let _ = a.close().await;
-    });
-    outln!("model {} (policy {name:?}), seeds from {}, deterministic actions", args.model.display(), args.seed);
+        Ok(results)
+    };
+    let (what, results, json_name) = if let Some(name) = &args.planner {
+        let pilot: Pilot = name.parse()?;
+        let results = run_all(&mut |sc| {
+            Ok(evaluate_pilot(&pilot, sim.clone(), sc, args.episodes, args.envs, args.seed, &stop)?.map(|r| r.0))
+        })?;
+        (format!("planner {name}"), results, serde_json::json!({ "planner": name }))
+    } else {
+        let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
+        dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
+        let model = dynav_policy::model::PolicyModel::from_file(model_path, &Default::default())
+            .with_context(|| format!("loading {}", model_path.display()))?;
+        let name = model.meta().name.clone();
+        drop(model);
+        let port = bus::free_loopback_port().context("no free loopback port")?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let (a, b) = rt.block_on(async {
+            let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+            let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+            anyhow::Ok((a, b))
+        })?;
+        let srv = rt.block_on(start_server(&a, &name, model_path))?;
+        let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
+        let results = run_all(&mut |sc| {
+            Ok(evaluate(&client, rt.handle(), sim.clone(), sc, args.episodes, args.envs, args.seed, &stop)?
+                .map(|r| r.0))
+        });
+        rt.block_on(async {
+            srv.shutdown().await;
+            let _ = b.close().await;
+            let _ = a.close().await;
+        });
+        (
+            format!("model {} (policy {name:?})", model_path.display()),
+            results?,
+            serde_json::json!({ "model": model_path, "policy": name }),
+        )
+    };
+    outln!("{what}, seeds from {}, deterministic actions", args.seed);
     out!("{}", format_results(&results));
     if let Some(p) = &args.json {
-        let v = serde_json::json!({ "model": args.model, "policy": name, "seed": args.seed, "results": results });
+        let mut v = json_name;
+        v["seed"] = serde_json::json!(args.seed);
+        v["results"] = serde_json::to_value(&results)?;
         std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())

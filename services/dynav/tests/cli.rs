@@ -72,3 +72,40 @@ fn config_errors_name_the_key() {
     assert!(stderr.contains("reward.k_p"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_runs_hand_written_pilots_on_the_same_episodes() {
+    let dir = dynav_tests::TempDir::new("eval-planners");
+    let run = |planner: &str| {
+        let json = dir.path().join(format!("{planner}.json"));
+        let out = dynav()
+            .args(["eval", "--planner", planner, "--episodes", "6", "--scenarios", "4", "--envs", "3", "--json"])
+            .arg(&json)
+            .output()
+            .expect("run dynav eval");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(out.status.success(), "{planner}: {}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+        assert!(stdout.contains(&format!("planner {planner}")), "{stdout}");
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+        assert_eq!(v["planner"], planner);
+        assert_eq!(v["results"][0]["episodes"], 6);
+        (stdout, v["results"][0]["success_rate"].as_f64().expect("rate"))
+    };
+    // Hovering never reaches a goal; the blind flyer reaches some in the obstacle-free-ish s4.
+    let (_, hover) = run("hover");
+    assert_eq!(hover, 0.0);
+    let (first, straight) = run("straight");
+    assert!(straight > 0.0, "{first}");
+    // Same seeds, same episodes, same table.
+    let (again, _) = run("straight");
+    assert_eq!(first, again);
+    let (_, sensor) = run("sensor");
+    assert!((0.0..=1.0).contains(&sensor));
+    // Exactly one of --model and --planner, and a known planner.
+    let out = dynav().args(["eval", "--planner", "vfh", "--episodes", "1"]).output().expect("run");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("hover, straight, sensor"));
+    let out = dynav().args(["eval", "--episodes", "1"]).output().expect("run");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--model"), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -18,6 +18,7 @@ pub mod controller;
 pub mod dynamics;
 pub mod env;
 pub mod lidar;
+pub mod planner;
 pub mod scenario;
 pub mod service;
 pub mod vec_env;

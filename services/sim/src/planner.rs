@@ -1,0 +1,366 @@
+//! Hand-written pilots that read only the observation a learned policy gets (the map, the state
+//! and the command, in frame H): the baselines of `dynav eval --planner` and candidate teachers.
+//!
+//! * [`Pilot::Hover`]: zero acceleration, the floor.
+//! * [`Pilot::Straight`]: the [`GoalSeeker`], straight at the goal, blind to obstacles.
+//! * [`Pilot::Sensor`]: a [`SensorPlanner`], a velocity-obstacle planner on the map.
+//!
+//! Every pilot is a pure function of one observation, so it can label any state (DAgger) and
+//! its evaluation is as reproducible as the simulator.
+
+use crate::config::SimConfig;
+use crate::controller::GoalSeeker;
+use std::fmt;
+use std::str::FromStr;
+
+/// A sensor-only velocity-obstacle planner on the obstacle map.
+///
+/// Each sector's newest range (column 0) is an obstacle point at the sector's edges and centre.
+/// Its radial speed is the range rate from column 0 to column `rate_lag`, corrected for the
+/// drone's own motion (the map is ENU-aligned and not motion-compensated, so a static obstacle's
+/// range changes by `-v . u_s`). A point that recedes is taken as static. Candidate velocities
+/// (`headings` directions x `speeds`, plus a stop) are scored on the closest approach to every
+/// point over `horizon_s`, in closed form for constant velocities. The drone's lag is modelled
+/// by starting the straight path `lag_s * (v - u)` away. The cost has four terms: a collision
+/// term (closest approach under `collision_m`, larger the sooner it happens), a clearance term
+/// (squared shortfall under `clearance_m`), progress towards the goal, and a small heading-change
+/// term. Progress counts only up to the speed from which the drone can still stop at the goal
+/// (`braking`), and speed above it costs `w_overspeed`. The best candidate is tracked with
+/// gain `gain`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorPlanner {
+    /// Number of map sectors (rows).
+    pub sectors: usize,
+    /// Map columns (history length).
+    pub history: usize,
+    /// Range of a map value of 1, metres.
+    pub d_max: f32,
+    /// Seconds between two map columns (the decision period).
+    pub dt: f32,
+    /// Columns between the two ranges of a range rate.
+    pub rate_lag: usize,
+    /// Candidate headings over the full circle.
+    pub headings: usize,
+    /// Candidate speeds, m/s.
+    pub speeds: Vec<f32>,
+    /// Look-ahead, seconds.
+    pub horizon_s: f32,
+    /// Closest approach that counts as a collision, metres (drone radius plus margin).
+    pub collision_m: f32,
+    /// Closest approach under which the clearance term grows, metres.
+    pub clearance_m: f32,
+    /// Velocity-tracking lag assumed for the path's start, seconds.
+    pub lag_s: f32,
+    /// Velocity-error gain, 1/s.
+    pub gain: f32,
+    /// Deceleration planned for stopping at the goal, m/s^2.
+    pub braking: f32,
+    /// Weight of the collision term.
+    pub w_collision: f32,
+    /// Weight of the clearance term.
+    pub w_clearance: f32,
+    /// Weight of the heading change from the current velocity (per radian).
+    pub w_turn: f32,
+    /// Cost per m/s above the speed that can still stop at the goal.
+    pub w_overspeed: f32,
+}
+
+impl Default for SensorPlanner {
+    fn default() -> Self {
+        Self {
+            sectors: 36,
+            history: 36,
+            d_max: 10.0,
+            dt: 0.05,
+            rate_lag: 3,
+            headings: 48,
+            speeds: vec![1.0, 2.0, 3.0, 4.0],
+            horizon_s: 2.0,
+            collision_m: 0.45,
+            clearance_m: 1.2,
+            lag_s: 0.25,
+            gain: 2.5,
+            braking: 2.0,
+            w_collision: 40.0,
+            w_clearance: 6.0,
+            w_turn: 0.3,
+            w_overspeed: 1.5,
+        }
+    }
+}
+
+/// One obstacle point of the map: position and velocity in H, metres and m/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Point {
+    p: [f32; 2],
+    w: [f32; 2],
+}
+
+impl SensorPlanner {
+    /// The planner for `sim`'s encoder and decision rate.
+    pub fn for_sim(sim: &SimConfig) -> Self {
+        Self {
+            sectors: sim.encoder.sectors,
+            history: sim.encoder.history,
+            d_max: sim.encoder.d_max,
+            dt: 1.0 / sim.timing.control_hz,
+            ..Self::default()
+        }
+    }
+
+    fn points(&self, map: &[f32], v: [f32; 2]) -> Vec<Point> {
+        let n = self.sectors;
+        let width = std::f32::consts::TAU / n as f32;
+        let mut out = Vec::new();
+        for s in 0..n {
+            let row = &map[s * self.history..(s + 1) * self.history];
+            let now = row[0];
+            if now >= 1.0 {
+                continue;
+            }
+            let range = now * self.d_max;
+            let centre = (s as f32 + 0.5) * width;
+            let u = [centre.cos(), centre.sin()];
+            let lag = self.rate_lag.min(self.history - 1);
+            let before = row[lag];
+            // Radial speed of the obstacle itself: range rate plus the drone's own closing speed.
+            let mut radial = 0.0;
+            if lag > 0 && before < 1.0 {
+                let rate = (range - before * self.d_max) / (lag as f32 * self.dt);
+                let own = rate + (v[0] * u[0] + v[1] * u[1]);
+                if own < 0.0 && own > -8.0 {
+                    radial = own;
+                }
+            }
+            for a in [centre - 0.4 * width, centre, centre + 0.4 * width] {
+                let (c, si) = (a.cos(), a.sin());
+                out.push(Point { p: [range * c, range * si], w: [radial * u[0], radial * u[1]] });
+            }
+        }
+        out
+    }
+
+    /// Cost of flying at `u` among `points` (lower is better), without the goal term.
+    fn hazard(&self, u: [f32; 2], v: [f32; 2], points: &[Point]) -> f32 {
+        let start = [self.lag_s * (v[0] - u[0]), self.lag_s * (v[1] - u[1])];
+        let mut cost = 0.0;
+        for pt in points {
+            // Relative position and velocity of the point seen from the drone's path.
+            let r = [pt.p[0] - start[0], pt.p[1] - start[1]];
+            let dv = [pt.w[0] - u[0], pt.w[1] - u[1]];
+            let dv2 = dv[0] * dv[0] + dv[1] * dv[1];
+            let t = if dv2 > 1e-9 { (-(r[0] * dv[0] + r[1] * dv[1]) / dv2).clamp(0.0, self.horizon_s) } else { 0.0 };
+            let c = [r[0] + dv[0] * t, r[1] + dv[1] * t];
+            let d = (c[0] * c[0] + c[1] * c[1]).sqrt();
+            if d < self.collision_m {
+                cost += self.w_collision * (1.0 + (self.horizon_s - t) / self.horizon_s);
+            }
+            if d < self.clearance_m {
+                let short = (self.clearance_m - d) / self.clearance_m;
+                cost += self.w_clearance * short * short;
+            }
+        }
+        cost
+    }
+
+    /// The velocity the planner chooses, m/s in H.
+    pub fn choose(&self, map: &[f32], state: &[f32], command: &[f32]) -> [f32; 2] {
+        let v = [state[0], state[1]];
+        let g = [command[0], command[1]];
+        let dist = (g[0] * g[0] + g[1] * g[1]).sqrt();
+        let points = self.points(map, v);
+        let cap = (2.0 * self.braking * dist).sqrt();
+        let gdir = if dist > 1e-6 { [g[0] / dist, g[1] / dist] } else { [0.0, 0.0] };
+        let vnorm = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        let top = self.speeds.iter().copied().fold(0.0, f32::max);
+        let mut best = ([0.0, 0.0], self.hazard([0.0, 0.0], v, &points));
+        // The candidates: a stop, straight at the goal as fast as it can still stop there, and
+        // `headings` x `speeds`.
+        let direct = std::iter::once((gdir, cap.min(top)));
+        let fan = (0..self.headings).flat_map(|h| {
+            let a = std::f32::consts::TAU * h as f32 / self.headings as f32;
+            self.speeds.iter().map(move |&s| ([a.cos(), a.sin()], s))
+        });
+        for (dir, s) in direct.chain(fan) {
+            let u = [dir[0] * s, dir[1] * s];
+            // Progress counts up to the speed that can still stop at the goal; faster costs
+            // more than it gains, so near the goal only a hazard makes the drone move fast.
+            let progress = (u[0] * gdir[0] + u[1] * gdir[1]).min(cap) - self.w_overspeed * (s - cap).max(0.0);
+            let turn = if vnorm > 0.5 {
+                let cos = ((dir[0] * v[0] + dir[1] * v[1]) / vnorm).clamp(-1.0, 1.0);
+                cos.acos()
+            } else {
+                0.0
+            };
+            let cost = self.hazard(u, v, &points) - progress + self.w_turn * turn;
+            if cost < best.1 {
+                best = (u, cost);
+            }
+        }
+        best.0
+    }
+
+    /// Action in [-1, 1]^2 (acceleration / `a_max`) for one observation.
+    pub fn act(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> [f32; 2] {
+        let u = self.choose(map, state, command);
+        let mut a = [self.gain * (u[0] - state[0]), self.gain * (u[1] - state[1])];
+        let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
+        if n > a_max {
+            a = [a[0] * a_max / n, a[1] * a_max / n];
+        }
+        [a[0] / a_max, a[1] / a_max]
+    }
+}
+
+/// A hand-written pilot (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Pilot {
+    /// Zero acceleration.
+    Hover,
+    /// Straight at the goal, blind.
+    Straight(GoalSeeker),
+    /// The sensor-only planner.
+    Sensor(SensorPlanner),
+}
+
+impl Pilot {
+    /// Every pilot name, as [`FromStr`] takes it.
+    pub const NAMES: [&'static str; 3] = ["hover", "straight", "sensor"];
+
+    /// The pilot's name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Pilot::Hover => "hover",
+            Pilot::Straight(_) => "straight",
+            Pilot::Sensor(_) => "sensor",
+        }
+    }
+
+    /// The same pilot set up for `sim` (the planner's encoder geometry and decision rate).
+    pub fn for_sim(self, sim: &SimConfig) -> Self {
+        match self {
+            Pilot::Sensor(_) => Pilot::Sensor(SensorPlanner::for_sim(sim)),
+            other => other,
+        }
+    }
+
+    /// Action in [-1, 1]^2 for one observation.
+    pub fn act(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> [f32; 2] {
+        match self {
+            Pilot::Hover => [0.0, 0.0],
+            Pilot::Straight(g) => g.act(state, command, a_max),
+            Pilot::Sensor(p) => p.act(map, state, command, a_max),
+        }
+    }
+}
+
+impl fmt::Display for Pilot {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An unknown pilot name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown planner {0:?} (expected one of hover, straight, sensor)")]
+pub struct UnknownPilot(pub String);
+
+impl FromStr for Pilot {
+    type Err = UnknownPilot;
+    fn from_str(s: &str) -> Result<Self, UnknownPilot> {
+        match s {
+            "hover" => Ok(Pilot::Hover),
+            // The blind flyer of the flight-quality measurements: 4 m/s cruise.
+            "straight" => Ok(Pilot::Straight(GoalSeeker { cruise_speed: 4.0, ..GoalSeeker::default() })),
+            "sensor" => Ok(Pilot::Sensor(SensorPlanner::default())),
+            other => Err(UnknownPilot(other.to_string())),
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    const N: usize = 36;
+
+    fn free() -> Vec<f32> {
+        vec![1.0; N * N]
+    }
+
+    fn set(map: &mut [f32], sector: usize, age: usize, range_m: f32) {
+        map[sector * N + age] = range_m / 10.0;
+    }
+
+    #[test]
+    fn on_a_free_map_it_flies_at_the_goal_and_stops_on_it() {
+        let p = SensorPlanner::default();
+        let u = p.choose(&free(), &[0.0; 4], &[10.0, 0.0]);
+        assert!(u[0] > 3.5 && u[1].abs() < 1e-3, "{u:?}");
+        let u = p.choose(&free(), &[0.0; 4], &[0.0, -10.0]);
+        assert!(u[1] < -3.5 && u[0].abs() < 1e-3, "{u:?}");
+        // 0.1 m from the goal: at most sqrt(2 * 2 * 0.1) = 0.63 m/s.
+        let u = p.choose(&free(), &[0.0; 4], &[0.1, 0.0]);
+        assert!(u[0].hypot(u[1]) <= 0.64, "{u:?}");
+    }
+
+    #[test]
+    fn a_wall_across_the_way_makes_it_turn_and_an_open_side_is_taken() {
+        let p = SensorPlanner::default();
+        // Goal 10 m east; sectors 33..=35 and 0..=2 (330-30 deg) blocked at 2 m.
+        let mut m = free();
+        for s in [33, 34, 35, 0, 1, 2] {
+            for age in 0..N {
+                set(&mut m, s, age, 2.0);
+            }
+        }
+        let u = p.choose(&m, &[0.0; 4], &[10.0, 0.0]);
+        let heading = u[1].atan2(u[0]).to_degrees();
+        assert!(heading.abs() > 35.0, "flies into the wall: {u:?} ({heading} deg)");
+        // The blind flyer would go straight in.
+        let blind: Pilot = "straight".parse().unwrap();
+        let a = blind.act(&m, &[0.0; 4], &[10.0, 0.0], 6.0);
+        assert!(a[1].abs() < 1e-6 && a[0] > 0.5);
+    }
+
+    #[test]
+    fn an_obstacle_closing_in_is_seen_by_its_range_rate() {
+        // An obstacle due north (sector 9, 90-100 deg) closing at 4 m/s on the hovering drone:
+        // 3.0 m now, 3.6 m three columns (0.15 s) ago.
+        let p = SensorPlanner::default();
+        let mut m = free();
+        set(&mut m, 9, 0, 3.0);
+        set(&mut m, 9, 3, 3.6);
+        let pts = p.points(&m, [0.0, 0.0]);
+        assert_eq!(pts.len(), 3);
+        let w = pts[1].w;
+        assert!((w[0].hypot(w[1]) - 4.0).abs() < 1e-3 && w[1] < 0.0, "{w:?}");
+        // Staying put is a collision within the horizon; the chosen velocity is not.
+        assert!(p.hazard([0.0, 0.0], [0.0, 0.0], &pts) >= p.w_collision);
+        let u = p.choose(&m, &[0.0; 4], &[0.0, 0.0]);
+        assert!(u[0].hypot(u[1]) > 0.5, "stays in the obstacle's way: {u:?}");
+        assert!(p.hazard(u, [0.0, 0.0], &pts) < p.w_collision, "{u:?}");
+        // The same ranges while the drone itself flies north at 4 m/s: a static obstacle.
+        let pts = p.points(&m, [0.0, 4.0]);
+        assert!(pts.iter().all(|q| q.w[0].hypot(q.w[1]) < 0.1), "{pts:?}");
+        // And a static obstacle at 3 m does not chase a hovering drone away.
+        let mut still = free();
+        set(&mut still, 9, 0, 3.0);
+        set(&mut still, 9, 3, 3.0);
+        assert!(p.hazard([0.0, 0.0], [0.0, 0.0], &p.points(&still, [0.0, 0.0])) < p.w_collision);
+    }
+
+    #[test]
+    fn pilots_parse_and_act_in_the_unit_box() {
+        for name in Pilot::NAMES {
+            let pilot: Pilot = name.parse().unwrap();
+            assert_eq!(pilot.name(), name);
+            let a = pilot.act(&free(), &[1.0, -2.0, 0.0, 0.0], &[-7.0, 3.0], 6.0);
+            assert!(a.iter().all(|x| x.abs() <= 1.0 + 1e-6), "{name}: {a:?}");
+        }
+        assert_eq!("hover".parse::<Pilot>().unwrap().act(&free(), &[3.0; 4], &[5.0, 5.0], 6.0), [0.0, 0.0]);
+        let e = "vfh".parse::<Pilot>().unwrap_err();
+        assert!(e.to_string().contains("hover, straight, sensor"));
+    }
+}
