@@ -262,8 +262,8 @@ async fn sitl(
                 "through the bridge: success {:.1}% ({} episodes); direct evaluation, same policy and seeds: {:.1}%; difference {:+.1} points",
                 through_bridge.success_rate * 100.0,
                 through_bridge.episodes,
-                r.success_rate * 100.0,
-                (through_bridge.success_rate - r.success_rate) * 100.0
+                r.summary.success_rate * 100.0,
+                (through_bridge.success_rate - r.summary.success_rate) * 100.0
             );
         }
     }

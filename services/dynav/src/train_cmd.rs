@@ -330,21 +330,27 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 
 /// Formats evaluation results as a Table III-like table.
 pub fn format_results(results: &[ScenarioResult]) -> String {
-    let mut s =
-        String::from("scenario  episodes  success  95% interval    collision  speed_m/s  R_l    time_s  versions\n");
+    let mut s = String::from(
+        "scenario  episodes  success  95% interval    collision (static dynamic wall)  timeout  speed_m/s  R_l    time_s  versions\n",
+    );
     for r in results {
         let (lo, hi) = r.success_interval();
+        let a = &r.summary;
         s.push_str(&format!(
-            "{:<8}  {:>8}  {:>6.1}%  [{:>5.1}, {:>5.1}]%  {:>8.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
+            "{:<8}  {:>8}  {:>6.1}%  [{:>5.1}, {:>5.1}]%  {:>8.1}% ({:>5.1} {:>5.1} {:>5.1})%  {:>6.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
             r.scenario,
-            r.episodes,
-            r.success_rate * 100.0,
+            a.episodes,
+            a.success_rate * 100.0,
             lo * 100.0,
             hi * 100.0,
-            r.collision_rate * 100.0,
-            r.average_speed,
-            r.path_ratio,
-            r.time_s,
+            a.collision_rate * 100.0,
+            a.static_collision_rate * 100.0,
+            a.dynamic_collision_rate * 100.0,
+            a.wall_collision_rate * 100.0,
+            a.timeout_rate * 100.0,
+            a.average_speed,
+            a.path_ratio,
+            a.time_s,
             r.versions[0],
             r.versions[1]
         ));
@@ -365,7 +371,8 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
             let started = std::time::Instant::now();
             let Some(r) = f(Scenario::Benchmark(s))? else { break };
-            eprintln!("eval: s{s}: success {:.1}% ({:.1} s)", r.success_rate * 100.0, started.elapsed().as_secs_f64());
+            let rate = r.summary.success_rate * 100.0;
+            eprintln!("eval: s{s}: success {rate:.1}% ({:.1} s)", started.elapsed().as_secs_f64());
             results.push(r);
         }
         Ok(results)

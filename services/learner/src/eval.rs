@@ -16,47 +16,29 @@ use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-/// The result on one scenario.
+/// The result on one scenario: the simulator's [`Aggregate`] of its episodes (flattened into
+/// the same JSON object), the scenario and the policy versions that answered.
 #[derive(Debug, Clone, Serialize)]
 pub struct ScenarioResult {
     /// Scenario (`s1`..`s5`).
     pub scenario: String,
-    /// Episodes run.
-    pub episodes: usize,
-    /// Fraction that reached the goal.
-    pub success_rate: f64,
-    /// Fraction that collided.
-    pub collision_rate: f64,
-    /// Mean average speed of the successful episodes, m/s.
-    pub average_speed: f64,
-    /// Mean path ratio `R_l` of the successful episodes.
-    pub path_ratio: f64,
-    /// Mean flight time of the successful episodes, s.
-    pub time_s: f64,
-    /// Lowest and highest policy version that answered.
+    /// Success, collisions (by what was hit), timeouts, speed, `R_l` and time.
+    #[serde(flatten)]
+    pub summary: Aggregate,
+    /// Lowest and highest policy version that answered (`[0, 0]` for a hand-written pilot).
     pub versions: [u64; 2],
 }
 
 impl ScenarioResult {
-    fn new(scenario: Scenario, a: &Aggregate, versions: [u64; 2]) -> Self {
-        Self {
-            scenario: scenario.to_string(),
-            episodes: a.episodes,
-            success_rate: a.success_rate,
-            collision_rate: a.collision_rate,
-            average_speed: a.average_speed,
-            path_ratio: a.path_ratio,
-            time_s: a.time_s,
-            versions,
-        }
+    fn new(scenario: Scenario, summary: Aggregate, versions: [u64; 2]) -> Self {
+        Self { scenario: scenario.to_string(), summary, versions }
     }
-}
 
-impl ScenarioResult {
     /// The 95 % Wilson score interval of the success rate.
     pub fn success_interval(&self) -> (f64, f64) {
-        let k = (self.success_rate * self.episodes as f64).round() as u64;
-        wilson_interval(k, self.episodes as u64, 1.959964)
+        let s = &self.summary;
+        let k = (s.success_rate * s.episodes as f64).round() as u64;
+        wilson_interval(k, s.episodes as u64, 1.959964)
     }
 }
 
@@ -102,7 +84,7 @@ pub fn evaluate(
         versions = [versions[0].min(reply.policy_version), versions[1].max(reply.policy_version)];
         Ok(Some((0..n).map(|i| reply.accel_of(i).map_or([0.0, 0.0], |a| [a[0] / a_max, a[1] / a_max])).collect()))
     })?;
-    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, &agg, versions), all)))
+    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, versions), all)))
 }
 
 /// [`evaluate`] for a hand-written pilot instead of a served policy, on the same episodes.
@@ -139,7 +121,7 @@ pub fn evaluate_pilot(
                 .collect(),
         ))
     })?;
-    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, &agg, [0, 0]), all)))
+    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, [0, 0]), all)))
 }
 
 /// The episode loop shared by policies and pilots: `act` maps a batch to one action per env

@@ -515,7 +515,7 @@ impl Learner {
         });
         writeln!(log, "{line}").map_err(|e| TrainError::io(&self.run.log(), e))?;
         let summary: Vec<String> =
-            results.iter().map(|r| format!("{} {:.0}%", r.scenario, r.success_rate * 100.0)).collect();
+            results.iter().map(|r| format!("{} {:.0}%", r.scenario, r.summary.success_rate * 100.0)).collect();
         if self.opts.progress {
             eprintln!("eval v{version} @ {env_steps} steps: {}", summary.join("  "));
         }

@@ -12,7 +12,7 @@ use crate::dynamics::{QuadParams, Quadrotor};
 use crate::lidar::Lidar;
 use crate::reward::{self, DynamicView, RewardInput, RewardTerms};
 use crate::scenario::{self, Motion, Scenario};
-use crate::world::World;
+use crate::world::{Surface, World};
 use crate::SimError;
 use dynav_proto::encoder::ObstacleEncoder;
 use nalgebra::Vector3;
@@ -70,6 +70,8 @@ pub struct EpisodeMetrics {
     pub path_ratio: f32,
     /// Smallest clearance to any obstacle surface over the episode, metres.
     pub min_clearance: f32,
+    /// What the drone hit, for a collision.
+    pub hit: Option<Surface>,
     /// Sum of rewards.
     pub episode_return: f32,
 }
@@ -120,6 +122,7 @@ pub struct Env {
     reached_at: Option<(f32, f32)>,
     hold: f32,
     min_clearance: f32,
+    hit: Option<Surface>,
     episode_return: f32,
     dyn_views: Vec<DynamicView>,
     finished: bool,
@@ -186,6 +189,7 @@ impl Env {
             reached_at: None,
             hold: 0.0,
             min_clearance: f32::INFINITY,
+            hit: None,
             episode_return: 0.0,
             dyn_views: Vec::new(),
             finished: false,
@@ -235,6 +239,7 @@ impl Env {
         self.reached_at = None;
         self.hold = 0.0;
         self.min_clearance = f32::INFINITY;
+        self.hit = None;
         self.episode_return = 0.0;
         self.finished = false;
         self.sense();
@@ -307,6 +312,8 @@ impl Env {
             self.min_clearance = self.min_clearance.min(clearance.max(0.0));
             if clearance <= 0.0 {
                 collided = true;
+                let (p, z) = ([self.drone.pos[0], self.drone.pos[1]], self.drone.pos[2]);
+                self.hit = Some(self.world.nearest_surface(p, z));
                 break;
             }
             if self.goal_distance() <= self.cfg.goal.reach_radius {
@@ -386,6 +393,7 @@ impl Env {
                 straight_distance: straight,
                 path_ratio: if straight > 0.0 { 10.0 * path_length / straight } else { 0.0 },
                 min_clearance: self.min_clearance,
+                hit: if outcome == Outcome::Collision { self.hit } else { None },
                 episode_return: self.episode_return,
             }
         });
@@ -552,6 +560,41 @@ mod tests {
         assert!(info.terminated && !info.truncated);
         assert!(info.reward < -5.0);
         assert!(env.finished());
+        assert!(m.hit.is_some());
+    }
+
+    #[test]
+    fn a_collision_says_what_was_hit() {
+        // Scenario 4 has no static obstacles: flat out in one direction ends on a dynamic
+        // obstacle or the wall, never on a static one. Scenario 3 (30 statics) hits statics.
+        let cfg = Arc::new(SimConfig::default());
+        let mut seen = std::collections::HashSet::new();
+        for (scenario, seed) in (0..12).map(|k| (Scenario::Benchmark(if k < 6 { 4 } else { 3 }), 40 + k)) {
+            let mut env = Env::new(cfg.clone(), scenario, seed).unwrap();
+            let a = if seed % 2 == 0 { [1.0, 0.3] } else { [-0.4, -1.0] };
+            let m = loop {
+                if let Some(m) = env.step(a).metrics {
+                    break m;
+                }
+            };
+            assert_eq!(m.outcome, Outcome::Collision, "{scenario} seed {seed}");
+            let hit = m.hit.unwrap();
+            if scenario == Scenario::Benchmark(4) {
+                assert_ne!(hit, Surface::Static, "seed {seed}");
+            }
+            seen.insert((scenario == Scenario::Benchmark(3), hit));
+        }
+        assert!(seen.contains(&(true, Surface::Static)), "{seen:?}");
+        // And an episode that does not collide names nothing.
+        let mut short = SimConfig::default();
+        short.timing.episode_time_s = 0.5;
+        let mut env = Env::new(Arc::new(short), Scenario::Benchmark(4), 1).unwrap();
+        let m = loop {
+            if let Some(m) = env.step([0.0, 0.0]).metrics {
+                break m;
+            }
+        };
+        assert_eq!((m.outcome, m.hit), (Outcome::Timeout, None));
     }
 
     #[test]

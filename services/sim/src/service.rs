@@ -15,6 +15,7 @@ use crate::controller::GoalSeeker;
 use crate::env::{EpisodeMetrics, Outcome, COMMAND_LEN, STATE_LEN};
 use crate::scenario::Scenario;
 use crate::vec_env::VecEnv;
+use crate::world::Surface;
 use crate::SimError;
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::BusConfig;
@@ -109,7 +110,7 @@ pub struct Summary {
 }
 
 /// Aggregates of a set of episodes, as in Table III.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct Aggregate {
     /// Episodes.
     pub episodes: usize,
@@ -117,6 +118,14 @@ pub struct Aggregate {
     pub success_rate: f64,
     /// Fraction that collided.
     pub collision_rate: f64,
+    /// Fraction that hit a static obstacle.
+    pub static_collision_rate: f64,
+    /// Fraction that hit a dynamic obstacle.
+    pub dynamic_collision_rate: f64,
+    /// Fraction that hit an arena wall.
+    pub wall_collision_rate: f64,
+    /// Fraction that ran out of time.
+    pub timeout_rate: f64,
     /// Mean average speed over successful episodes, m/s.
     pub average_speed: f64,
     /// Mean `R_l` over successful episodes.
@@ -128,6 +137,7 @@ pub struct Aggregate {
 /// Aggregates episodes (speed, `R_l` and time over the successful ones, as the paper does).
 pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> Aggregate {
     let (mut n, mut ok, mut col, mut v, mut r, mut t) = (0usize, 0usize, 0usize, 0.0, 0.0, 0.0);
+    let (mut hits, mut timeouts) = ([0usize; 3], 0usize);
     for m in episodes {
         n += 1;
         match m.outcome {
@@ -137,15 +147,28 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
                 r += m.path_ratio as f64;
                 t += m.time_s as f64;
             }
-            Outcome::Collision => col += 1,
-            Outcome::Timeout => {}
+            Outcome::Collision => {
+                col += 1;
+                match m.hit {
+                    Some(Surface::Static) => hits[0] += 1,
+                    Some(Surface::Dynamic) => hits[1] += 1,
+                    Some(Surface::Wall) => hits[2] += 1,
+                    None => {}
+                }
+            }
+            Outcome::Timeout => timeouts += 1,
         }
     }
     let okf = ok.max(1) as f64;
+    let rate = |k: usize| k as f64 / n.max(1) as f64;
     Aggregate {
         episodes: n,
-        success_rate: ok as f64 / n.max(1) as f64,
-        collision_rate: col as f64 / n.max(1) as f64,
+        success_rate: rate(ok),
+        collision_rate: rate(col),
+        static_collision_rate: rate(hits[0]),
+        dynamic_collision_rate: rate(hits[1]),
+        wall_collision_rate: rate(hits[2]),
+        timeout_rate: rate(timeouts),
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,

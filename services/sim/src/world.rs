@@ -65,6 +65,28 @@ pub struct DynamicObstacle {
     handle: ColliderHandle,
 }
 
+/// What a surface belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Surface {
+    /// An arena wall.
+    Wall,
+    /// A static obstacle.
+    Static,
+    /// A dynamic obstacle.
+    Dynamic,
+}
+
+impl Surface {
+    /// Lower-case name.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Surface::Wall => "wall",
+            Surface::Static => "static",
+            Surface::Dynamic => "dynamic",
+        }
+    }
+}
+
 /// The obstacles, the arena and their rapier colliders.
 pub struct World {
     /// Half side of the square arena; its walls' inner faces are at +-half.
@@ -306,6 +328,21 @@ impl World {
         let dy = p[1] - o.pos[1];
         let dz = z - o.z;
         ((dx * dx + dy * dy + dz * dz).sqrt() - o.radius).max(0.0)
+    }
+
+    /// What the surface nearest to `p` (flight height `z`) belongs to: after a collision, what
+    /// was hit.
+    pub fn nearest_surface(&self, p: [f32; 2], z: f32) -> Surface {
+        let wall = (self.half - p[0].abs().max(p[1].abs())).max(0.0);
+        let statics = self.statics.iter().map(|o| o.distance(p)).fold(f32::INFINITY, f32::min);
+        let dynamics = (0..self.dynamics.len()).map(|i| self.dynamic_distance(i, p, z)).fold(f32::INFINITY, f32::min);
+        if dynamics <= statics && dynamics <= wall {
+            Surface::Dynamic
+        } else if statics <= wall {
+            Surface::Static
+        } else {
+            Surface::Wall
+        }
     }
 
     /// Whether a ball of `radius` at `p` (flight height `z`) touches anything.
