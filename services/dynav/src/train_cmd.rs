@@ -139,7 +139,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE", required_unless_present = "planner", conflicts_with = "planner")]
     pub model: Option<PathBuf>,
     /// A hand-written pilot instead of a model, on the same episodes: hover, straight (blind,
-    /// 4 m/s) or sensor (velocity-obstacle planner on the same observation).
+    /// 4 m/s), sensor (velocity-obstacle planner on the policy's own observation) or privileged
+    /// (sampling planner on the simulator's ground truth: the ceiling).
     #[arg(long, value_name = "NAME")]
     pub planner: Option<String>,
     /// Episodes per scenario.

@@ -104,7 +104,7 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
     // Exactly one of --model and --planner, and a known planner.
     let out = dynav().args(["eval", "--planner", "vfh", "--episodes", "1"]).output().expect("run");
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("hover, straight, sensor"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("hover, straight, sensor, privileged"));
     let out = dynav().args(["eval", "--episodes", "1"]).output().expect("run");
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--model"), "{}", String::from_utf8_lossy(&out.stderr));

@@ -11,7 +11,7 @@ use dynav_sim::env::EpisodeMetrics;
 use dynav_sim::planner::Pilot;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::service::{aggregate, Aggregate};
-use dynav_sim::vec_env::{Batch, VecEnv};
+use dynav_sim::vec_env::VecEnv;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -78,8 +78,8 @@ pub fn evaluate(
     let mut versions = [u64::MAX, 0];
     let mut retries = 0;
     let n = envs.clamp(1, episodes.max(1));
-    let run = run_episodes(sim, scenario, episodes, envs, seed, |batch| {
-        let req = request_for(batch, client.name(), ActRequest::MODE_DETERMINISTIC, 0)?;
+    let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
+        let req = request_for(venv.batch(), client.name(), ActRequest::MODE_DETERMINISTIC, 0)?;
         let Some(reply) = act_retrying(client, &req, rt, stop, &mut retries) else { return Ok(None) };
         versions = [versions[0].min(reply.policy_version), versions[1].max(reply.policy_version)];
         Ok(Some((0..n).map(|i| reply.accel_of(i).map_or([0.0, 0.0], |a| [a[0] / a_max, a[1] / a_max])).collect()))
@@ -100,39 +100,26 @@ pub fn evaluate_pilot(
     seed: u64,
     stop: &AtomicBool,
 ) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
-    let a_max = sim.drone.a_max;
     let pilot = pilot.clone().for_sim(&sim);
-    let run = run_episodes(sim, scenario, episodes, envs, seed, |b| {
+    let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
         if stop.load(Ordering::Relaxed) {
             return Ok(None);
         }
-        let k = b.commands.len() / 2;
-        let m = b.maps.len() / k.max(1);
-        Ok(Some(
-            (0..k)
-                .map(|i| {
-                    pilot.act(
-                        &b.maps[i * m..(i + 1) * m],
-                        &b.states[4 * i..4 * i + 4],
-                        &b.commands[2 * i..2 * i + 2],
-                        a_max,
-                    )
-                })
-                .collect(),
-        ))
+        Ok(Some((0..venv.len()).map(|i| pilot.act(venv.env(i))).collect()))
     })?;
     Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, [0, 0]), all)))
 }
 
-/// The episode loop shared by policies and pilots: `act` maps a batch to one action per env
-/// (in [-1, 1]^2), or `None` to stop.
+/// The episode loop shared by policies and pilots: `act` maps the envs (their batch of
+/// observations, or for a privileged pilot the envs themselves) to one action per env (in
+/// [-1, 1]^2), or `None` to stop.
 fn run_episodes(
     sim: Arc<SimConfig>,
     scenario: Scenario,
     episodes: usize,
     envs: usize,
     seed: u64,
-    mut act: impl FnMut(&Batch) -> Result<Option<Vec<[f32; 2]>>, TrainError>,
+    mut act: impl FnMut(&VecEnv) -> Result<Option<Vec<[f32; 2]>>, TrainError>,
 ) -> Result<Option<(Aggregate, Vec<EpisodeMetrics>)>, TrainError> {
     let envs = envs.clamp(1, episodes.max(1));
     // Env i runs quota[i] episodes: the first `episodes % envs` envs one more.
@@ -140,7 +127,7 @@ fn run_episodes(
     let mut venv = VecEnv::new(sim, scenario, envs, seed, 1)?;
     let mut done = vec![Vec::new(); envs];
     while done.iter().zip(&quota).any(|(d, q)| d.len() < *q) {
-        let Some(actions) = act(venv.batch())? else { return Ok(None) };
+        let Some(actions) = act(&venv)? else { return Ok(None) };
         let b = venv.step(&actions)?;
         for (i, m) in &b.finished {
             if done[*i].len() < quota[*i] {

@@ -1,15 +1,19 @@
-//! Hand-written pilots that read only the observation a learned policy gets (the map, the state
-//! and the command, in frame H): the baselines of `dynav eval --planner` and candidate teachers.
+//! Hand-written pilots, the baselines of `dynav eval --planner` and candidate teachers:
 //!
 //! * [`Pilot::Hover`]: zero acceleration, the floor.
 //! * [`Pilot::Straight`]: the [`GoalSeeker`], straight at the goal, blind to obstacles.
-//! * [`Pilot::Sensor`]: a [`SensorPlanner`], a velocity-obstacle planner on the map.
+//! * [`Pilot::Sensor`]: a [`SensorPlanner`], a velocity-obstacle planner on the observation a
+//!   learned policy gets (the map, the state and the command, in frame H), nothing else.
+//! * [`Pilot::Privileged`]: a [`PrivilegedPlanner`], a sampling planner on the simulator's true
+//!   world (every obstacle's shape, position, velocity and turn rate): the ceiling.
 //!
-//! Every pilot is a pure function of one observation, so it can label any state (DAgger) and
-//! its evaluation is as reproducible as the simulator.
+//! Every pilot is a pure function of the current state (the observation, or for the privileged
+//! one the world), so it can label any state (DAgger) and its evaluation is as reproducible as
+//! the simulator.
 
 use crate::config::SimConfig;
 use crate::controller::GoalSeeker;
+use crate::env::Env;
 use std::fmt;
 use std::str::FromStr;
 
@@ -212,6 +216,149 @@ impl SensorPlanner {
     }
 }
 
+/// A sampling planner with the simulator's ground truth (the ceiling of the benchmark).
+///
+/// Candidate velocities (`headings` x `speeds`, a stop, and straight at the goal) are each rolled
+/// out for `horizon_s` in steps of `step_s` with the pilot's own tracking law (`gain`, clipped at
+/// `a_max`). The dynamic obstacles move with their true velocity and turn rate; the static ones
+/// and the walls are exact distance fields. A rollout whose clearance falls to `margin_m` costs
+/// `w_collision` (more the sooner); clearance under `clearance_m` costs `w_clearance` (squared
+/// shortfall, averaged over the horizon); progress and overspeed are scored as in
+/// [`SensorPlanner`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrivilegedPlanner {
+    /// Candidate headings over the full circle.
+    pub headings: usize,
+    /// Candidate speeds, m/s.
+    pub speeds: Vec<f32>,
+    /// Look-ahead, seconds.
+    pub horizon_s: f32,
+    /// Rollout step, seconds.
+    pub step_s: f32,
+    /// Velocity-error gain, 1/s.
+    pub gain: f32,
+    /// Clearance (beyond the drone's radius) that counts as a collision, metres.
+    pub margin_m: f32,
+    /// Clearance under which the clearance term grows, metres.
+    pub clearance_m: f32,
+    /// Deceleration planned for stopping at the goal, m/s^2.
+    pub braking: f32,
+    /// Weight of the collision term.
+    pub w_collision: f32,
+    /// Weight of the clearance term.
+    pub w_clearance: f32,
+    /// Cost per m/s above the speed that can still stop at the goal.
+    pub w_overspeed: f32,
+}
+
+impl Default for PrivilegedPlanner {
+    fn default() -> Self {
+        Self {
+            headings: 36,
+            speeds: vec![1.0, 2.0, 3.0, 4.0, 5.0],
+            horizon_s: 2.0,
+            step_s: 0.1,
+            gain: 2.5,
+            margin_m: 0.1,
+            clearance_m: 0.8,
+            braking: 2.0,
+            w_collision: 40.0,
+            w_clearance: 6.0,
+            w_overspeed: 1.5,
+        }
+    }
+}
+
+impl PrivilegedPlanner {
+    /// The velocity the planner chooses for `env`'s drone, m/s in H.
+    pub fn choose(&self, env: &Env) -> [f32; 2] {
+        let d = env.drone();
+        let (p0, v0, z) = ([d.pos[0], d.pos[1]], [d.vel[0], d.vel[1]], d.pos[2]);
+        let world = env.world();
+        let cfg = env.config();
+        let (radius, a_max) = (cfg.drone.radius, cfg.drone.a_max);
+        let steps = (self.horizon_s / self.step_s).round().max(1.0) as usize;
+        // The dynamic obstacles' predicted centres, step by step.
+        let mut tracks: Vec<Vec<[f32; 2]>> = Vec::with_capacity(world.dynamics.len());
+        for o in &world.dynamics {
+            let (mut p, mut v) = (o.pos, o.vel);
+            let (s, c) = (o.turn_rate * self.step_s).sin_cos();
+            tracks.push(
+                (0..steps)
+                    .map(|_| {
+                        v = [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+                        p = [p[0] + v[0] * self.step_s, p[1] + v[1] * self.step_s];
+                        p
+                    })
+                    .collect(),
+            );
+        }
+        let goal = env.goal();
+        let g = [goal[0] - p0[0], goal[1] - p0[1]];
+        let dist = g[0].hypot(g[1]);
+        let gdir = if dist > 1e-6 { [g[0] / dist, g[1] / dist] } else { [0.0, 0.0] };
+        let cap = (2.0 * self.braking * dist).sqrt();
+        let top = self.speeds.iter().copied().fold(0.0, f32::max);
+        let rollout = |u: [f32; 2]| -> f32 {
+            let (mut p, mut v) = (p0, v0);
+            let mut cost = 0.0;
+            for (k, t) in (1..=steps).map(|k| (k, k as f32 * self.step_s)) {
+                let mut a = [self.gain * (u[0] - v[0]), self.gain * (u[1] - v[1])];
+                let n = a[0].hypot(a[1]);
+                if n > a_max {
+                    a = [a[0] * a_max / n, a[1] * a_max / n];
+                }
+                v = [v[0] + a[0] * self.step_s, v[1] + a[1] * self.step_s];
+                p = [p[0] + v[0] * self.step_s, p[1] + v[1] * self.step_s];
+                let mut clear = world.static_distance(p);
+                for (o, track) in world.dynamics.iter().zip(&tracks) {
+                    let q = track[k - 1];
+                    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], z - o.z);
+                    clear = clear.min((dx * dx + dy * dy + dz * dz).sqrt() - o.radius);
+                }
+                let clear = clear - radius;
+                if clear <= self.margin_m {
+                    return cost + self.w_collision * (1.0 + (self.horizon_s - t) / self.horizon_s);
+                }
+                if clear < self.clearance_m {
+                    let short = (self.clearance_m - clear) / self.clearance_m;
+                    cost += self.w_clearance * short * short / steps as f32;
+                }
+            }
+            cost
+        };
+        let candidates = std::iter::once(([0.0, 0.0], 0.0)).chain(std::iter::once((gdir, cap.min(top)))).chain(
+            (0..self.headings).flat_map(|h| {
+                let a = std::f32::consts::TAU * h as f32 / self.headings as f32;
+                self.speeds.iter().map(move |&s| ([a.cos(), a.sin()], s))
+            }),
+        );
+        let mut best = ([0.0, 0.0], f32::INFINITY);
+        for (dir, s) in candidates {
+            let u = [dir[0] * s, dir[1] * s];
+            let progress = (u[0] * gdir[0] + u[1] * gdir[1]).min(cap) - self.w_overspeed * (s - cap).max(0.0);
+            let cost = rollout(u) - progress;
+            if cost < best.1 {
+                best = (u, cost);
+            }
+        }
+        best.0
+    }
+
+    /// Action in [-1, 1]^2 (acceleration / `a_max`) for `env`'s drone.
+    pub fn act(&self, env: &Env) -> [f32; 2] {
+        let u = self.choose(env);
+        let d = env.drone();
+        let a_max = env.config().drone.a_max;
+        let mut a = [self.gain * (u[0] - d.vel[0]), self.gain * (u[1] - d.vel[1])];
+        let n = a[0].hypot(a[1]);
+        if n > a_max {
+            a = [a[0] * a_max / n, a[1] * a_max / n];
+        }
+        [a[0] / a_max, a[1] / a_max]
+    }
+}
+
 /// A hand-written pilot (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Pilot {
@@ -221,11 +368,13 @@ pub enum Pilot {
     Straight(GoalSeeker),
     /// The sensor-only planner.
     Sensor(SensorPlanner),
+    /// The ground-truth planner.
+    Privileged(PrivilegedPlanner),
 }
 
 impl Pilot {
     /// Every pilot name, as [`FromStr`] takes it.
-    pub const NAMES: [&'static str; 3] = ["hover", "straight", "sensor"];
+    pub const NAMES: [&'static str; 4] = ["hover", "straight", "sensor", "privileged"];
 
     /// The pilot's name.
     pub fn name(&self) -> &'static str {
@@ -233,6 +382,7 @@ impl Pilot {
             Pilot::Hover => "hover",
             Pilot::Straight(_) => "straight",
             Pilot::Sensor(_) => "sensor",
+            Pilot::Privileged(_) => "privileged",
         }
     }
 
@@ -244,12 +394,25 @@ impl Pilot {
         }
     }
 
-    /// Action in [-1, 1]^2 for one observation.
-    pub fn act(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> [f32; 2] {
+    /// Action in [-1, 1]^2 for `env`'s drone. Every pilot but the privileged one reads only
+    /// the observation.
+    pub fn act(&self, env: &Env) -> [f32; 2] {
+        if let Pilot::Privileged(p) = self {
+            return p.act(env);
+        }
+        let (mut map, mut state, mut command) = (vec![0.0; env.map().len()], [0.0; 4], [0.0; 2]);
+        env.observe(&mut map, &mut state, &mut command);
+        self.act_on_observation(&map, &state, &command, env.config().drone.a_max).unwrap_or([0.0, 0.0])
+    }
+
+    /// Action in [-1, 1]^2 for one observation; `None` for the privileged planner, which needs
+    /// the world.
+    pub fn act_on_observation(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> Option<[f32; 2]> {
         match self {
-            Pilot::Hover => [0.0, 0.0],
-            Pilot::Straight(g) => g.act(state, command, a_max),
-            Pilot::Sensor(p) => p.act(map, state, command, a_max),
+            Pilot::Hover => Some([0.0, 0.0]),
+            Pilot::Straight(g) => Some(g.act(state, command, a_max)),
+            Pilot::Sensor(p) => Some(p.act(map, state, command, a_max)),
+            Pilot::Privileged(_) => None,
         }
     }
 }
@@ -262,7 +425,7 @@ impl fmt::Display for Pilot {
 
 /// An unknown pilot name.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown planner {0:?} (expected one of hover, straight, sensor)")]
+#[error("unknown planner {0:?} (expected one of hover, straight, sensor, privileged)")]
 pub struct UnknownPilot(pub String);
 
 impl FromStr for Pilot {
@@ -273,6 +436,7 @@ impl FromStr for Pilot {
             // The blind flyer of the flight-quality measurements: 4 m/s cruise.
             "straight" => Ok(Pilot::Straight(GoalSeeker { cruise_speed: 4.0, ..GoalSeeker::default() })),
             "sensor" => Ok(Pilot::Sensor(SensorPlanner::default())),
+            "privileged" => Ok(Pilot::Privileged(PrivilegedPlanner::default())),
             other => Err(UnknownPilot(other.to_string())),
         }
     }
@@ -320,7 +484,7 @@ mod tests {
         assert!(heading.abs() > 35.0, "flies into the wall: {u:?} ({heading} deg)");
         // The blind flyer would go straight in.
         let blind: Pilot = "straight".parse().unwrap();
-        let a = blind.act(&m, &[0.0; 4], &[10.0, 0.0], 6.0);
+        let a = blind.act_on_observation(&m, &[0.0; 4], &[10.0, 0.0], 6.0).unwrap();
         assert!(a[1].abs() < 1e-6 && a[0] > 0.5);
     }
 
@@ -352,15 +516,47 @@ mod tests {
     }
 
     #[test]
+    fn the_privileged_planner_flies_where_the_blind_flyer_crashes() {
+        // Twelve episodes of scenario 1 (10 dynamic + 10 static obstacles), seeds outside the
+        // benchmark's: the ground-truth planner reaches nearly every goal, the blind flyer about
+        // half, and the planner never hits a static obstacle (it knows them exactly).
+        let cfg = std::sync::Arc::new(SimConfig::default());
+        let fly = |pilot: &Pilot, seed: u64| {
+            let mut env = Env::new(cfg.clone(), crate::scenario::Scenario::Benchmark(1), seed).unwrap();
+            loop {
+                let a = pilot.act(&env);
+                if let Some(m) = env.step(a).metrics {
+                    return m;
+                }
+            }
+        };
+        let (privileged, straight): (Pilot, Pilot) = ("privileged".parse().unwrap(), "straight".parse().unwrap());
+        let (mut ok_p, mut ok_s) = (0, 0);
+        for seed in 90_000..90_012 {
+            let m = fly(&privileged, seed);
+            assert_ne!(m.hit, Some(crate::world::Surface::Static), "seed {seed}");
+            ok_p += usize::from(m.outcome == crate::env::Outcome::Success);
+            ok_s += usize::from(fly(&straight, seed).outcome == crate::env::Outcome::Success);
+        }
+        assert!(ok_p >= 10 && ok_p > ok_s, "privileged {ok_p}/12, straight {ok_s}/12");
+    }
+
+    #[test]
     fn pilots_parse_and_act_in_the_unit_box() {
+        let cfg = std::sync::Arc::new(SimConfig::default());
+        let env = Env::new(cfg, crate::scenario::Scenario::Benchmark(2), 3).unwrap();
         for name in Pilot::NAMES {
             let pilot: Pilot = name.parse().unwrap();
             assert_eq!(pilot.name(), name);
-            let a = pilot.act(&free(), &[1.0, -2.0, 0.0, 0.0], &[-7.0, 3.0], 6.0);
+            let a = pilot.act(&env);
             assert!(a.iter().all(|x| x.abs() <= 1.0 + 1e-6), "{name}: {a:?}");
+            if let Some(a) = pilot.act_on_observation(&free(), &[1.0, -2.0, 0.0, 0.0], &[-7.0, 3.0], 6.0) {
+                assert!(a.iter().all(|x| x.abs() <= 1.0 + 1e-6), "{name}: {a:?}");
+            }
         }
-        assert_eq!("hover".parse::<Pilot>().unwrap().act(&free(), &[3.0; 4], &[5.0, 5.0], 6.0), [0.0, 0.0]);
+        let hover: Pilot = "hover".parse().unwrap();
+        assert_eq!(hover.act_on_observation(&free(), &[3.0; 4], &[5.0, 5.0], 6.0), Some([0.0, 0.0]));
         let e = "vfh".parse::<Pilot>().unwrap_err();
-        assert!(e.to_string().contains("hover, straight, sensor"));
+        assert!(e.to_string().contains("hover, straight, sensor, privileged"));
     }
 }
