@@ -6,6 +6,10 @@
 //! an explicit endpoint. This module holds only data (no Zenoh dependency, so the drone-side crates
 //! stay small); services turn [`BusConfig::json5_entries`] into a `zenoh::Config` with
 //! `insert_json5`.
+//!
+//! With the `zenoh` feature it also opens sessions ([`open`], [`zenoh_config`]) and gives the
+//! services one error type for a failed Zenoh call, [`ZenohError`], which keeps Zenoh's own error
+//! as its [`source`](std::error::Error::source) (see [`ZenohContext`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -19,7 +23,7 @@ pub enum BusError {
     #[error("zenoh endpoint {0:?} is not of the form tcp/HOST:PORT")]
     Endpoint(String),
     /// A client without anything to connect to.
-    #[error("client mode needs at least one --connect endpoint (a zenohd router)")]
+    #[error("client mode needs at least one connect endpoint (a zenohd router)")]
     ClientWithoutConnect,
 }
 
@@ -89,6 +93,52 @@ impl BusConfig {
     }
 }
 
+/// A Zenoh call that failed: what was being done, with Zenoh's error as the
+/// [`source`](std::error::Error::source).
+///
+/// Its `Display` is only `what` (e.g. `declare a publisher on dynav/agent/0/odom`); Zenoh's
+/// message is one step down the source chain, which `anyhow`'s `{:#}` / `{:?}` and tracing's
+/// error fields print.
+///
+/// ```
+/// use dynav_proto::bus::ZenohContext;
+/// use std::error::Error;
+///
+/// let failed: Result<(), zenoh::Error> = Err("no route to the router".into());
+/// let e = failed.zenoh(|| "publish on dynav/agent/0/odom".into()).unwrap_err();
+/// assert_eq!(e.to_string(), "publish on dynav/agent/0/odom");
+/// assert_eq!(e.source().map(|s| s.to_string()).as_deref(), Some("no route to the router"));
+/// ```
+#[cfg(feature = "zenoh")]
+#[derive(Debug, thiserror::Error)]
+#[error("{what}")]
+pub struct ZenohError {
+    /// What was being done (`declare a publisher on KEY`, `put on KEY`, ...).
+    pub what: String,
+    /// What Zenoh said.
+    #[source]
+    pub source: zenoh::Error,
+}
+
+/// Attaches what was being done to a failed Zenoh call: `Result<T, zenoh::Error>` into
+/// `Result<T, ZenohError>`, keeping Zenoh's error as the source.
+#[cfg(feature = "zenoh")]
+pub trait ZenohContext<T> {
+    /// The result, its error wrapped in a [`ZenohError`] that says `what()` (only called on
+    /// error).
+    ///
+    /// # Errors
+    /// A [`ZenohError`] if `self` is an error.
+    fn zenoh(self, what: impl FnOnce() -> String) -> Result<T, ZenohError>;
+}
+
+#[cfg(feature = "zenoh")]
+impl<T> ZenohContext<T> for Result<T, zenoh::Error> {
+    fn zenoh(self, what: impl FnOnce() -> String) -> Result<T, ZenohError> {
+        self.map_err(|source| ZenohError { what: what(), source })
+    }
+}
+
 /// Errors of opening a session.
 #[cfg(feature = "zenoh")]
 #[derive(Debug, thiserror::Error)]
@@ -97,18 +147,19 @@ pub enum OpenError {
     #[error(transparent)]
     Config(#[from] BusError),
     /// Zenoh refused a setting.
-    #[error("zenoh config {key}={value}: {detail}")]
+    #[error("zenoh refused the config entry {key}={value}")]
     Insert {
         /// Key.
         key: &'static str,
         /// Value.
         value: String,
-        /// Zenoh's message.
-        detail: String,
+        /// What Zenoh said.
+        #[source]
+        source: zenoh::Error,
     },
     /// The session could not be opened.
-    #[error("cannot open the zenoh session: {0}")]
-    Open(String),
+    #[error("cannot open the zenoh session")]
+    Open(#[source] zenoh::Error),
 }
 
 /// The `zenoh::Config` of these settings (dynav's defaults, scouting off).
@@ -116,11 +167,7 @@ pub enum OpenError {
 pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
     let mut config = zenoh::Config::default();
     for (key, value) in bus.json5_entries()? {
-        config.insert_json5(key, &value).map_err(|e| OpenError::Insert {
-            key,
-            detail: e.to_string(),
-            value: value.clone(),
-        })?;
+        config.insert_json5(key, &value).map_err(|source| OpenError::Insert { key, value: value.clone(), source })?;
     }
     Ok(config)
 }
@@ -128,7 +175,7 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
 /// Opens a Zenoh session with these settings.
 #[cfg(feature = "zenoh")]
 pub async fn open(bus: &BusConfig) -> Result<zenoh::Session, OpenError> {
-    zenoh::open(zenoh_config(bus)?).await.map_err(|e| OpenError::Open(e.to_string()))
+    zenoh::open(zenoh_config(bus)?).await.map_err(OpenError::Open)
 }
 
 /// A free UDP port on 127.0.0.1 (MAVLink links of tests and `dynav sitl`).
@@ -168,5 +215,31 @@ mod tests {
         let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec!["tcp/127.0.0.1:7447".into()] };
         assert!(c.validate().is_ok());
         assert!(!c.json5_entries().expect("valid").iter().any(|(k, _)| *k == "listen/endpoints"));
+    }
+
+    #[cfg(feature = "zenoh")]
+    #[test]
+    fn zenoh_errors_keep_their_source() {
+        use std::error::Error as _;
+        let failed: Result<u8, zenoh::Error> = Err("connection refused".into());
+        let e = failed.zenoh(|| "declare a publisher on dynav/agent/0/odom".to_string()).expect_err("an error");
+        assert_eq!(e.to_string(), "declare a publisher on dynav/agent/0/odom");
+        assert_eq!(e.source().map(|s| s.to_string()).as_deref(), Some("connection refused"));
+        assert_eq!(Ok::<u8, zenoh::Error>(3).zenoh(|| unreachable!("only called on error")).ok(), Some(3));
+
+        let e = OpenError::Open("no listener".into());
+        assert_eq!(e.to_string(), "cannot open the zenoh session");
+        assert_eq!(e.source().map(|s| s.to_string()).as_deref(), Some("no listener"));
+    }
+
+    #[cfg(feature = "zenoh")]
+    #[test]
+    fn a_refused_setting_keeps_zenohs_error() {
+        use std::error::Error as _;
+        let mut config = zenoh::Config::default();
+        let source = config.insert_json5("mode", "\"router-ish\"").expect_err("not a mode");
+        let e = OpenError::Insert { key: "mode", value: "\"router-ish\"".into(), source };
+        assert!(e.to_string().starts_with("zenoh refused the config entry mode="), "{e}");
+        assert!(e.source().is_some());
     }
 }

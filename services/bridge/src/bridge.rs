@@ -19,6 +19,7 @@
 use crate::config::BridgeConfig;
 use crate::failsafe::{EngageGate, Failsafe, Mode, OdomSample, PolicyReply, Reason, Setpoint, Tick, Transition};
 use dynav_policy::PolicyClient;
+use dynav_proto::bus::{ZenohContext, ZenohError};
 use dynav_proto::encoder::ObstacleEncoder;
 use dynav_proto::frames::enu_to_ned;
 use dynav_proto::mav::{self, Dropped, Link};
@@ -43,9 +44,33 @@ pub enum BridgeError {
     /// Bad configuration.
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
-    /// The bus failed.
-    #[error("bus: {0}")]
-    Bus(String),
+    /// The obstacle-map encoder settings are invalid.
+    #[error("invalid bridge config: encoder settings")]
+    Encoder(#[source] dynav_proto::ProtoError),
+    /// A client of the configured policy could not be created (its name cannot form a key).
+    #[error("cannot create a client of policy {name:?}")]
+    Client {
+        /// The policy name.
+        name: String,
+        /// Why.
+        #[source]
+        source: dynav_policy::ClientError,
+    },
+    /// A Zenoh call failed (declaring a subscriber or a publisher).
+    #[error(transparent)]
+    Bus(#[from] ZenohError),
+    /// A Zenoh key could not be built.
+    #[error("cannot build a zenoh key")]
+    Key(#[from] keys::KeyError),
+    /// A thread of the bridge could not be started.
+    #[error("{what}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
     /// MAVLink failed.
     #[error(transparent)]
     Mav(#[from] mav::MavError),
@@ -187,13 +212,12 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
     cfg.validate()?;
     let id = cfg.agent_id;
     let deadline = Duration::from_millis(cfg.failsafe.policy_deadline_ms);
-    let client = PolicyClient::new(session, &cfg.policy, deadline).map_err(|e| BridgeError::Bus(e.to_string()))?;
+    let client_error = |source| BridgeError::Client { name: cfg.policy.clone(), source };
+    let client = PolicyClient::new(session, &cfg.policy, deadline).map_err(client_error)?;
     // The policy must see what it was trained on.
     match tokio::time::timeout(
         Duration::from_secs(3),
-        PolicyClient::new(session, &cfg.policy, Duration::from_secs(2))
-            .map_err(|e| BridgeError::Bus(e.to_string()))?
-            .info(),
+        PolicyClient::new(session, &cfg.policy, Duration::from_secs(2)).map_err(client_error)?.info(),
     )
     .await
     {
@@ -211,7 +235,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
             tracing::warn!(policy = %cfg.policy, "policy info not available yet: the spec is not checked; flying on when it answers")
         }
     }
-    let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| BridgeError::Policy(e.to_string()))?;
+    let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(BridgeError::Encoder)?;
     let shared = Arc::new(Mutex::new(Shared {
         odom: None,
         lidar_at: None,
@@ -227,12 +251,11 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
     // loop also wakes on its own period, so a silent lidar still reaches the failsafe.
     let scan_ready = Arc::new(tokio::sync::Notify::new());
     let transitions = Arc::new(Mutex::new(Vec::new()));
-    let bus = |e: zenoh::Error| BridgeError::Bus(e.to_string());
 
     // Sensors.
     let pc2_key = cfg.ros.layout.key_expr(&cfg.ros.points_topic, PointCloud2::TYPE_NAME);
     let odom_key = cfg.ros.layout.key_expr(&cfg.ros.odom_topic, Odometry::TYPE_NAME);
-    let goal_key = keys::agent_goal(id).map_err(|e| BridgeError::Bus(e.to_string()))?;
+    let goal_key = keys::agent_goal(id)?;
     let mut subs = Vec::new();
     let twist_body = cfg.ros.twist_frame == "body";
     {
@@ -250,7 +273,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                     }
                 })
                 .await
-                .map_err(bus)?,
+                .zenoh(|| format!("subscribe to {odom_key}"))?,
         );
     }
     {
@@ -279,14 +302,14 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                     ready.notify_one();
                 })
                 .await
-                .map_err(bus)?,
+                .zenoh(|| format!("subscribe to {pc2_key}"))?,
         );
     }
     {
         let (sh, st, fence) = (shared.clone(), stats.clone(), cfg.failsafe.clone());
         subs.push(
             session
-                .declare_subscriber(goal_key)
+                .declare_subscriber(goal_key.clone())
                 .callback(move |s| {
                     let Some(g) = decode::<PointStamped>(&s.payload().to_bytes(), "PointStamped") else { return };
                     let goal = [g.point.x as f32, g.point.y as f32];
@@ -308,21 +331,21 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                     }
                 })
                 .await
-                .map_err(bus)?,
+                .zenoh(|| format!("subscribe to {goal_key}"))?,
         );
     }
     tracing::info!(points = %pc2_key, odom = %odom_key, "bridge listening for the ROS 2 sensors");
 
     // Publishers.
-    let publ = |key: Result<String, dynav_proto::KeyError>, command: bool| {
-        let key = key.map_err(|e| BridgeError::Bus(e.to_string()))?;
-        let b = session.declare_publisher(key);
+    let publ = |key: Result<String, dynav_proto::KeyError>, command: bool| -> Result<_, BridgeError> {
+        let key = key?;
+        let b = session.declare_publisher(key.clone());
         let b = if command {
             b.congestion_control(CongestionControl::Block).priority(Priority::InteractiveHigh).express(true)
         } else {
             b.congestion_control(CongestionControl::Drop).priority(Priority::DataHigh)
         };
-        b.wait().map_err(bus)
+        Ok(b.wait().zenoh(|| format!("declare a publisher on {key}"))?)
     };
     let status_pub = publ(keys::agent_status(id), true)?;
     let accel_pub = publ(keys::agent_accel_cmd(id), false)?;
@@ -346,7 +369,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
             std::thread::Builder::new()
                 .name("dynav-bridge-mav-rx".into())
                 .spawn(move || mav_receive(&link, &vehicle, &stop, &st))
-                .map_err(|e| BridgeError::Bus(format!("cannot start the MAVLink thread: {e}")))?,
+                .map_err(|source| BridgeError::Io { what: "cannot start the MAVLink receive thread".into(), source })?,
         );
     }
 
@@ -417,7 +440,7 @@ pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge
                 .spawn(move || {
                     setpoint_loop(&cfg2, &sh, &st, &stop, &link, &vehicle, &tr, &status_pub, &accel_pub, &map_pub)
                 })
-                .map_err(|e| BridgeError::Bus(format!("cannot start the setpoint thread: {e}")))?,
+                .map_err(|source| BridgeError::Io { what: "cannot start the setpoint thread".into(), source })?,
         );
     }
     Ok(Bridge { stop, stats, link, transitions, threads, tasks, _subs: subs })

@@ -50,7 +50,7 @@ fn bad_arguments_get_clear_errors() {
         (&["sim", "--scenario", "9", "--episodes", "1"], "unknown scenario"),
         (&["sim", "--lidar", "velodyne", "--episodes", "1"], "unknown --lidar"),
         (&["sim", "--listen", "127.0.0.1:7447", "--episodes", "1"], "not of the form"),
-        (&["sim", "--config", "/nonexistent/sim.toml"], "cannot read /nonexistent/sim.toml"),
+        (&["sim", "--config", "/nonexistent/sim.toml"], "cannot read the sim config /nonexistent/sim.toml"),
     ];
     for (args, want) in cases {
         let out = dynav().args(args).output().expect("run dynav");

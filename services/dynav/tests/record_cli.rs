@@ -182,7 +182,7 @@ fn recorder_cli_errors_are_clear() {
         (vec!["record".into(), "--split-size".into(), "10Q".into()], "unknown unit"),
         (vec!["inspect".into(), "/nonexistent/x.mcap".into()], "/nonexistent/x.mcap"),
         (vec!["inspect".into(), existing.display().to_string()], "not an MCAP file"),
-        (vec!["replay".into(), existing.display().to_string(), "--rate=-2".into()], "--rate"),
+        (vec!["replay".into(), existing.display().to_string(), "--rate=-2".into()], "rate -2 must be >= 0"),
         (
             vec!["replay".into(), existing.display().to_string(), "--plot".into(), "x.svg".into()],
             "only apply with --against",

@@ -72,8 +72,7 @@ fn synthetic_buffer(n: usize, seed: u64) -> RolloutBuffer {
 /// [`TrainError::Net`] if the network cannot be built.
 pub fn update_throughput(preset: Preset, minibatch: usize, samples: usize) -> Result<f64, TrainError> {
     let device = Device::flex().autodiff();
-    let net =
-        PolicyNet::new(&NetConfig::preset(preset), 6.0, 1, &device).map_err(|e| TrainError::Net(e.to_string()))?;
+    let net = PolicyNet::new(&NetConfig::preset(preset), 6.0, 1, &device)?;
     let cfg = PpoConfig { minibatch, buffer: samples.max(minibatch), epochs: 1, ..PpoConfig::default() };
     let mut tr = Trainer::new(net, cfg, 1, device);
     let warm = synthetic_buffer(minibatch, 2);

@@ -90,11 +90,12 @@ impl Checkpoint {
     /// Writes the checkpoint to `path` atomically.
     ///
     /// # Errors
-    /// [`TrainError::Io`].
+    /// [`TrainError::Io`], or [`TrainError::CheckpointHeader`] if the header cannot be encoded.
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
-        let header = serde_json::to_vec(&self.meta).map_err(|e| TrainError::Checkpoint {
+        let header = serde_json::to_vec(&self.meta).map_err(|source| TrainError::CheckpointHeader {
             path: path.display().to_string(),
-            detail: format!("cannot encode the header: {e}"),
+            what: "cannot encode the header",
+            source,
         })?;
         let mut bytes = Vec::with_capacity(16 + header.len() + 12 * self.params.len());
         bytes.extend_from_slice(MAGIC);
@@ -118,7 +119,8 @@ impl Checkpoint {
     /// Reads a checkpoint.
     ///
     /// # Errors
-    /// [`TrainError::Io`] or [`TrainError::Checkpoint`] saying what is wrong with the file.
+    /// [`TrainError::Io`], or [`TrainError::Checkpoint`] / [`TrainError::CheckpointHeader`] saying
+    /// what is wrong with the file.
     pub fn load(path: &Path) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
         let bad = |detail: String| TrainError::Checkpoint { path: path.display().to_string(), detail };
@@ -129,7 +131,11 @@ impl Checkpoint {
         len.copy_from_slice(&bytes[8..16]);
         let hlen = u64::from_le_bytes(len) as usize;
         let header = bytes.get(16..16usize.saturating_add(hlen)).ok_or_else(|| bad("truncated header".into()))?;
-        let meta: CheckpointMeta = serde_json::from_slice(header).map_err(|e| bad(format!("bad header: {e}")))?;
+        let meta: CheckpointMeta = serde_json::from_slice(header).map_err(|source| TrainError::CheckpointHeader {
+            path: path.display().to_string(),
+            what: "bad header",
+            source,
+        })?;
         let body = &bytes[16 + hlen..];
         let n = meta.params;
         if body.len() != 12 * n {

@@ -20,6 +20,7 @@ use crate::train::{TrainConfig, TrainError};
 use crate::{curve, export_onnx, ExportMeta};
 use burn::tensor::Device;
 use dynav_policy::PolicyClient;
+use dynav_proto::bus::{ZenohContext, ZenohError};
 use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::{cdr, keys};
@@ -162,8 +163,7 @@ impl Learner {
             cfg.run.total_env_steps = t;
         }
         let device = Device::flex().autodiff();
-        let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)
-            .map_err(|e| TrainError::Net(e.to_string()))?;
+        let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)?;
         let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);
         let (mut version, mut env_steps, mut updates, mut used, mut dropped, mut wall) = (1, 0, 0, 0, 0, 0.0);
         let mut value_norm = ValueNorm::default();
@@ -180,10 +180,9 @@ impl Learner {
             adam.m = c.m.clone();
             adam.v = c.v.clone();
             adam.t = c.meta.adam_t;
-            trainer.restore(c.params.clone(), adam).map_err(|e| TrainError::Checkpoint {
-                path: run.checkpoint().display().to_string(),
-                detail: format!("does not fit the network: {e}"),
-            })?;
+            trainer
+                .restore(c.params.clone(), adam)
+                .map_err(|source| TrainError::CheckpointFit { path: run.checkpoint().display().to_string(), source })?;
             trainer.rng = c.rng()?;
             (version, env_steps, updates, used, dropped, wall) = (
                 c.meta.version,
@@ -233,7 +232,7 @@ impl Learner {
     fn onnx(&self) -> Result<Vec<u8>, TrainError> {
         let meta =
             ExportMeta { name: self.cfg.run.policy.clone(), version: self.version, encoder: self.sim.encoder.clone() };
-        export_onnx(&self.trainer.inference_net(), &meta).map_err(|e| TrainError::Net(e.to_string()))
+        Ok(export_onnx(&self.trainer.inference_net(), &meta)?)
     }
 
     fn write_model(&mut self) -> Result<(), TrainError> {
@@ -306,19 +305,19 @@ impl Learner {
         let sub = session
             .declare_subscriber(keys::ALL_ROLLOUTS)
             .wait()
-            .map_err(|e| TrainError::Bus(format!("subscribe {}: {e}", keys::ALL_ROLLOUTS)))?;
-        let update_key = keys::policy_update(&policy).map_err(|e| TrainError::Config(e.to_string()))?;
+            .zenoh(|| format!("subscribe to {}", keys::ALL_ROLLOUTS))?;
+        let update_key = keys::policy_update(&policy)?;
         let updates_pub = session
             .declare_publisher(update_key.clone())
             .congestion_control(CongestionControl::Block)
             .wait()
-            .map_err(|e| TrainError::Bus(format!("declare {update_key}: {e}")))?;
+            .zenoh(|| format!("declare a publisher on {update_key}"))?;
         // Workers pace themselves on these (chunks_per_version): one per update, never dropped.
         let stats_pub = session
             .declare_publisher(keys::TRAIN_STATS)
             .congestion_control(CongestionControl::Block)
             .wait()
-            .map_err(|e| TrainError::Bus(format!("declare {}: {e}", keys::TRAIN_STATS)))?;
+            .zenoh(|| format!("declare a publisher on {}", keys::TRAIN_STATS))?;
         let log_path = self.run.log();
         let mut log = std::fs::OpenOptions::new()
             .create(true)
@@ -356,7 +355,13 @@ impl Learner {
                     }
                     continue;
                 }
-                Err(e) => return Err(TrainError::Bus(format!("rollout subscriber closed: {e}"))),
+                Err(source) => {
+                    return Err(ZenohError {
+                        what: format!("receive on the {} subscriber", keys::ALL_ROLLOUTS),
+                        source,
+                    }
+                    .into())
+                }
             };
             last_heard = Instant::now();
             let chunk: RolloutChunk = match cdr::decode(&sample.payload().to_bytes()) {
@@ -410,8 +415,9 @@ impl Learner {
                 sha256: String::new(),
                 onnx: bytes,
             };
-            let payload = cdr::encode(&update).map_err(|e| TrainError::Bus(format!("encode update: {e}")))?;
-            updates_pub.put(payload).wait().map_err(|e| TrainError::Bus(format!("put {update_key}: {e}")))?;
+            let payload =
+                cdr::encode(&update).map_err(|source| TrainError::Encode { what: "policy update", source })?;
+            updates_pub.put(payload).wait().zenoh(|| format!("put the policy update on {update_key}"))?;
             let wall = self.wall_before + started.elapsed().as_secs_f64();
             let ts = self.train_stats(&stats, &ep, collected, since.elapsed().as_secs_f32(), wall, workers.len());
             since = Instant::now();
@@ -466,8 +472,7 @@ impl Learner {
         stop: Arc<AtomicBool>,
     ) -> Result<std::thread::JoinHandle<()>, TrainError> {
         let client =
-            PolicyClient::new(session, &self.cfg.run.policy, Duration::from_millis(self.cfg.workers.act_timeout_ms))
-                .map_err(|e| TrainError::Bus(e.to_string()))?;
+            PolicyClient::new(session, &self.cfg.run.policy, Duration::from_millis(self.cfg.workers.act_timeout_ms))?;
         let (rt, sim, ecfg) = (rt.clone(), self.sim.clone(), self.cfg.eval.clone());
         let (version, steps) = (self.version, self.env_steps);
         std::thread::Builder::new()
@@ -488,14 +493,14 @@ impl Learner {
                         Ok(Some((r, _))) => results.push(r),
                         Ok(None) => return,
                         Err(e) => {
-                            tracing::warn!("evaluation failed: {e}");
+                            tracing::warn!(error = &e as &dyn std::error::Error, "evaluation failed");
                             return;
                         }
                     }
                 }
                 let _ = tx.send((version, steps, results));
             })
-            .map_err(|e| TrainError::Config(format!("cannot start the evaluation thread: {e}")))
+            .map_err(|source| TrainError::System { what: "cannot start the evaluation thread".into(), source })
     }
 
     fn log_eval(
@@ -595,7 +600,7 @@ fn write_json_line<T: serde::Serialize>(
     extra: &[(&str, f64)],
     path: &Path,
 ) -> Result<(), TrainError> {
-    let mut value = serde_json::to_value(v).map_err(|e| TrainError::Config(format!("log line: {e}")))?;
+    let mut value = serde_json::to_value(v).map_err(|source| TrainError::LogLine { kind: kind.to_string(), source })?;
     if let Some(o) = value.as_object_mut() {
         o.remove("header");
         o.insert("kind".into(), serde_json::Value::String(kind.into()));

@@ -19,12 +19,13 @@ use std::time::Duration;
 /// come over the bus).
 ///
 /// # Errors
-/// [`TrainError::Policy`] if ONNX Runtime or the model cannot be loaded.
+/// [`TrainError::Runtime`] if ONNX Runtime cannot be loaded, [`TrainError::Server`] if the
+/// model cannot be served.
 pub async fn start_server(session: &zenoh::Session, name: &str, model: &Path) -> Result<Server, TrainError> {
-    dynav_policy::runtime::environment(None).map_err(|e| TrainError::Policy(format!("loading ONNX Runtime: {e}")))?;
+    dynav_policy::runtime::environment(None)?;
     let mut cfg = ServerConfig::new(vec![ModelSource { name: name.to_string(), path: model.to_path_buf() }]);
     cfg.watch = None;
-    server::start(session, cfg).await.map_err(|e| TrainError::Policy(e.to_string()))
+    Ok(server::start(session, cfg).await?)
 }
 
 /// Runs `learner` with a policy server and `workers` rollout workers in this process until the
@@ -42,15 +43,14 @@ pub fn run_local(
 ) -> Result<LearnerSummary, TrainError> {
     let cfg = learner.config().clone();
     let n_workers = workers.max(1);
-    let port = bus::free_loopback_port().map_err(|e| TrainError::Bus(format!("no free loopback port: {e}")))?;
+    let port = bus::free_loopback_port()
+        .map_err(|source| TrainError::System { what: "no free loopback TCP port for the learner".into(), source })?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let (learner_session, worker_session) = rt
-        .block_on(async {
-            let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-            let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-            Ok::<_, bus::OpenError>((a, b))
-        })
-        .map_err(|e| TrainError::Bus(e.to_string()))?;
+    let (learner_session, worker_session) = rt.block_on(async {
+        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+        Ok::<_, bus::OpenError>((a, b))
+    })?;
     let srv = rt.block_on(start_server(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
     announce(&format!(
         "run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; budget {} env steps",
@@ -85,7 +85,7 @@ pub fn run_local(
         let h = std::thread::Builder::new()
             .name(format!("dynav-worker-{i}"))
             .spawn(move || run_worker(&session, &spec, sim, &stop, &handle))
-            .map_err(|e| TrainError::Config(format!("cannot start a worker thread: {e}")))?;
+            .map_err(|source| TrainError::System { what: format!("cannot start the worker thread {i}"), source })?;
         handles.push(h);
     }
     let result = learner.run(&learner_session, &stop, rt.handle());
@@ -93,7 +93,7 @@ pub fn run_local(
     for h in handles {
         match h.join() {
             Ok(Ok(_)) => {}
-            Ok(Err(e)) => tracing::warn!("worker: {e}"),
+            Ok(Err(e)) => tracing::warn!(error = &e as &dyn std::error::Error, "a rollout worker failed"),
             Err(_) => tracing::warn!("a worker thread panicked"),
         }
     }

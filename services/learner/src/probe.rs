@@ -165,7 +165,8 @@ fn batch_tensors(d: &ProbeData, idx: &[usize], dev: &Device) -> (Tensor<4>, Tens
 /// Trains a fresh network of `cfg` on `train` for `epochs` and scores it on `test`.
 ///
 /// # Errors
-/// [`TrainError::Net`] if the network cannot be built.
+/// [`TrainError::Net`] if the network cannot be built, [`TrainError::Params`] if the trained
+/// parameters do not fit it.
 pub fn run(
     cfg: &NetConfig,
     probe: Probe,
@@ -175,7 +176,7 @@ pub fn run(
     seed: u64,
 ) -> Result<ProbeScore, TrainError> {
     let dev = Device::flex().autodiff();
-    let mut net = PolicyNet::new(cfg, 6.0, seed, &dev).map_err(|e| TrainError::Net(e.to_string()))?;
+    let mut net = PolicyNet::new(cfg, 6.0, seed, &dev)?;
     let mut params = flatten_params(&net);
     let mut adam = Adam::new(params.len(), 0.9, 0.999, 1e-8);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37);
@@ -208,7 +209,7 @@ pub fn run(
             let mut g = flatten_grads(&net, &grads);
             clip_global_norm(&mut g, 1.0);
             adam.step(&mut params, &g, 1e-3);
-            net = load_params(net, &params, true).map_err(|e| TrainError::Net(e.to_string()))?;
+            net = load_params(net, &params, true)?;
             seen += n;
         }
     }

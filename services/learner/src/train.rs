@@ -3,7 +3,9 @@
 //! `services/learner/config/train.toml` ([`DEFAULT_TRAIN_TOML`]).
 
 use crate::config::NetConfig;
-use crate::ppo::PpoConfig;
+use crate::ppo::{PpoConfig, PpoConfigError};
+use dynav_proto::bus::{OpenError, ZenohError};
+use dynav_proto::{CdrError, KeyError};
 use dynav_sim::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -12,14 +14,68 @@ use std::path::Path;
 pub const DEFAULT_TRAIN_TOML: &str = include_str!("../config/train.toml");
 
 /// Errors of a training run.
+///
+/// Variants that wrap another library's error keep it as their
+/// [`source`](std::error::Error::source); their own message says what was being done.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// A configuration is invalid.
     #[error("config: {0}")]
     Config(String),
-    /// The bus failed.
-    #[error("bus: {0}")]
-    Bus(String),
+    /// A training config is not TOML of the config's shape.
+    #[error("config: not TOML of the training config's shape")]
+    Toml(#[from] toml::de::Error),
+    /// The `[ppo]` section is invalid.
+    #[error("config: invalid [ppo] section")]
+    Ppo(#[from] PpoConfigError),
+    /// The `[net]` section is invalid.
+    #[error("config: invalid [net] section")]
+    NetConfig(#[from] crate::config::ConfigError),
+    /// `[run] scenario` names no scenario.
+    #[error("config: [run] scenario {value:?}")]
+    Scenario {
+        /// The value.
+        value: String,
+        /// Why it is not a scenario.
+        #[source]
+        source: dynav_sim::SimError,
+    },
+    /// `[run] policy` cannot be a policy name.
+    #[error("config: [run] policy {value:?}")]
+    PolicyName {
+        /// The value.
+        value: String,
+        /// Why it cannot.
+        #[source]
+        source: KeyError,
+    },
+    /// A config file is invalid.
+    #[error("config file {path}")]
+    ConfigFile {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        #[source]
+        source: Box<TrainError>,
+    },
+    /// The Zenoh session could not be opened.
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    /// A Zenoh call failed (declaring, publishing, subscribing, receiving).
+    #[error(transparent)]
+    Bus(#[from] ZenohError),
+    /// A Zenoh key could not be built.
+    #[error("cannot build a zenoh key")]
+    Key(#[from] KeyError),
+    /// A message could not be CDR-encoded.
+    #[error("cannot encode the {what} as CDR")]
+    Encode {
+        /// Which message.
+        what: &'static str,
+        /// Why.
+        #[source]
+        source: CdrError,
+    },
     /// The simulator failed.
     #[error(transparent)]
     Sim(#[from] dynav_sim::SimError),
@@ -31,6 +87,24 @@ pub enum TrainError {
         /// Why.
         source: std::io::Error,
     },
+    /// A thread or a socket could not be set up.
+    #[error("{what}")]
+    System {
+        /// What was being done.
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A log line could not be serialised.
+    #[error("cannot serialise a {kind} log line")]
+    LogLine {
+        /// The line's kind.
+        kind: String,
+        /// Why.
+        #[source]
+        source: serde_json::Error,
+    },
     /// A checkpoint is unreadable or does not fit the config.
     #[error("checkpoint {path}: {detail}")]
     Checkpoint {
@@ -39,12 +113,47 @@ pub enum TrainError {
         /// What is wrong.
         detail: String,
     },
-    /// The network could not be built or exported.
-    #[error("network: {0}")]
-    Net(String),
-    /// The policy server could not be reached in time.
-    #[error("policy: {0}")]
-    Policy(String),
+    /// A checkpoint's JSON header cannot be encoded or decoded.
+    #[error("checkpoint {path}: {what}")]
+    CheckpointHeader {
+        /// The file.
+        path: String,
+        /// What was being done.
+        what: &'static str,
+        /// What serde_json said.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A checkpoint's arrays do not fit the network of its config.
+    #[error("checkpoint {path} does not fit the network")]
+    CheckpointFit {
+        /// The file.
+        path: String,
+        /// Why.
+        #[source]
+        source: crate::ppo::ParamCountError,
+    },
+    /// The network could not be built or run.
+    #[error("cannot build the network")]
+    Net(#[from] crate::net::NetError),
+    /// The network could not be exported to ONNX.
+    #[error("cannot export the network to ONNX")]
+    Export(#[from] crate::export::ExportError),
+    /// A parameter vector does not fit the network.
+    #[error("the parameters do not fit the network")]
+    Params(#[from] crate::ppo::ParamCountError),
+    /// ONNX Runtime could not be loaded (for the in-process policy server).
+    #[error("cannot load ONNX Runtime")]
+    Runtime(#[from] dynav_policy::runtime::RuntimeError),
+    /// The in-process policy server could not start.
+    #[error("the policy server could not start")]
+    Server(#[from] dynav_policy::server::ServerError),
+    /// A policy client could not be created (the policy name cannot form a key).
+    #[error("cannot create a client of the policy")]
+    Client(#[from] dynav_policy::ClientError),
+    /// An act request could not be built from a batch.
+    #[error("cannot build an act request")]
+    Request(#[source] dynav_proto::ProtoError),
 }
 
 impl TrainError {
@@ -168,9 +277,9 @@ impl TrainConfig {
     /// Parses and validates a TOML text.
     ///
     /// # Errors
-    /// [`TrainError::Config`] with the parser's or the validator's message.
+    /// [`TrainError::Toml`] with the parser's message, or the validator's error.
     pub fn from_toml(text: &str) -> Result<Self, TrainError> {
-        let c: TrainConfig = toml::from_str(text).map_err(|e| TrainError::Config(e.to_string()))?;
+        let c: TrainConfig = toml::from_str(text)?;
         c.validate()?;
         Ok(c)
     }
@@ -178,10 +287,12 @@ impl TrainConfig {
     /// Reads a TOML file.
     ///
     /// # Errors
-    /// As [`TrainConfig::from_toml`], or [`TrainError::Io`].
+    /// [`TrainError::ConfigFile`] wrapping [`TrainConfig::from_toml`]'s error, or
+    /// [`TrainError::Io`].
     pub fn from_file(path: &Path) -> Result<Self, TrainError> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
-        Self::from_toml(&text).map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+        Self::from_toml(&text)
+            .map_err(|e| TrainError::ConfigFile { path: path.display().to_string(), source: Box::new(e) })
     }
 
     /// The config as TOML (written beside a run's outputs).
@@ -192,22 +303,26 @@ impl TrainConfig {
     /// The training scenario.
     ///
     /// # Errors
-    /// [`TrainError::Config`] if `[run] scenario` names none.
+    /// [`TrainError::Scenario`] if `[run] scenario` names none.
     pub fn scenario(&self) -> Result<Scenario, TrainError> {
-        self.run.scenario.parse::<Scenario>().map_err(|e| TrainError::Config(format!("[run] scenario: {e}")))
+        self.run
+            .scenario
+            .parse::<Scenario>()
+            .map_err(|source| TrainError::Scenario { value: self.run.scenario.clone(), source })
     }
 
     /// Checks every section.
     ///
     /// # Errors
-    /// [`TrainError::Config`] naming the first problem.
+    /// The first problem: [`TrainError::Ppo`], [`TrainError::NetConfig`],
+    /// [`TrainError::Scenario`], [`TrainError::PolicyName`] or [`TrainError::Config`].
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |m: String| Err(TrainError::Config(m));
-        self.ppo.validate().map_err(|e| TrainError::Config(e.to_string()))?;
-        self.net.validate().map_err(|e| TrainError::Config(e.to_string()))?;
+        self.ppo.validate()?;
+        self.net.validate()?;
         self.scenario()?;
         dynav_proto::keys::validate_chunk("policy name", &self.run.policy)
-            .map_err(|e| TrainError::Config(format!("[run] policy: {e}")))?;
+            .map_err(|source| TrainError::PolicyName { value: self.run.policy.clone(), source })?;
         if self.run.total_env_steps == 0 {
             return bad("[run] total_env_steps must be at least 1".into());
         }
@@ -229,6 +344,18 @@ impl TrainConfig {
 mod tests {
     use super::*;
 
+    /// The error and its sources, as anyhow's `{:#}` prints them.
+    fn chain(e: &dyn std::error::Error) -> String {
+        let mut s = e.to_string();
+        let mut next = e.source();
+        while let Some(c) = next {
+            s.push_str(": ");
+            s.push_str(&c.to_string());
+            next = c.source();
+        }
+        s
+    }
+
     #[test]
     fn the_embedded_config_is_the_default_and_round_trips() {
         let c = TrainConfig::embedded().unwrap();
@@ -242,15 +369,29 @@ mod tests {
 
     #[test]
     fn bad_configs_say_what_is_wrong() {
-        let e = TrainConfig::from_toml("[ppo]\nbatch = 3\n").unwrap_err().to_string();
+        let e = chain(&TrainConfig::from_toml("[ppo]\nbatch = 3\n").unwrap_err());
         assert!(e.contains("unknown field `batch`"), "{e}");
-        let e = TrainConfig::from_toml("[ppo]\nminibatch = 4096\nbuffer = 1024\n").unwrap_err().to_string();
-        assert!(e.contains("buffer (1024) must hold at least one minibatch (4096)"), "{e}");
-        let e = TrainConfig::from_toml("[eval]\nscenarios = [6]\n").unwrap_err().to_string();
+        let e = chain(&TrainConfig::from_toml("[ppo]\nminibatch = 4096\nbuffer = 1024\n").unwrap_err());
+        assert!(e.contains("[ppo]") && e.contains("buffer (1024) must hold at least one minibatch (4096)"), "{e}");
+        let e = chain(&TrainConfig::from_toml("[eval]\nscenarios = [6]\n").unwrap_err());
         assert!(e.contains("6 is not a benchmark scenario"), "{e}");
-        let e = TrainConfig::from_toml("[run]\nscenario = \"moon\"\n").unwrap_err().to_string();
-        assert!(e.contains("[run] scenario"), "{e}");
-        let e = TrainConfig::from_toml("[run]\npolicy = \"a/b\"\n").unwrap_err().to_string();
-        assert!(e.contains("[run] policy"), "{e}");
+        let e = TrainConfig::from_toml("[run]\nscenario = \"moon\"\n").unwrap_err();
+        assert!(e.to_string().contains("[run] scenario \"moon\""), "{e}");
+        assert!(matches!(e, TrainError::Scenario { .. }) && chain(&e).contains("unknown scenario"), "{}", chain(&e));
+        let e = TrainConfig::from_toml("[run]\npolicy = \"a/b\"\n").unwrap_err();
+        assert!(e.to_string().contains("[run] policy"), "{e}");
+        assert!(std::error::Error::source(&e).is_some_and(|s| s.to_string().contains("'/'")), "{}", chain(&e));
+    }
+
+    #[test]
+    fn a_bad_config_file_names_the_file_and_keeps_the_cause() {
+        let dir = std::env::temp_dir().join(format!("dynav-train-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, "[ppo]\nbatch = 3\n").unwrap();
+        let e = TrainConfig::from_file(&path).unwrap_err();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(e.to_string().contains("bad.toml"), "{e}");
+        assert!(chain(&e).contains("unknown field `batch`"), "{}", chain(&e));
     }
 }

@@ -10,6 +10,7 @@
 
 use crate::train::TrainError;
 use dynav_policy::PolicyClient;
+use dynav_proto::bus::ZenohContext;
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats, COMMAND_LEN, STATE_LEN};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::{cdr, keys};
@@ -78,7 +79,7 @@ pub fn request_for(batch: &Batch, policy: &str, mode: u8, seed: u64) -> Result<A
         let s = &batch.states[i * STATE_LEN..(i + 1) * STATE_LEN];
         let c = &batch.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN];
         req.push(i as u32, &batch.maps[i * map_len..(i + 1) * map_len], [s[0], s[1], s[2], s[3]], [c[0], c[1]])
-            .map_err(|e| TrainError::Policy(e.to_string()))?;
+            .map_err(TrainError::Request)?;
     }
     Ok(req)
 }
@@ -136,15 +137,14 @@ pub fn run_worker(
     stop: &AtomicBool,
     rt: &tokio::runtime::Handle,
 ) -> Result<WorkerSummary, TrainError> {
-    let client =
-        PolicyClient::new(session, &spec.policy, spec.act_timeout).map_err(|e| TrainError::Bus(e.to_string()))?;
-    let key = keys::train_rollout(&spec.name).map_err(|e| TrainError::Config(e.to_string()))?;
+    let client = PolicyClient::new(session, &spec.policy, spec.act_timeout)?;
+    let key = keys::train_rollout(&spec.name)?;
     let publisher = session
         .declare_publisher(key.clone())
         .congestion_control(CongestionControl::Block)
         .priority(Priority::DataLow)
         .wait()
-        .map_err(|e| TrainError::Bus(format!("declare {key}: {e}")))?;
+        .zenoh(|| format!("declare a publisher on {key}"))?;
     let a_max = sim.drone.a_max;
     let mut venv = VecEnv::new(sim, spec.scenario, spec.envs, spec.seed, spec.env_threads)?;
     let n = venv.len();
@@ -170,7 +170,7 @@ pub fn run_worker(
                         }
                     })
                     .wait()
-                    .map_err(|e| TrainError::Bus(format!("subscribe {}: {e}", keys::TRAIN_STATS)))?,
+                    .zenoh(|| format!("subscribe to {}", keys::TRAIN_STATS))?,
             )
         }
         None => None,
@@ -252,8 +252,8 @@ pub fn run_worker(
         }
         at_version += 1;
         c.header = Header::new(now_ns(), spec.name.clone());
-        let bytes = cdr::encode(&c).map_err(|e| TrainError::Bus(format!("encode chunk: {e}")))?;
-        publisher.put(bytes).wait().map_err(|e| TrainError::Bus(format!("put {key}: {e}")))?;
+        let bytes = cdr::encode(&c).map_err(|source| TrainError::Encode { what: "rollout chunk", source })?;
+        publisher.put(bytes).wait().zenoh(|| format!("put a rollout chunk on {key}"))?;
         summary.chunks += 1;
     }
     tracing::info!(worker = %spec.name, chunks = summary.chunks, steps = summary.env_steps, "rollout worker stopped");

@@ -29,9 +29,24 @@ pub enum BenchError {
     /// A request failed.
     #[error("request failed: {0}")]
     Client(#[from] crate::client::ClientError),
-    /// The bus failed.
-    #[error("bus: {0}")]
-    Bus(String),
+    /// A Zenoh session could not be opened.
+    #[error(transparent)]
+    Open(#[from] dynav_proto::bus::OpenError),
+    /// A socket could not be set up.
+    #[error("{what}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The benchmark's act request could not be built.
+    #[error("cannot build the bench's act request")]
+    Request(#[source] dynav_proto::ProtoError),
+    /// The benchmark could not set itself up (e.g. its client never reached its server).
+    #[error("bench: {0}")]
+    Setup(String),
 }
 
 /// Benchmark settings.
@@ -64,7 +79,7 @@ fn observations(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
 }
 
 async fn open(bus: &BusConfig) -> Result<zenoh::Session, BenchError> {
-    dynav_proto::bus::open(bus).await.map_err(|e| BenchError::Bus(e.to_string()))
+    Ok(dynav_proto::bus::open(bus).await?)
 }
 
 /// Measures every model with 1 and 2 intra-op threads.
@@ -107,7 +122,8 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             rows.push(row(format!("{tag}: bare ort b={n} throughput"), raw, "samples/s", "baseline"));
 
             // The server, in this process, on loopback.
-            let port = free_loopback_port().map_err(|e| BenchError::Bus(e.to_string()))?;
+            let port = free_loopback_port()
+                .map_err(|source| BenchError::Io { what: "no free loopback TCP port for the bench".into(), source })?;
             let ep = format!("tcp/127.0.0.1:{port}");
             let srv_session = open(&BusConfig::peer(vec![ep.clone()], vec![])).await?;
             let cli_session = open(&BusConfig::peer(vec![], vec![ep])).await?;
@@ -119,13 +135,12 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             let srv = server::start(&srv_session, cfg).await?;
             let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
             let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
-            req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]])
-                .map_err(|e| BenchError::Bus(e.to_string()))?;
+            req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
             // Wait for the peers to connect, then warm up.
             let deadline = Instant::now() + Duration::from_secs(10);
             while client.act(&req).await.is_err() {
                 if Instant::now() > deadline {
-                    return Err(BenchError::Bus("the bench client never reached the server".into()));
+                    return Err(BenchError::Setup("the bench client never reached the server within 10 s".into()));
                 }
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
@@ -164,7 +179,7 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
                             [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
                             [cp[2 * i], cp[2 * i + 1]],
                         )
-                        .map_err(|e| BenchError::Bus(e.to_string()))?;
+                        .map_err(BenchError::Request)?;
                     }
                     let (served, failed) = (served.clone(), failed.clone());
                     tasks.push(tokio::spawn(async move {

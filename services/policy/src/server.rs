@@ -20,9 +20,9 @@
 
 use crate::model::{ModelError, ModelOptions, Outputs, PolicyModel};
 use crate::sampling;
-use dynav_proto::bus::BusConfig;
+use dynav_proto::bus::{BusConfig, OpenError, ZenohContext, ZenohError};
 use dynav_proto::cdr;
-use dynav_proto::keys::{self, Key, PolicyTopic};
+use dynav_proto::keys::{self, Key, KeyError, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActExchange, ActReply, ActRequest, PolicyInfo, PolicyStatus, PolicyUpdate};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use std::collections::HashMap;
@@ -49,9 +49,36 @@ pub enum ServerError {
     /// Bad configuration.
     #[error("invalid server config: {0}")]
     Config(String),
-    /// Zenoh failed.
-    #[error("bus: {0}")]
-    Bus(String),
+    /// A policy name given at start-up cannot be part of a key.
+    #[error("invalid server config: policy name {name:?}")]
+    PolicyName {
+        /// The name.
+        name: String,
+        /// Why.
+        #[source]
+        source: KeyError,
+    },
+    /// A Zenoh key could not be built.
+    #[error("cannot build a zenoh key")]
+    Key(#[from] KeyError),
+    /// A thread of the server could not be started.
+    #[error("{what}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A blocking task (loading a model) panicked or was cancelled.
+    #[error("a model-loading task failed")]
+    Task(#[from] tokio::task::JoinError),
+    /// The Zenoh session could not be opened.
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    /// A Zenoh call failed (declaring a publisher, a queryable, a subscriber).
+    #[error(transparent)]
+    Bus(#[from] ZenohError),
 }
 
 /// One policy to serve.
@@ -275,12 +302,11 @@ fn check_swap(
 /// Starts serving on `session`. Every model given must load and meet the contract.
 pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server, ServerError> {
     if cfg.models.is_empty() {
-        return Err(ServerError::Config("no model to serve: give at least one --model FILE --name NAME".into()));
+        return Err(ServerError::Config("no model to serve (models is empty)".into()));
     }
     if cfg.max_batch == 0 || cfg.queue_capacity == 0 || cfg.max_request_batch == 0 {
         return Err(ServerError::Config("max_batch, queue_capacity and max_request_batch must be >= 1".into()));
     }
-    let bus = |e: zenoh::Error| ServerError::Bus(e.to_string());
     let stop = Arc::new(AtomicBool::new(false));
     let mut served = HashMap::new();
     let mut threads = Vec::new();
@@ -289,16 +315,13 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         if served.contains_key(&src.name) {
             return Err(ServerError::Config(format!("policy name {:?} given twice", src.name)));
         }
-        keys::validate_chunk("policy name", &src.name).map_err(|e| ServerError::Config(e.to_string()))?;
+        keys::validate_chunk("policy name", &src.name)
+            .map_err(|source| ServerError::PolicyName { name: src.name.clone(), source })?;
         let opts = cfg.options.clone();
         let path = src.path.clone();
-        let model = tokio::task::spawn_blocking(move || PolicyModel::from_file(&path, &opts))
-            .await
-            .map_err(|e| ServerError::Config(e.to_string()))?
-            .map_err(|source| ServerError::Model {
-                name: src.name.clone(),
-                path: src.path.display().to_string(),
-                source,
+        let model =
+            tokio::task::spawn_blocking(move || PolicyModel::from_file(&path, &opts)).await?.map_err(|source| {
+                ServerError::Model { name: src.name.clone(), path: src.path.display().to_string(), source }
             })?;
         if model.meta().name != src.name {
             tracing::info!(
@@ -310,15 +333,20 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
         }
         let info = Arc::new(Mutex::new(info_of(&src.name, &model, cfg.max_request_batch)));
         let model_version = model.meta().version;
-        let key = |t| keys::policy(&src.name, t).map_err(|e| ServerError::Config(e.to_string()));
+        let key = |t| keys::policy(&src.name, t);
         // Status events are rare and an operator (or a test) must see every one: block rather
         // than drop them when the act traffic fills the transmit queue (a put drops by default).
+        let status_key = key(PolicyTopic::Status)?;
         let status = session
-            .declare_publisher(key(PolicyTopic::Status)?)
+            .declare_publisher(status_key.clone())
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
-            .map_err(bus)?;
-        let exchange = session.declare_publisher(key(PolicyTopic::Exchange)?).await.map_err(bus)?;
+            .zenoh(|| format!("declare a publisher on {status_key}"))?;
+        let exchange_key = key(PolicyTopic::Exchange)?;
+        let exchange = session
+            .declare_publisher(exchange_key.clone())
+            .await
+            .zenoh(|| format!("declare a publisher on {exchange_key}"))?;
         let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
         let stats = Arc::new(PolicyStats::default());
         let (done_tx, done_rx) = mpsc::channel();
@@ -332,18 +360,22 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
             max_batch: cfg.max_batch,
             max_wait: cfg.max_wait,
         };
+        let spawn_error = |thread: &str| {
+            let what = format!("cannot start the {thread} thread of policy {:?}", src.name);
+            move |source: std::io::Error| ServerError::Io { what, source }
+        };
         let replier = Replier { name: src.name.clone(), done: done_rx, stats: stats.clone(), exchange };
         threads.push(
             std::thread::Builder::new()
                 .name(format!("dynav-reply-{}", src.name))
                 .spawn(move || replier.run())
-                .map_err(|e| ServerError::Config(format!("cannot start the reply thread: {e}")))?,
+                .map_err(spawn_error("reply"))?,
         );
         threads.push(
             std::thread::Builder::new()
                 .name(format!("dynav-infer-{}", src.name))
                 .spawn(move || worker.run())
-                .map_err(|e| ServerError::Config(format!("cannot start the inference thread: {e}")))?,
+                .map_err(spawn_error("inference"))?,
         );
         exact_queryables.push((src.name.clone(), key(PolicyTopic::Act)?, key(PolicyTopic::Info)?));
         let accepted = Mutex::new(model_version);
@@ -371,14 +403,22 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
     let limit = cfg.max_request_batch;
 
     for (name, act_key, info_key) in exact_queryables {
-        let q = session.declare_queryable(act_key).complete(true).await.map_err(bus)?;
+        let q = session
+            .declare_queryable(act_key.clone())
+            .complete(true)
+            .await
+            .zenoh(|| format!("declare a queryable on {act_key}"))?;
         let s = served.get(&name).cloned().ok_or_else(|| ServerError::Config("internal: policy vanished".into()))?;
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 admit(&s, query, limit).await;
             }
         }));
-        let q = session.declare_queryable(info_key).complete(true).await.map_err(bus)?;
+        let q = session
+            .declare_queryable(info_key.clone())
+            .complete(true)
+            .await
+            .zenoh(|| format!("declare a queryable on {info_key}"))?;
         let s = served.get(&name).cloned().ok_or_else(|| ServerError::Config("internal: policy vanished".into()))?;
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
@@ -397,7 +437,9 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
     tasks.push(catch_all(session, &served, PolicyTopic::Info).await?);
 
     // Updates published by the learner.
-    let updates = session.declare_subscriber(keys::every_policy(PolicyTopic::Update)).await.map_err(bus)?;
+    let update_keys = keys::every_policy(PolicyTopic::Update);
+    let updates =
+        session.declare_subscriber(update_keys.clone()).await.zenoh(|| format!("subscribe to {update_keys}"))?;
     let s3 = served.clone();
     let opts = cfg.options.clone();
     tasks.push(tokio::spawn(async move {
@@ -450,11 +492,12 @@ async fn catch_all(
     served: &Arc<HashMap<String, Arc<Served>>>,
     topic: PolicyTopic,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
+    let key = keys::every_policy(topic);
     let q = session
-        .declare_queryable(keys::every_policy(topic))
+        .declare_queryable(key.clone())
         .complete(false)
         .await
-        .map_err(|e| ServerError::Bus(e.to_string()))?;
+        .zenoh(|| format!("declare the catch-all queryable on {key}"))?;
     let served = served.clone();
     Ok(tokio::spawn(async move {
         while let Ok(query) = q.recv_async().await {
@@ -802,7 +845,7 @@ fn reply_for(
 
 /// Opens a session and serves until `shutdown` resolves.
 pub async fn run(cfg: ServerConfig, shutdown: impl std::future::Future<Output = ()>) -> Result<(), ServerError> {
-    let session = dynav_proto::bus::open(&cfg.bus).await.map_err(|e| ServerError::Bus(e.to_string()))?;
+    let session = dynav_proto::bus::open(&cfg.bus).await?;
     let names: Vec<String> = cfg.models.iter().map(|m| m.name.clone()).collect();
     let server = start(&session, cfg).await?;
     tracing::info!(policies = ?names, "dynav serve ready");

@@ -278,11 +278,11 @@ impl Comparer<'_> {
         let new = match self.rt.block_on(self.client.act(&req)) {
             Ok(r) => r,
             Err(e) => {
-                if matches!(e, ClientError::NoServer { .. }) && self.report.compared == 0 {
-                    self.fatal = Some(RecorderError::Compare(e.to_string()));
-                }
                 self.report.failed += 1;
                 self.report.first_failure.get_or_insert_with(|| format!("step {step}: {e}"));
+                if matches!(e, ClientError::NoServer { .. }) && self.report.compared == 0 {
+                    self.fatal = Some(RecorderError::ComparePolicy { against: self.cfg.against.describe(), source: e });
+                }
                 return;
             }
         };
@@ -518,13 +518,11 @@ pub fn run(cfg: AgainstConfig, stop: Stop) -> Result<AgainstReport, RecorderErro
     let filters = cfg
         .keys
         .iter()
-        .map(|k| KeyExpr::try_from(k.clone()).map_err(|e| RecorderError::Config(format!("--keys {k:?}: {e}"))))
+        .map(|k| KeyExpr::try_from(k.clone()).map_err(RecorderError::key_expr("keys", k)))
         .collect::<Result<Vec<_>, _>>()?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(|e| RecorderError::Compare(format!("tokio runtime: {e}")))?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().map_err(|source| {
+        RecorderError::System { what: "cannot start the comparison's tokio runtime".into(), source }
+    })?;
     let started = Instant::now();
     // An ONNX file is served on a session that listens and connects nowhere: only this client
     // reaches it, and it reaches no other server.
@@ -536,7 +534,7 @@ pub fn run(cfg: AgainstConfig, stop: Stop) -> Result<AgainstReport, RecorderErro
             // Served under the name the model was made for (its metadata), so that the report
             // names it; no other server can answer on this private session anyway.
             let model = PolicyModel::from_file(path, &ModelOptions::default())
-                .map_err(|e| RecorderError::Compare(format!("cannot load {}: {e}", path.display())))?;
+                .map_err(|source| RecorderError::CompareModel { path: path.clone(), source })?;
             let name = Some(model.meta().name.clone())
                 .filter(|n| dynav_proto::keys::validate_chunk("policy name", n).is_ok())
                 .unwrap_or_else(|| "replay-against".to_owned());
@@ -545,13 +543,13 @@ pub fn run(cfg: AgainstConfig, stop: Stop) -> Result<AgainstReport, RecorderErro
             sc.watch = None;
             let srv = rt
                 .block_on(server::start(&session, sc))
-                .map_err(|e| RecorderError::Compare(format!("cannot serve {}: {e}", path.display())))?;
+                .map_err(|e| RecorderError::CompareServer { path: path.clone(), source: Box::new(e) })?;
             (session, Some(srv), name)
         }
     };
-    let client = PolicyClient::new(&session, &name, cfg.timeout).map_err(|e| RecorderError::Compare(e.to_string()))?;
-    let info =
-        rt.block_on(client.info()).map_err(|e| RecorderError::Compare(format!("{}: {e}", cfg.against.describe())))?;
+    let ask = |source| RecorderError::ComparePolicy { against: cfg.against.describe(), source };
+    let client = PolicyClient::new(&session, &name, cfg.timeout).map_err(ask)?;
+    let info = rt.block_on(client.info()).map_err(ask)?;
     let mut cmp = Comparer {
         cfg: &cfg,
         rt: &rt,

@@ -24,7 +24,7 @@ use crate::record::{self, RecordConfig};
 use crate::replay::{self, ReplayConfig};
 use crate::writer::{Compression, McapSink, WriterOptions};
 use crate::{RecorderError, Stop};
-use dynav_proto::bus::{free_loopback_port, BusConfig};
+use dynav_proto::bus::{free_loopback_port, BusConfig, ZenohContext};
 use dynav_proto::msg::dynav_msgs::AgentStatus;
 use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Point, Pose, Quaternion, Twist, Vector3};
 use dynav_proto::msg::nav_msgs::Odometry;
@@ -122,8 +122,6 @@ pub fn synthetic_cloud(seed: u64, n: usize, stamp_ns: u64, frame: &str) -> Point
 
 fn small_message(i: u64, stamp: u64) -> Result<(String, Vec<u8>), RecorderError> {
     let agent = i % 50;
-    let err = |e: dynav_proto::CdrError| RecorderError::Config(format!("encode: {e}"));
-    let k = |r: Result<String, keys::KeyError>| r.map_err(|e| RecorderError::Config(e.to_string()));
     Ok(match i % 3 {
         0 => {
             let o = Odometry::new(
@@ -135,14 +133,14 @@ fn small_message(i: u64, stamp: u64) -> Result<(String, Vec<u8>), RecorderError>
                 },
                 Twist { linear: Vector3::new(1.0, 0.5, 0.0), angular: Vector3::default() },
             );
-            (k(keys::agent_odom(agent))?, o.to_cdr().map_err(err)?)
+            (keys::agent_odom(agent)?, o.to_cdr()?)
         }
         1 => {
             let a = AccelStamped {
                 header: Header::new(stamp, "world"),
                 accel: Accel { linear: Vector3::new(0.3, -0.2, 0.0), angular: Vector3::default() },
             };
-            (k(keys::agent_accel_cmd(agent))?, a.to_cdr().map_err(err)?)
+            (keys::agent_accel_cmd(agent)?, a.to_cdr()?)
         }
         _ => {
             let s = AgentStatus {
@@ -151,7 +149,7 @@ fn small_message(i: u64, stamp: u64) -> Result<(String, Vec<u8>), RecorderError>
                 scenario: "bench".into(),
                 ..Default::default()
             };
-            (k(keys::agent_status(agent))?, s.to_cdr().map_err(err)?)
+            (keys::agent_status(agent)?, s.to_cdr()?)
         }
     })
 }
@@ -168,8 +166,7 @@ impl Mix {
         for i in 0..distinct {
             let agent = i % 50;
             let c = synthetic_cloud(i as u64, 7500, 1_000_000 * i as u64, &format!("agent{agent}/body"));
-            let key = keys::agent_points(agent).map_err(|e| RecorderError::Config(e.to_string()))?;
-            clouds.push((key, c.to_cdr().map_err(|e| RecorderError::Config(e.to_string()))?));
+            clouds.push((keys::agent_points(agent)?, c.to_cdr()?));
         }
         let small = (0..(distinct * small_per_cloud) as u64)
             .map(|i| small_message(i, 1_000_000 * i))
@@ -290,7 +287,8 @@ fn stream(
     secs: f64,
     writer: &WriterOptions,
 ) -> Result<StreamResult, RecorderError> {
-    let port = free_loopback_port().map_err(|e| RecorderError::Bus(format!("no free port: {e}")))?;
+    let port = free_loopback_port()
+        .map_err(|source| RecorderError::System { what: "no free loopback TCP port for the bench".into(), source })?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut cfg = RecordConfig::new(file);
     cfg.writer = WriterOptions { overwrite: true, ..writer.clone() };
@@ -307,7 +305,7 @@ fn stream(
                 .declare_publisher(key.clone())
                 .congestion_control(CongestionControl::Block)
                 .wait()
-                .map_err(|e| RecorderError::Bus(e.to_string()))?;
+                .zenoh(|| format!("declare a publisher on {key}"))?;
             publishers.insert(key.clone(), p);
         }
     }
@@ -317,14 +315,14 @@ fn stream(
         while !p.matching_status().wait().is_ok_and(|m| m.matching()) {
             if Instant::now() > deadline {
                 stop.stop();
-                return Err(RecorderError::Bus("the recorder did not subscribe within 10 s".into()));
+                return Err(RecorderError::Bench("the recorder did not subscribe within 10 s".into()));
             }
             std::thread::sleep(Duration::from_millis(10));
         }
     }
     let put = |key: &str, payload: &[u8]| -> Result<(), RecorderError> {
         match publishers.get(key) {
-            Some(p) => p.put(payload.to_vec()).wait().map_err(|e| RecorderError::Bus(e.to_string())),
+            Some(p) => Ok(p.put(payload.to_vec()).wait().zenoh(|| format!("publish on {key}"))?),
             None => Ok(()),
         }
     };
@@ -366,7 +364,7 @@ fn stream(
     }
     let wall_s = started.elapsed().as_secs_f64();
     stop.stop();
-    let report = recorder.join().map_err(|_| RecorderError::Config("recorder thread panicked".into()))??;
+    let report = recorder.join().map_err(|_| RecorderError::Panicked("recorder"))??;
     drop(publishers);
     let _ = session.close().wait();
     let inspected = crate::inspect::inspect(file)?;
@@ -385,7 +383,8 @@ fn stream(
 }
 
 fn replay_timing(file: &Path) -> Result<(replay::ReplayReport, u64), RecorderError> {
-    let port = free_loopback_port().map_err(|e| RecorderError::Bus(format!("no free port: {e}")))?;
+    let port = free_loopback_port()
+        .map_err(|source| RecorderError::System { what: "no free loopback TCP port for the bench".into(), source })?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let sub_session = crate::bus::open_session(&BusConfig::peer(vec![endpoint.clone()], vec![]))?;
     let received = Arc::new(AtomicU64::new(0));
@@ -396,7 +395,7 @@ fn replay_timing(file: &Path) -> Result<(replay::ReplayReport, u64), RecorderErr
             r2.fetch_add(1, Ordering::Relaxed);
         })
         .wait()
-        .map_err(|e| RecorderError::Bus(e.to_string()))?;
+        .zenoh(|| format!("subscribe to {}", keys::ALL))?;
     let mut cfg = ReplayConfig::new(file);
     cfg.bus = BusConfig::peer(vec![], vec![endpoint]);
     let report = replay::run(cfg, Stop::new())?;

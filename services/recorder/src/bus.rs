@@ -2,14 +2,14 @@
 //! multicast scouting off), from the recorder's blocking threads.
 
 use crate::RecorderError;
-use dynav_proto::bus::BusConfig;
+use dynav_proto::bus::{BusConfig, OpenError};
 use zenoh::Wait;
 
 /// Opens a Zenoh session (blocking; the async form is [`dynav_proto::bus::open`]).
 ///
 /// # Errors
-/// [`RecorderError::Bus`] for an invalid configuration or a session that cannot be opened.
+/// [`RecorderError::Open`] for an invalid configuration or a session that cannot be opened.
 pub fn open_session(bus: &BusConfig) -> Result<zenoh::Session, RecorderError> {
-    let config = dynav_proto::bus::zenoh_config(bus).map_err(|e| RecorderError::Bus(e.to_string()))?;
-    zenoh::open(config).wait().map_err(|e| RecorderError::Bus(format!("cannot open the zenoh session: {e}")))
+    let config = dynav_proto::bus::zenoh_config(bus)?;
+    Ok(zenoh::open(config).wait().map_err(OpenError::Open)?)
 }

@@ -91,9 +91,44 @@ pub enum RecorderError {
     /// A type name is not one of the embedded message types.
     #[error("unknown message type {0:?}")]
     UnknownType(String),
-    /// The Zenoh session could not be opened or used.
-    #[error("zenoh: {0}")]
-    Bus(String),
+    /// The Zenoh session could not be opened.
+    #[error(transparent)]
+    Open(#[from] dynav_proto::bus::OpenError),
+    /// A Zenoh call failed (declaring, subscribing, publishing).
+    #[error(transparent)]
+    Bus(#[from] dynav_proto::bus::ZenohError),
+    /// A key expression of the settings is not valid.
+    #[error("invalid setting: {setting} {key:?} is not a valid key expression")]
+    KeyExpr {
+        /// Which setting (`keys`, `types`, ...).
+        setting: &'static str,
+        /// The key expression.
+        key: String,
+        /// What Zenoh said.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// A Zenoh key could not be built.
+    #[error("cannot build a zenoh key")]
+    Key(#[from] dynav_proto::KeyError),
+    /// A message could not be CDR-encoded.
+    #[error("cannot encode a message as CDR")]
+    Encode(#[from] dynav_proto::CdrError),
+    /// A socket, a thread or a runtime could not be set up.
+    #[error("{what}")]
+    System {
+        /// What was being done.
+        what: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A thread of the recorder panicked.
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
+    /// The recorder benchmark could not set itself up.
+    #[error("bench: {0}")]
+    Bench(String),
     /// Too many channels for one MCAP file (ids are 16 bit).
     #[error("{path}: more than 65535 channels in one file")]
     TooManyChannels {
@@ -103,6 +138,33 @@ pub enum RecorderError {
     /// The policy comparison failed.
     #[error("comparison: {0}")]
     Compare(String),
+    /// The ONNX file to compare against cannot be loaded.
+    #[error("comparison: cannot load {path}")]
+    CompareModel {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: dynav_policy::model::ModelError,
+    },
+    /// The ONNX file to compare against cannot be served.
+    #[error("comparison: cannot serve {path}")]
+    CompareServer {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: Box<dynav_policy::server::ServerError>,
+    },
+    /// The policy to compare against cannot be asked.
+    #[error("comparison: cannot ask the {against}")]
+    ComparePolicy {
+        /// The policy (`policy server "NAME"`, `ONNX file PATH`).
+        against: String,
+        /// Why.
+        #[source]
+        source: dynav_policy::ClientError,
+    },
 }
 
 impl RecorderError {
@@ -114,6 +176,12 @@ impl RecorderError {
     pub(crate) fn mcap(path: impl Into<PathBuf>) -> impl FnOnce(mcap::McapError) -> RecorderError {
         let path = path.into();
         move |source| RecorderError::Mcap { path, source }
+    }
+
+    /// A [`RecorderError::KeyExpr`] for `key` of `setting`.
+    pub(crate) fn key_expr(setting: &'static str, key: &str) -> impl FnOnce(zenoh::Error) -> RecorderError {
+        let key = key.to_owned();
+        move |source| RecorderError::KeyExpr { setting, key, source }
     }
 }
 

@@ -15,7 +15,7 @@
 use crate::types::TypeOverride;
 use crate::writer::{ChannelStats, FileSummary, McapSink, WriterOptions};
 use crate::{RecorderError, Stop};
-use dynav_proto::bus::BusConfig;
+use dynav_proto::bus::{BusConfig, ZenohContext};
 use dynav_proto::keys::{Key, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActExchange, PolicyStatus};
 use dynav_proto::RosMessage;
@@ -332,15 +332,15 @@ fn session_metadata(cfg: &RecordConfig) -> BTreeMap<String, String> {
 /// Records until `stop` (or [`RecordConfig::duration`]), then finishes the file(s).
 ///
 /// # Errors
-/// [`RecorderError::Config`] for bad settings or an existing output, [`RecorderError::Bus`] if
-/// the session cannot be opened, I/O and MCAP errors of the output.
+/// [`RecorderError::Config`] or [`RecorderError::KeyExpr`] for bad settings or an existing
+/// output, [`RecorderError::Open`] if the session cannot be opened, [`RecorderError::Bus`] if a
+/// subscriber cannot be declared, I/O and MCAP errors of the output.
 pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError> {
     if cfg.keys.is_empty() {
         return Err(RecorderError::Config("no key expression to record".into()));
     }
     for k in &cfg.keys {
-        zenoh::key_expr::KeyExpr::try_from(k.as_str())
-            .map_err(|e| RecorderError::Config(format!("--keys {k:?} is not a valid key expression: {e}")))?;
+        zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(RecorderError::key_expr("keys", k))?;
     }
     let mut sink = McapSink::new(&cfg.out, cfg.writer.clone(), &cfg.types, session_metadata(&cfg))?;
     let session = crate::bus::open_session(&cfg.bus)?;
@@ -360,9 +360,9 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
                 }
             })
             .wait()
-            .map_err(|e| RecorderError::Bus(format!("subscribe to {k}: {e}")))?;
+            .zenoh(|| format!("subscribe to {k}"))?;
         subscribers.push(sub);
-        earlier.push(KeyExpr::try_from(k.clone()).map_err(|e| RecorderError::Config(format!("--keys {k:?}: {e}")))?);
+        earlier.push(KeyExpr::try_from(k.clone()).map_err(RecorderError::key_expr("keys", k))?);
     }
     tracing::info!(keys = %cfg.keys.join(" "), out = %cfg.out.display(), "recording");
     let started = Instant::now();

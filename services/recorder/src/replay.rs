@@ -16,7 +16,7 @@
 use crate::reader::{scan, Problem, ScanOutcome, Visitor};
 use crate::types::Reliability;
 use crate::{RecorderError, Stop};
-use dynav_proto::bus::BusConfig;
+use dynav_proto::bus::{BusConfig, ZenohContext, ZenohError};
 use mcap::records::{Channel, MessageHeader};
 use std::collections::{BTreeMap, HashMap};
 use std::ops::ControlFlow;
@@ -202,7 +202,7 @@ impl Player<'_> {
             || Reliability::of_key(&c.topic) == Reliability::BestEffort;
         let b = self.session.declare_publisher(key).congestion_control(CongestionControl::Block);
         let b = if best_effort { b.priority(Priority::DataHigh) } else { b.priority(Priority::InteractiveHigh) };
-        let p = b.wait().map_err(|e| RecorderError::Bus(format!("declare publisher {}: {e}", c.topic)))?;
+        let p = b.wait().zenoh(|| format!("declare a publisher on {}", c.topic))?;
         self.publishers.insert(c.id, Some((p.key_expr().to_string(), p)));
         Ok(())
     }
@@ -268,7 +268,7 @@ fn play_pass(file: &Path, player: &mut Player<'_>) -> Result<ScanOutcome, Record
         }
     }
     drop(rx);
-    reader.join().map_err(|_| RecorderError::Config("the replay reader thread panicked".into()))?
+    reader.join().map_err(|_| RecorderError::Panicked("replay reader"))?
 }
 
 /// Sleeps until `due`: coarse sleeps, then a short spin for the last stretch.
@@ -353,8 +353,8 @@ impl Visitor for Player<'_> {
             }
         }
         let Some(Some((topic, p))) = self.publishers.get(&h.channel_id) else { return ControlFlow::Continue(()) };
-        if let Err(e) = p.put(data.to_vec()).wait() {
-            self.error = Some(RecorderError::Bus(format!("publish on {topic}: {e}")));
+        if let Err(source) = p.put(data.to_vec()).wait() {
+            self.error = Some(ZenohError { what: format!("publish on {topic}"), source }.into());
             return ControlFlow::Break(());
         }
         self.report.published += 1;
@@ -372,17 +372,17 @@ impl Visitor for Player<'_> {
 /// [`RecorderError::Config`] for bad settings, I/O, MCAP and Zenoh errors.
 pub fn run(cfg: ReplayConfig, stop: Stop) -> Result<ReplayReport, RecorderError> {
     if !(cfg.rate >= 0.0 && cfg.rate.is_finite()) {
-        return Err(RecorderError::Config(format!("--rate {} must be >= 0", cfg.rate)));
+        return Err(RecorderError::Config(format!("rate {} must be >= 0", cfg.rate)));
     }
     if let (Some(s), Some(e)) = (cfg.start, cfg.end) {
         if e <= s {
-            return Err(RecorderError::Config("--end must be after --start".into()));
+            return Err(RecorderError::Config("end must be after start".into()));
         }
     }
     let filters = cfg
         .keys
         .iter()
-        .map(|k| KeyExpr::try_from(k.clone()).map_err(|e| RecorderError::Config(format!("--keys {k:?}: {e}"))))
+        .map(|k| KeyExpr::try_from(k.clone()).map_err(RecorderError::key_expr("keys", k)))
         .collect::<Result<Vec<_>, _>>()?;
     if !cfg.file.exists() {
         return Err(RecorderError::Io {

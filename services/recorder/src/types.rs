@@ -159,9 +159,10 @@ impl std::str::FromStr for TypeOverride {
 
     /// Parses `KEYEXPR=pkg/msg/Type`, checking both halves.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why: &str| RecorderError::Config(format!("--type {s:?}: {why} (expected KEYEXPR=pkg/msg/Type)"));
+        let bad =
+            |why: &str| RecorderError::Config(format!("type override {s:?}: {why} (expected KEYEXPR=pkg/msg/Type)"));
         let (k, t) = s.split_once('=').ok_or_else(|| bad("no '='"))?;
-        KeyExpr::try_from(k.to_owned()).map_err(|e| bad(&format!("invalid key expression: {e}")))?;
+        KeyExpr::try_from(k.to_owned()).map_err(RecorderError::key_expr("type override", k))?;
         let info = TypeInfo::of(t.trim()).map_err(|_| {
             let known: Vec<&str> = msg::definitions().iter().map(|(n, _)| *n).collect();
             bad(&format!("type {t:?} is not embedded in dynav-proto (known: {})", known.join(", ")))
@@ -205,14 +206,14 @@ impl TypeResolver {
     /// A resolver with the given overrides (first match wins).
     ///
     /// # Errors
-    /// [`RecorderError::Config`] for an invalid key expression.
+    /// [`RecorderError::KeyExpr`] for an invalid key expression.
     pub fn new(overrides: &[TypeOverride]) -> Result<Self, RecorderError> {
         let overrides = overrides
             .iter()
             .map(|o| {
                 KeyExpr::try_from(o.key_expr.clone())
                     .map(|k| (k, o.ros_type.clone()))
-                    .map_err(|e| RecorderError::Config(format!("--type key expression {:?}: {e}", o.key_expr)))
+                    .map_err(RecorderError::key_expr("type override", &o.key_expr))
             })
             .collect::<Result<_, _>>()?;
         Ok(TypeResolver { overrides, cache: HashMap::new() })

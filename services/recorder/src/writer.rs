@@ -140,10 +140,10 @@ impl WriterOptions {
             return Err(RecorderError::Config("flush interval must be positive".into()));
         }
         if self.split.max_bytes.is_some_and(|b| b < 64 * 1024) {
-            return Err(RecorderError::Config("--split-size must be at least 64 KiB".into()));
+            return Err(RecorderError::Config("split.max_bytes must be at least 64 KiB".into()));
         }
         if self.split.max_duration.is_some_and(|d| d < Duration::from_millis(100)) {
-            return Err(RecorderError::Config("--split-duration must be at least 100 ms".into()));
+            return Err(RecorderError::Config("split.max_duration must be at least 100 ms".into()));
         }
         Ok(())
     }

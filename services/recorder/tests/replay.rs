@@ -189,8 +189,10 @@ fn bad_replay_settings_are_refused() {
     let mut cfg = ReplayConfig::new("/nonexistent/x.mcap");
     assert!(replay::run(cfg.clone(), Stop::new()).is_err());
     cfg.rate = -1.0;
-    assert!(replay::run(cfg.clone(), Stop::new()).expect_err("rate").to_string().contains("--rate"));
+    assert!(replay::run(cfg.clone(), Stop::new()).expect_err("rate").to_string().contains("rate -1"));
     cfg.rate = 1.0;
     cfg.keys = vec!["a//b".into()];
-    assert!(replay::run(cfg, Stop::new()).expect_err("keys").to_string().contains("--keys"));
+    let e = replay::run(cfg, Stop::new()).expect_err("keys");
+    assert!(e.to_string().contains("keys \"a//b\""), "{e}");
+    assert!(std::error::Error::source(&e).is_some(), "the key expression error is kept: {e:?}");
 }

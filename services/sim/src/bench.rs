@@ -84,7 +84,7 @@ pub fn env_throughput(
 
 /// Encoder time for one sub-scan of `n` points (microseconds), median of `reps`.
 pub fn encoder_time(n: usize, reps: usize) -> Result<f64, SimError> {
-    let mut enc = ObstacleEncoder::new(Default::default()).map_err(|e| SimError::Config(e.to_string()))?;
+    let mut enc = ObstacleEncoder::new(Default::default()).map_err(SimError::Encoder)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let pts: Vec<[f32; 3]> = (0..n)
         .map(|_| {
@@ -188,7 +188,7 @@ pub fn lidar_fidelity(
             )
         })
         .collect();
-    let new_encoder = || ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| SimError::Config(e.to_string()));
+    let new_encoder = || ObstacleEncoder::new(cfg.encoder.clone()).map_err(SimError::Encoder);
     let mut enc_full = new_encoder()?;
     let mut encs = rays_per_sector.iter().map(|_| new_encoder()).collect::<Result<Vec<_>, _>>()?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xF1DE);

@@ -35,22 +35,24 @@ pub struct SimConfig {
 impl SimConfig {
     /// Parses a TOML document; unknown keys are errors so typos do not pass silently.
     pub fn from_toml(text: &str) -> Result<Self, SimError> {
-        let cfg: SimConfig = toml::from_str(text).map_err(|e| SimError::Config(e.to_string()))?;
+        let cfg: SimConfig = toml::from_str(text)?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Reads and parses a TOML file.
     pub fn from_file(path: &std::path::Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| SimError::Config(format!("cannot read {}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+            what: format!("cannot read the sim config {}", path.display()),
+            source,
+        })?;
         Self::from_toml(&text)
     }
 
     /// Checks ranges and relations between parameters.
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |m: String| Err(SimError::Config(m));
-        self.encoder.validate().map_err(|e| SimError::Config(e.to_string()))?;
+        self.encoder.validate().map_err(SimError::Encoder)?;
         let t = &self.timing;
         if !(t.physics_hz > 0.0 && t.control_hz > 0.0 && t.physics_hz.is_finite()) {
             return bad("timing.physics_hz and timing.control_hz must be positive".into());

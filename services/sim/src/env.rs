@@ -162,7 +162,7 @@ impl Env {
     /// An environment on `scenario`, reset to the episode of `seed`.
     pub fn new(cfg: Arc<SimConfig>, scenario: Scenario, seed: u64) -> Result<Self, SimError> {
         cfg.validate()?;
-        let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(|e| SimError::Config(e.to_string()))?;
+        let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(SimError::Encoder)?;
         let lidar = Lidar::new(&cfg.lidar, cfg.lidar.pattern, cfg.timing.control_hz, cfg.encoder.sectors);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let layout = scenario::generate(scenario, &cfg, &mut rng)?;

@@ -18,7 +18,7 @@ use crate::vec_env::VecEnv;
 use crate::world::Surface;
 use crate::SimError;
 use dynav_policy::PolicyClient;
-use dynav_proto::bus::BusConfig;
+use dynav_proto::bus::{BusConfig, ZenohContext};
 use dynav_proto::cdr;
 use dynav_proto::keys;
 use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
@@ -221,7 +221,7 @@ impl Summary {
 
 /// Opens a Zenoh session with dynav's bus settings.
 pub async fn open_session(bus: &BusConfig) -> Result<zenoh::Session, SimError> {
-    dynav_proto::bus::open(bus).await.map_err(|e| SimError::Bus(e.to_string()))
+    Ok(dynav_proto::bus::open(bus).await?)
 }
 
 fn quaternion(q: &nalgebra::UnitQuaternion<f32>) -> Quaternion {
@@ -243,19 +243,19 @@ async fn publisher(
     command: bool,
 ) -> Result<zenoh::pubsub::Publisher<'static>, SimError> {
     use zenoh::qos::{CongestionControl, Priority};
-    let key = key.map_err(|e| SimError::Bus(e.to_string()))?;
+    let key = key?;
     let b = session.declare_publisher(key.clone());
     let b = if command {
         b.congestion_control(CongestionControl::Block).priority(Priority::InteractiveHigh).express(true)
     } else {
         b.congestion_control(CongestionControl::Drop).priority(Priority::DataHigh)
     };
-    b.await.map_err(|e| SimError::Bus(format!("declare publisher {key}: {e}")))
+    Ok(b.await.zenoh(|| format!("declare a publisher on {key}"))?)
 }
 
 async fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'static>, msg: &T) -> Result<(), SimError> {
-    let bytes = cdr::encode(msg).map_err(|e| SimError::Bus(format!("encode: {e}")))?;
-    p.put(bytes).await.map_err(|e| SimError::Bus(format!("publish on {}: {e}", p.key_expr())))
+    let bytes = cdr::encode(msg)?;
+    Ok(p.put(bytes).await.zenoh(|| format!("publish on {}", p.key_expr()))?)
 }
 
 fn status_of(
@@ -315,7 +315,7 @@ pub async fn run(cfg: ServiceConfig, stop: StopSignal) -> Result<Summary, SimErr
 /// Runs the service on an open session.
 pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: StopSignal) -> Result<Summary, SimError> {
     if cfg.agents == 0 {
-        return Err(SimError::Config("--agents must be at least 1".into()));
+        return Err(SimError::Config("agents must be at least 1".into()));
     }
     let sim = Arc::new(cfg.sim.clone());
     let n = cfg.agents as usize;
@@ -335,7 +335,7 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: StopSign
     let client = match &cfg.policy {
         Some(p) => Some(
             PolicyClient::new(session, p, cfg.policy_timeout)
-                .map_err(|e| SimError::Config(format!("--policy: {e}")))?,
+                .map_err(|e| SimError::Policy { name: p.clone(), source: Box::new(e) })?,
         ),
         None => None,
     };
@@ -488,7 +488,7 @@ async fn publish_state(
         cfg.encoder.history as u32,
         env.map(),
     )
-    .map_err(|e| SimError::Bus(e.to_string()))?;
+    .map_err(|source| SimError::Message { what: "obs_map image", source })?;
     put(&p.obs_map, &img).await?;
     let acc = AccelStamped {
         header: Header::new(stamp, WORLD_FRAME),
@@ -519,7 +519,8 @@ pub async fn demo(
     rate: f64,
     policy: Option<String>,
 ) -> Result<Summary, SimError> {
-    let port = dynav_proto::bus::free_loopback_port().map_err(|e| SimError::Bus(format!("no free port: {e}")))?;
+    let port = dynav_proto::bus::free_loopback_port()
+        .map_err(|source| SimError::Io { what: "no free loopback TCP port for the demo".into(), source })?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let sim_bus = BusConfig { listen: vec![endpoint.clone()], ..bus };
     let sim_session = open_session(&sim_bus).await?;
@@ -527,23 +528,23 @@ pub async fn demo(
     let sub = watcher
         .declare_subscriber(keys::every_agent(keys::AgentTopic::Status))
         .await
-        .map_err(|e| SimError::Bus(format!("subscribe: {e}")))?;
+        .zenoh(|| format!("subscribe to {}", keys::every_agent(keys::AgentTopic::Status)))?;
     // Wait until the watcher's subscription has reached the simulator's session.
-    let probe = keys::agent_status(0).map_err(|e| SimError::Bus(e.to_string()))?;
+    let probe = keys::agent_status(0)?;
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let m = sim_session
             .declare_publisher(probe.clone())
             .await
-            .map_err(|e| SimError::Bus(e.to_string()))?
+            .zenoh(|| format!("declare the demo's probe publisher on {probe}"))?
             .matching_status()
             .await
-            .map_err(|e| SimError::Bus(e.to_string()))?;
+            .zenoh(|| format!("ask whether {probe} has subscribers"))?;
         if m.matching() {
             break;
         }
         if Instant::now() > deadline {
-            return Err(SimError::Bus("the demo's watcher session did not connect within 10 s".into()));
+            return Err(SimError::Demo("the demo's watcher session did not connect within 10 s".into()));
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
@@ -572,14 +573,14 @@ pub async fn demo(
     tokio::time::sleep(Duration::from_millis(300)).await;
     let _ = sim_session.close().await;
     let _ = watcher.close().await;
-    let seen = collector.await.map_err(|e| SimError::Bus(format!("collector: {e}")))?;
+    let seen = collector.await?;
     let on_bus = summary
         .episodes
         .iter()
         .filter(|(id, m)| seen.iter().any(|s| s.agent_id == *id && s.seed == m.seed && s.steps == m.steps))
         .count();
     if on_bus != summary.episodes.len() {
-        return Err(SimError::Bus(format!(
+        return Err(SimError::Demo(format!(
             "only {on_bus} of {} finished episodes arrived on dynav/agent/*/status",
             summary.episodes.len()
         )));

@@ -72,11 +72,8 @@ impl VecEnv {
         if n == 0 {
             return Err(SimError::Config("a VecEnv needs at least one env".into()));
         }
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("dynav-env-{i}"))
-            .build()
-            .map_err(|e| SimError::Config(format!("cannot start the env thread pool: {e}")))?;
+        let pool =
+            rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(|i| format!("dynav-env-{i}")).build()?;
         let map_len = cfg.encoder.map_len();
         let slots = pool.install(|| {
             (0..n)

@@ -24,6 +24,7 @@ use crate::env::{Env, EpisodeMetrics};
 use crate::scenario::Scenario;
 use crate::vec_env::episode_seed;
 use crate::SimError;
+use dynav_proto::bus::ZenohContext;
 use dynav_proto::frames::{ned_to_enu, yaw_enu_to_ned};
 use dynav_proto::mav::{self, Link};
 use dynav_proto::msg::geometry_msgs::{Point, PointStamped, Pose, Quaternion, Twist, Vector3};
@@ -200,22 +201,19 @@ pub fn run(
     cfg: &VirtualDroneConfig,
     stop: &AtomicBool,
 ) -> Result<VirtualDroneSummary, SimError> {
-    let bus = |e: zenoh::Error| SimError::Bus(e.to_string());
-    let link = Arc::new(
-        Link::open(mav::LinkConfig {
-            local: cfg.mavlink_listen.clone(),
-            peer: cfg.mavlink_peer,
-            system_id: 1,
-            component_id: 1,
-            accept_from: None,
-            signing: cfg.mavlink_signing.clone(),
-        })
-        .map_err(|e| SimError::Bus(e.to_string()))?,
-    );
-    let points_pub = session.declare_publisher(cfg.points_key.clone()).wait().map_err(bus)?;
-    let odom_pub = session.declare_publisher(cfg.odom_key.clone()).wait().map_err(bus)?;
-    let goal_key = keys::agent_goal(cfg.agent_id).map_err(|e| SimError::Bus(e.to_string()))?;
-    let goal_pub = session.declare_publisher(goal_key).wait().map_err(bus)?;
+    let link = Arc::new(Link::open(mav::LinkConfig {
+        local: cfg.mavlink_listen.clone(),
+        peer: cfg.mavlink_peer,
+        system_id: 1,
+        component_id: 1,
+        accept_from: None,
+        signing: cfg.mavlink_signing.clone(),
+    })?);
+    let declare =
+        |key: &str| session.declare_publisher(key.to_owned()).wait().zenoh(|| format!("declare a publisher on {key}"));
+    let points_pub = declare(&cfg.points_key)?;
+    let odom_pub = declare(&cfg.odom_key)?;
+    let goal_pub = declare(&keys::agent_goal(cfg.agent_id)?)?;
     let ap = Arc::new(Mutex::new(Autopilot::default()));
     let loss = Duration::from_secs_f32(cfg.offboard_loss_s);
     let rx_stop = Arc::new(AtomicBool::new(false));
@@ -234,7 +232,7 @@ pub fn run(
                     }
                 }
             })
-            .map_err(|e| SimError::Bus(format!("cannot start the MAVLink thread: {e}")))?
+            .map_err(|source| SimError::Io { what: "cannot start the MAVLink thread".into(), source })?
     };
     let result = fly(cfg, &ap, &link, &points_pub, &odom_pub, &goal_pub, stop);
     rx_stop.store(true, Ordering::Relaxed);
