@@ -45,6 +45,7 @@ pub mod keys;
 pub mod mav;
 pub mod msg;
 pub mod obs;
+pub mod svg;
 pub mod table;
 
 pub use cdr::CdrError;

@@ -12,10 +12,13 @@ pub struct Header {
     pub frame_id: String,
 }
 
-/// Wall-clock time in nanoseconds since the Unix epoch (0 if the clock is before it): the stamp
-/// of every message the services publish.
+/// Wall-clock time in nanoseconds since the Unix epoch (0 if the clock is before it,
+/// `u64::MAX` if it is past what a u64 holds, in 2554): the stamp of every message the services
+/// publish, and the recorder's log and metadata times.
 pub fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 impl Header {

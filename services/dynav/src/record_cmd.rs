@@ -185,7 +185,7 @@ fn stop_on_signals() -> Stop {
 }
 
 fn default_out() -> PathBuf {
-    let t = dynav_recorder::format_utc(dynav_recorder::unix_now_ns());
+    let t = dynav_recorder::format_utc(dynav_proto::msg::std_msgs::now_ns());
     let t: String = t.chars().take(19).map(|c| if c == ':' { '-' } else { c }).collect();
     PathBuf::from(format!("session-{t}.mcap"))
 }

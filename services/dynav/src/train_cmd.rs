@@ -220,12 +220,12 @@ fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
     outln!(
         "{} after {} env steps, {} updates, policy version {}, {:.0} s of training ({} chunks used, {} dropped as stale)",
         if s.finished { "finished" } else { "stopped" },
-        s.env_steps,
-        s.updates,
-        s.version,
-        s.wall_time,
-        s.chunks_used,
-        s.chunks_dropped
+        s.counters.env_steps,
+        s.counters.updates,
+        s.counters.version,
+        s.counters.wall_time,
+        s.counters.chunks_used,
+        s.counters.chunks_dropped
     );
     outln!(
         "model {}  checkpoint {}  log {}  curve {}",

@@ -75,7 +75,7 @@ fn sigkill_mid_session_then_recover() {
     // Header + session metadata, then at least a few chunks of agent traffic.
     wait_for_size(&file, 200_000, Duration::from_secs(30));
     std::thread::sleep(Duration::from_millis(500));
-    let killed_at = dynav_recorder::unix_now_ns();
+    let killed_at = dynav_proto::msg::std_msgs::now_ns();
     rec.kill().expect("SIGKILL the recorder");
     let status = rec.wait().expect("wait");
     assert!(!status.success(), "killed, not finished");

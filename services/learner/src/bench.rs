@@ -151,7 +151,7 @@ pub fn run(
         let stop = Arc::new(AtomicBool::new(false));
         let s = run_local(learner, Arc::new(sim.clone()), 2, stop, rt, |_| {})?;
         let _ = std::fs::remove_dir_all(&dir);
-        let rate = s.env_steps as f64 / s.wall_time.max(1e-9);
+        let rate = s.counters.env_steps as f64 / s.counters.wall_time.max(1e-9);
         rows.push(Row::new(
             format!("whole loop {} (2 workers x 16 envs)", p.name()),
             rate,

@@ -14,11 +14,10 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"DYNAVCK1";
 
-/// The counters and settings of a checkpoint.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointMeta {
-    /// The training config (TOML) the run uses.
-    pub config_toml: String,
+/// A run's progress counters: kept by the learner, saved in every checkpoint (at the top level
+/// of its JSON header) and reported when a run ends.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RunCounters {
     /// Policy version of the parameters.
     pub version: u64,
     /// Env steps learned from.
@@ -27,10 +26,20 @@ pub struct CheckpointMeta {
     pub updates: u64,
     /// Chunks learned from.
     pub chunks_used: u64,
-    /// Chunks dropped as stale.
+    /// Chunks dropped (stale, undecodable, invalid or of another policy).
     pub chunks_dropped: u64,
-    /// Wall time of the run so far, s.
+    /// Wall time over all sessions of the run so far, s.
     pub wall_time: f64,
+}
+
+/// The counters and settings of a checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// The training config (TOML) the run uses.
+    pub config_toml: String,
+    /// The run's counters (flattened: their keys sit at the top level of the header).
+    #[serde(flatten)]
+    pub counters: RunCounters,
     /// Adam's step count.
     pub adam_t: u64,
     /// Seed of the minibatch RNG.
@@ -166,12 +175,14 @@ mod tests {
         adam.step(&mut p, &[0.1, -0.2, 0.3], 0.01);
         let meta = CheckpointMeta {
             config_toml: "[run]\n".into(),
-            version: 7,
-            env_steps: 1234,
-            updates: 6,
-            chunks_used: 30,
-            chunks_dropped: 1,
-            wall_time: 12.5,
+            counters: RunCounters {
+                version: 7,
+                env_steps: 1234,
+                updates: 6,
+                chunks_used: 30,
+                chunks_dropped: 1,
+                wall_time: 12.5,
+            },
             adam_t: 0,
             rng_seed: [0; 32],
             rng_stream: 0,
@@ -190,5 +201,43 @@ mod tests {
         std::fs::write(&path, b"garbage").unwrap();
         assert!(Checkpoint::load(&path).unwrap_err().to_string().contains("not a dynav checkpoint"));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A header as written before the counters were grouped in [`RunCounters`]: they sit at
+    /// the top level of the JSON object, which is where `#[serde(flatten)]` still reads and
+    /// writes them.
+    #[test]
+    fn header_in_the_flat_form_still_loads() {
+        let seed: Vec<String> = (0..32).map(|i| i.to_string()).collect();
+        let header = format!(
+            r#"{{"config_toml":"[run]\n","version":7,"env_steps":1234,"updates":6,"chunks_used":30,
+                "chunks_dropped":1,"wall_time":12.5,"adam_t":6,"rng_seed":[{}],"rng_stream":0,
+                "rng_word_pos":"96","params":3}}"#,
+            seed.join(",")
+        );
+        let meta: CheckpointMeta = serde_json::from_str(&header).unwrap();
+        assert_eq!(
+            meta.counters,
+            RunCounters {
+                version: 7,
+                env_steps: 1234,
+                updates: 6,
+                chunks_used: 30,
+                chunks_dropped: 1,
+                wall_time: 12.5
+            }
+        );
+        assert_eq!((meta.adam_t, meta.rng_stream, meta.params), (6, 0, 3));
+        assert_eq!(meta.rng_seed[31], 31);
+        assert_eq!(meta.rng_word_pos, "96");
+        assert_eq!(meta.value_norm, None, "absent before value normalisation");
+        // And it is written back in the same flat form.
+        let v = serde_json::to_value(&meta).unwrap();
+        let o = v.as_object().unwrap();
+        assert!(!o.contains_key("counters"));
+        assert_eq!((o["version"].as_u64(), o["chunks_dropped"].as_u64()), (Some(7), Some(1)));
+        assert_eq!(o["wall_time"].as_f64(), Some(12.5));
+        let back: CheckpointMeta = serde_json::from_value(v).unwrap();
+        assert_eq!(back, meta);
     }
 }

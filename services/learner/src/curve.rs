@@ -3,6 +3,7 @@
 //! env steps. Plain SVG, no plotting dependency.
 
 use crate::train::TrainError;
+use dynav_proto::svg::xml_escape;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -186,10 +187,6 @@ pub fn render_svg(c: &Curves, title: &str) -> String {
     let _ = write!(out, r##"<text x="380" y="600" font-size="12" text-anchor="middle">env steps</text></svg>"##);
     out.push('\n');
     out
-}
-
-fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
 /// Reads `log` and writes the SVG to `svg`.

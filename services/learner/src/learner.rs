@@ -12,7 +12,7 @@
 //! config), `policy.onnx` (the latest checkpointed model), `checkpoint.bin`, `log.jsonl` (one
 //! JSON object per update and per evaluation) and `curve.svg` (the learning curve).
 
-use crate::checkpoint::{Checkpoint, CheckpointMeta};
+use crate::checkpoint::{Checkpoint, CheckpointMeta, RunCounters};
 use crate::eval::{evaluate, ScenarioResult};
 use crate::net::PolicyNet;
 use crate::ppo::{explained_variance, gae, RolloutBuffer, Trainer, UpdateStats, ValueNorm};
@@ -90,18 +90,9 @@ pub struct LearnerOptions {
 /// What a run did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LearnerSummary {
-    /// Final policy version.
-    pub version: u64,
-    /// Env steps learned from.
-    pub env_steps: u64,
-    /// Updates.
-    pub updates: u64,
-    /// Chunks learned from.
-    pub chunks_used: u64,
-    /// Chunks dropped as stale.
-    pub chunks_dropped: u64,
-    /// Wall time over all sessions of the run, s.
-    pub wall_time: f64,
+    /// The final counters (policy version, env steps, updates, chunks; wall time over all
+    /// sessions of the run).
+    pub counters: RunCounters,
     /// True if the budget was reached (false: stopped early).
     pub finished: bool,
 }
@@ -115,12 +106,9 @@ pub struct Learner {
     sim: Arc<SimConfig>,
     run: RunDir,
     trainer: Trainer,
-    version: u64,
-    env_steps: u64,
-    updates: u64,
-    chunks_used: u64,
-    chunks_dropped: u64,
-    wall_before: f64,
+    /// The run's counters; `wall_time` is that of the earlier sessions (this session's time is
+    /// added when a checkpoint or the summary is written).
+    counters: RunCounters,
     value_norm: ValueNorm,
 }
 
@@ -165,12 +153,12 @@ impl Learner {
         let device = Device::flex().autodiff();
         let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)?;
         let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);
-        let (mut version, mut env_steps, mut updates, mut used, mut dropped, mut wall) = (1, 0, 0, 0, 0, 0.0);
+        let mut counters = RunCounters { version: 1, ..RunCounters::default() };
         let mut value_norm = ValueNorm::default();
         if let Some(c) = &ckpt {
             match c.meta.value_norm {
                 Some(n) => value_norm = n,
-                None if cfg.ppo.normalize_values && c.meta.updates > 0 => tracing::warn!(
+                None if cfg.ppo.normalize_values && c.meta.counters.updates > 0 => tracing::warn!(
                     "the checkpoint has no value-target statistics (written before value normalisation): \
                      the critic's scale is learnt again from the next update"
                 ),
@@ -184,32 +172,13 @@ impl Learner {
                 .restore(c.params.clone(), adam)
                 .map_err(|source| TrainError::CheckpointFit { path: run.checkpoint().display().to_string(), source })?;
             trainer.rng = c.rng()?;
-            (version, env_steps, updates, used, dropped, wall) = (
-                c.meta.version,
-                c.meta.env_steps,
-                c.meta.updates,
-                c.meta.chunks_used,
-                c.meta.chunks_dropped,
-                c.meta.wall_time,
-            );
+            counters = c.meta.counters;
+            let RunCounters { version, env_steps, updates, .. } = counters;
             tracing::info!(version, env_steps, updates, "resumed {}", run.checkpoint().display());
         }
         write_file(&run.config(), &cfg.to_toml())?;
         write_file(&run.sim(), &toml::to_string(&opts.sim).unwrap_or_default())?;
-        let mut l = Self {
-            sim: Arc::new(opts.sim.clone()),
-            opts,
-            cfg,
-            run,
-            trainer,
-            version,
-            env_steps,
-            updates,
-            chunks_used: used,
-            chunks_dropped: dropped,
-            wall_before: wall,
-            value_norm,
-        };
+        let mut l = Self { sim: Arc::new(opts.sim.clone()), opts, cfg, run, trainer, counters, value_norm };
         l.write_model()?;
         Ok(l)
     }
@@ -226,12 +195,15 @@ impl Learner {
 
     /// The current policy version.
     pub fn version(&self) -> u64 {
-        self.version
+        self.counters.version
     }
 
     fn onnx(&self) -> Result<Vec<u8>, TrainError> {
-        let meta =
-            ExportMeta { name: self.cfg.run.policy.clone(), version: self.version, encoder: self.sim.encoder.clone() };
+        let meta = ExportMeta {
+            name: self.cfg.run.policy.clone(),
+            version: self.counters.version,
+            encoder: self.sim.encoder.clone(),
+        };
         Ok(export_onnx(&self.trainer.inference_net(), &meta)?)
     }
 
@@ -270,12 +242,7 @@ impl Learner {
     fn checkpoint(&mut self, wall: f64) -> Result<(), TrainError> {
         let meta = CheckpointMeta {
             config_toml: self.cfg.to_toml(),
-            version: self.version,
-            env_steps: self.env_steps,
-            updates: self.updates,
-            chunks_used: self.chunks_used,
-            chunks_dropped: self.chunks_dropped,
-            wall_time: wall,
+            counters: RunCounters { wall_time: wall, ..self.counters },
             adam_t: 0,
             rng_seed: [0; 32],
             rng_stream: 0,
@@ -286,7 +253,7 @@ impl Learner {
         Checkpoint::capture(meta, &self.trainer.params, &self.trainer.adam, &self.trainer.rng)
             .save(&self.run.checkpoint())?;
         self.write_model()?;
-        tracing::info!(version = self.version, env_steps = self.env_steps, "checkpoint written");
+        tracing::info!(version = self.counters.version, env_steps = self.counters.env_steps, "checkpoint written");
         Ok(())
     }
 
@@ -335,9 +302,9 @@ impl Learner {
         let (eval_tx, eval_rx) = mpsc::channel::<(u64, u64, Vec<ScenarioResult>)>();
         let mut eval_running: Option<std::thread::JoinHandle<()>> = None;
         let eval_stop = Arc::new(AtomicBool::new(false));
-        tracing::info!(policy = %policy, version = self.version, env_steps = self.env_steps, total, "learner waiting for rollout chunks on {}", keys::ALL_ROLLOUTS);
+        tracing::info!(policy = %policy, version = self.counters.version, env_steps = self.counters.env_steps, total, "learner waiting for rollout chunks on {}", keys::ALL_ROLLOUTS);
         let finished = loop {
-            if self.env_steps >= total {
+            if self.counters.env_steps >= total {
                 break true;
             }
             if stop.load(Ordering::Relaxed) {
@@ -368,57 +335,57 @@ impl Learner {
                 Ok(c) => c,
                 Err(e) => {
                     tracing::warn!(key = %sample.key_expr(), "dropping a payload that is not a RolloutChunk: {e}");
-                    self.chunks_dropped += 1;
+                    self.counters.chunks_dropped += 1;
                     continue;
                 }
             };
             if let Err(e) = chunk.validate() {
                 tracing::warn!(worker = %chunk.worker, "dropping an invalid chunk: {e}");
-                self.chunks_dropped += 1;
+                self.counters.chunks_dropped += 1;
                 continue;
             }
             if chunk.policy != policy {
                 tracing::warn!(worker = %chunk.worker, "dropping a chunk of policy {:?} (learning {policy:?})", chunk.policy);
-                self.chunks_dropped += 1;
+                self.counters.chunks_dropped += 1;
                 continue;
             }
             let oldest = chunk.policy_version.iter().copied().min().unwrap_or(0);
-            if self.version.saturating_sub(oldest) > ppo.max_policy_lag {
-                tracing::debug!(worker = %chunk.worker, oldest, version = self.version, "dropping a stale chunk");
-                self.chunks_dropped += 1;
+            if self.counters.version.saturating_sub(oldest) > ppo.max_policy_lag {
+                tracing::debug!(worker = %chunk.worker, oldest, version = self.counters.version, "dropping a stale chunk");
+                self.counters.chunks_dropped += 1;
                 continue;
             }
             workers.insert(chunk.worker.clone());
             ep.add(&chunk);
             let norm = ppo.normalize_values.then_some(&self.value_norm);
             append_chunk(&mut buf, &chunk, ppo.gamma, ppo.lambda, norm);
-            self.chunks_used += 1;
+            self.counters.chunks_used += 1;
             if buf.len() < ppo.buffer {
                 continue;
             }
             // An update.
             let collected = buf.len() as u64;
-            let progress = (self.env_steps as f32 / total as f32).clamp(0.0, 1.0);
+            let progress = (self.counters.env_steps as f32 / total as f32).clamp(0.0, 1.0);
             let critic = self.prepare_value_targets(&mut buf, ppo.normalize_values);
             let stats = self.trainer.update(&buf, progress);
             buf.clear();
             // The update's own time is not the workers' silence.
             last_heard = Instant::now();
-            self.env_steps += collected;
-            self.updates += 1;
-            self.version += 1;
+            self.counters.env_steps += collected;
+            self.counters.updates += 1;
+            self.counters.version += 1;
             let bytes = self.onnx()?;
             let update = PolicyUpdate {
                 header: Header::new(now_ns(), "learner"),
                 policy: policy.clone(),
-                version: self.version,
+                version: self.counters.version,
                 sha256: String::new(),
                 onnx: bytes,
             };
             let payload =
                 cdr::encode(&update).map_err(|source| TrainError::Encode { what: "policy update", source })?;
             updates_pub.put(payload).wait().zenoh(|| format!("put the policy update on {update_key}"))?;
-            let wall = self.wall_before + started.elapsed().as_secs_f64();
+            let wall = self.counters.wall_time + started.elapsed().as_secs_f64();
             let ts = self.train_stats(&stats, &ep, collected, since.elapsed().as_secs_f32(), wall, workers.len());
             since = Instant::now();
             workers.clear();
@@ -430,10 +397,13 @@ impl Learner {
             if self.opts.progress {
                 eprintln!("{}, EV {:.2}", progress_line(&ts), critic.explained_variance);
             }
-            if self.cfg.checkpoint.every_updates > 0 && self.updates.is_multiple_of(self.cfg.checkpoint.every_updates) {
+            if self.cfg.checkpoint.every_updates > 0
+                && self.counters.updates.is_multiple_of(self.cfg.checkpoint.every_updates)
+            {
                 self.checkpoint(wall)?;
             }
-            let eval_due = self.cfg.eval.every_updates > 0 && self.updates.is_multiple_of(self.cfg.eval.every_updates);
+            let eval_due =
+                self.cfg.eval.every_updates > 0 && self.counters.updates.is_multiple_of(self.cfg.eval.every_updates);
             if eval_due && eval_running.as_ref().is_none_or(|h| h.is_finished()) {
                 eval_running = Some(self.spawn_eval(session, rt, eval_tx.clone(), eval_stop.clone())?);
             }
@@ -448,20 +418,12 @@ impl Learner {
         while let Ok((version, steps, results)) = eval_rx.try_recv() {
             self.log_eval(&mut log, version, steps, &results)?;
         }
-        let wall = self.wall_before + started.elapsed().as_secs_f64();
+        let wall = self.counters.wall_time + started.elapsed().as_secs_f64();
         self.checkpoint(wall)?;
         if let Err(e) = curve::write_svg(&log_path, &self.run.curve(), &self.cfg.run.name) {
             tracing::warn!("cannot draw the learning curve: {e}");
         }
-        Ok(LearnerSummary {
-            version: self.version,
-            env_steps: self.env_steps,
-            updates: self.updates,
-            chunks_used: self.chunks_used,
-            chunks_dropped: self.chunks_dropped,
-            wall_time: wall,
-            finished,
-        })
+        Ok(LearnerSummary { counters: RunCounters { wall_time: wall, ..self.counters }, finished })
     }
 
     fn spawn_eval(
@@ -474,7 +436,7 @@ impl Learner {
         let client =
             PolicyClient::new(session, &self.cfg.run.policy, Duration::from_millis(self.cfg.workers.act_timeout_ms))?;
         let (rt, sim, ecfg) = (rt.clone(), self.sim.clone(), self.cfg.eval.clone());
-        let (version, steps) = (self.version, self.env_steps);
+        let (version, steps) = (self.counters.version, self.counters.env_steps);
         std::thread::Builder::new()
             .name("dynav-eval".into())
             .spawn(move || {
@@ -546,10 +508,10 @@ impl Learner {
             header: Header::new(now_ns(), "learner"),
             run: self.cfg.run.name.clone(),
             policy: self.cfg.run.policy.clone(),
-            policy_version: self.version,
-            env_steps: self.env_steps,
+            policy_version: self.counters.version,
+            env_steps: self.counters.env_steps,
             total_env_steps: self.cfg.run.total_env_steps,
-            updates: self.updates,
+            updates: self.counters.updates,
             wall_time: wall,
             env_steps_per_s: collected as f32 / secs.max(1e-6),
             learner_samples_per_s: s.samples_per_s,
@@ -566,8 +528,8 @@ impl Learner {
             clip_fraction: s.clip_fraction,
             learning_rate: s.learning_rate,
             grad_norm: s.grad_norm,
-            chunks_used: self.chunks_used,
-            chunks_dropped: self.chunks_dropped,
+            chunks_used: self.counters.chunks_used,
+            chunks_dropped: self.counters.chunks_dropped,
             workers: workers as u32,
         }
     }

@@ -21,6 +21,7 @@ use dynav_policy::server::{self, ModelSource, ServerConfig};
 use dynav_policy::{ClientError, PolicyClient};
 use dynav_proto::bus::BusConfig;
 use dynav_proto::msg::dynav_msgs::{ActExchange, ActRequest};
+use dynav_proto::svg::xml_escape;
 use dynav_proto::RosMessage;
 use mcap::records::{Channel, MessageHeader};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -378,10 +379,6 @@ fn tick_step(range: f64, n: f64) -> f64 {
     }
 }
 
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
 /// The plot: mean and max `|da|` per step over time, and the threshold, as a standalone SVG.
 pub fn svg_plot(results: &[Compared], threshold: f32, title: &str) -> String {
     // Per step: (t, mean, max).
@@ -430,7 +427,8 @@ pub fn svg_plot(results: &[Compared], threshold: f32, title: &str) -> String {
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
     );
     let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = writeln!(s, r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#, w / 2.0, esc(title));
+    let _ =
+        writeln!(s, r#"<text x="{}" y="22" font-size="15" text-anchor="middle">{}</text>"#, w / 2.0, xml_escape(title));
     let xs = tick_step(t_max, 8.0);
     let mut v = 0.0;
     while v <= t_max * 1.0001 {

@@ -6,7 +6,7 @@
 //! raw bytes of keys of unknown type stay in the MCAP files (see `dynav inspect`), since rosbag2
 //! has no notion of a schema-less topic.
 
-use crate::writer::{ChannelStats, FileSummary};
+use crate::summary::{ChannelStats, FileSummary};
 use crate::RecorderError;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -43,6 +43,7 @@ pub mod reader;
 pub mod record;
 pub mod recover;
 pub mod replay;
+pub mod summary;
 pub mod types;
 pub mod writer;
 
@@ -222,14 +223,6 @@ impl Stop {
             Err(_) => true,
         }
     }
-}
-
-/// Nanoseconds since the Unix epoch, now.
-pub fn unix_now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-        .unwrap_or(0)
 }
 
 /// The machine's host name (`/proc/sys/kernel/hostname`, `/etc/hostname`, `$HOSTNAME`), or

@@ -12,12 +12,14 @@
 //! `dynav/policy/{name}/exchange` (`dynav_msgs/ActExchange`), which `dynav/**` records like any
 //! other key; replaying against a new policy ([`crate::replay`]) reads the observations from it.
 
+use crate::summary::{ChannelStats, FileSummary};
 use crate::types::TypeOverride;
-use crate::writer::{ChannelStats, FileSummary, McapSink, WriterOptions};
+use crate::writer::{McapSink, WriterOptions};
 use crate::{RecorderError, Stop};
 use dynav_proto::bus::{BusConfig, ZenohContext};
 use dynav_proto::keys::{Key, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActExchange, PolicyStatus};
+use dynav_proto::msg::std_msgs::now_ns;
 use dynav_proto::RosMessage;
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::path::PathBuf;
@@ -300,7 +302,7 @@ fn session_metadata(cfg: &RecordConfig) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
     m.insert("dynav_version".into(), crate::DYNAV_VERSION.into());
     m.insert("hostname".into(), crate::hostname());
-    m.insert("started_at".into(), crate::format_utc(crate::unix_now_ns()));
+    m.insert("started_at".into(), crate::format_utc(now_ns()));
     m.insert("keys".into(), cfg.keys.join(" "));
     m.insert("compression".into(), w.compression.to_string());
     m.insert("compression_level".into(), w.compression_level.to_string());
@@ -356,7 +358,7 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
             .declare_subscriber(k.clone())
             .callback(move |sample| {
                 if !before.iter().any(|ke| ke.intersects(sample.key_expr())) {
-                    q.push(Item { log_ns: crate::unix_now_ns(), sample });
+                    q.push(Item { log_ns: now_ns(), sample });
                 }
             })
             .wait()

@@ -11,6 +11,7 @@
 use crate::reader::{scan, ChunkInfo, Problem, Visitor};
 use crate::writer::Compression;
 use crate::RecorderError;
+use dynav_proto::msg::std_msgs::now_ns;
 use mcap::records::{Channel, MessageHeader, Metadata};
 use mcap::Attachment;
 use std::borrow::Cow;
@@ -196,7 +197,7 @@ pub fn recover(
     });
     let finish = result.and_then(|()| {
         let mut meta = BTreeMap::new();
-        meta.insert("recovered_at".to_owned(), crate::format_utc(crate::unix_now_ns()));
+        meta.insert("recovered_at".to_owned(), crate::format_utc(now_ns()));
         meta.insert("source".to_owned(), input.display().to_string());
         meta.insert("source_bytes".to_owned(), rw.report.input_bytes.to_string());
         meta.insert("bytes_dropped".to_owned(), rw.report.bytes_dropped.to_string());

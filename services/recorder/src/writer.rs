@@ -9,8 +9,10 @@
 //! at any instant therefore leaves a file that holds every chunk completed before it, and at
 //! most one incomplete chunk record at its end, which readers of [`crate::reader`] skip.
 
+pub use crate::summary::{ChannelStats, FileSummary};
 use crate::types::{header_stamp_ns, KeyInfo, TypeOverride, TypeResolver};
 use crate::{bagmeta, RecorderError};
+use dynav_proto::msg::std_msgs::now_ns;
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -147,48 +149,6 @@ impl WriterOptions {
         }
         Ok(())
     }
-}
-
-/// What one channel (key) holds, across all files of a session.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ChannelStats {
-    /// The key (= MCAP topic).
-    pub key: String,
-    /// ROS type, `None` for a schema-less channel.
-    pub ros_type: Option<String>,
-    /// Why the type is unknown, for schema-less channels.
-    pub unknown_reason: Option<String>,
-    /// MCAP message encoding (`cdr`, or what was guessed for a schema-less channel).
-    pub message_encoding: String,
-    /// The `offered_qos_profiles` text.
-    pub offered_qos_profiles: String,
-    /// Messages written.
-    pub count: u64,
-    /// Payload bytes written.
-    pub bytes: u64,
-    /// First and last log time, Unix ns.
-    pub first_log_ns: u64,
-    /// See `first_log_ns`.
-    pub last_log_ns: u64,
-}
-
-/// One finished file.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct FileSummary {
-    /// Where it is.
-    pub path: PathBuf,
-    /// Messages in it.
-    pub messages: u64,
-    /// Its size.
-    pub bytes_on_disk: u64,
-    /// First and last log time, Unix ns (0 when empty).
-    pub start_ns: u64,
-    /// See `start_ns`.
-    pub end_ns: u64,
-    /// Messages per key in this file.
-    pub per_key: BTreeMap<String, u64>,
-    /// Chunks written.
-    pub chunks: u64,
 }
 
 /// The output file: buffered, and it keeps its length where the sink can read it.
@@ -585,7 +545,7 @@ impl McapSink {
         }
         let mut meta = end;
         meta.insert("messages".into(), f.messages.to_string());
-        meta.insert("ended_at".into(), crate::format_utc(crate::unix_now_ns()));
+        meta.insert("ended_at".into(), crate::format_utc(now_ns()));
         f.writer
             .write_metadata(&Metadata { name: "dynav.session.end".into(), metadata: meta })
             .map_err(RecorderError::mcap(&f.path))?;
