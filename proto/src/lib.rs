@@ -12,6 +12,7 @@
 //! * [`keys`]: the Zenoh key space (`dynav/agent/{id}/...`, `dynav/policy/{name}/...`,
 //!   `dynav/train/...`), its validation, and the map from a key to its message type.
 //! * [`encoder`]: the lidar obstacle-map encoder shared by the simulator and the drone bridge.
+//! * [`stop`]: [`stop::Stop`], the cooperative stop request every service entry point takes.
 //!
 //! ## Conventions (DESIGN §3)
 //!
@@ -45,6 +46,7 @@ pub mod keys;
 pub mod mav;
 pub mod msg;
 pub mod obs;
+pub mod stop;
 pub mod svg;
 pub mod table;
 

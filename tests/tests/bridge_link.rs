@@ -14,11 +14,12 @@ use dynav_bridge::ros::RosLayout;
 use dynav_proto::bus::{self, BusConfig};
 use dynav_proto::cdr;
 use dynav_proto::msg::nav_msgs::Odometry;
+use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::virtual_drone::{self, VirtualDroneConfig, VirtualDroneSummary};
 use dynav_tests::netem::{ImpairedLink, Impairment};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -45,7 +46,7 @@ async fn pair(
     s: &Stack,
     k: u32,
     vc: VirtualDroneConfig,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
 ) -> (dynav_bridge::bridge::Bridge, std::thread::JoinHandle<Result<VirtualDroneSummary, dynav_sim::SimError>>) {
     let (bport, vport) =
         (bus::free_loopback_udp_port().expect("udp port"), bus::free_loopback_udp_port().expect("udp port"));
@@ -78,7 +79,7 @@ async fn a_two_second_link_cut_mid_flight_ends_hovering_not_crashed() {
     vc.scenario = Scenario::Training;
     vc.seed = 7;
     vc.episodes = Some(1);
-    let stop = Arc::new(AtomicBool::new(false));
+    let stop = Stop::new();
     let (bridge, vd) = pair(&s, 0, vc, stop.clone()).await;
     let speed = Arc::new(Mutex::new((0.0f32, Instant::now())));
     let sp = speed.clone();
@@ -127,7 +128,7 @@ async fn a_two_second_link_cut_mid_flight_ends_hovering_not_crashed() {
     assert_eq!(summary.episodes.len(), 1);
     let m = &summary.episodes[0];
     assert_ne!(m.outcome, dynav_sim::env::Outcome::Collision, "{m:?}");
-    stop.store(true, Ordering::Relaxed);
+    stop.stop();
     bridge.shutdown().await;
     s.server.shutdown().await;
     let _ = s.drone.close().await;
@@ -150,7 +151,7 @@ async fn netem_table() {
             ..Impairment::default()
         };
         let s = stack(imp).await;
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = Stop::new();
         let mut pairs = Vec::new();
         for k in 0..drones {
             let mut vc = VirtualDroneConfig::new(SimConfig::default());
@@ -181,7 +182,7 @@ async fn netem_table() {
             loss * 100.0,
             100.0 * ok as f64 / n.max(1) as f64
         );
-        stop.store(true, Ordering::Relaxed);
+        stop.stop();
         s.server.shutdown().await;
         let _ = s.drone.close().await;
         let _ = s.ground.close().await;

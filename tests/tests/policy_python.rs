@@ -30,10 +30,8 @@ fn python_client_gets_onnxruntime_answers_and_clear_errors() {
     cfg.bus = BusConfig::peer(vec![endpoint.clone()], vec![]);
     cfg.max_request_batch = 8;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let srv = rt.spawn(server::run(cfg, async move {
-        let _ = rx.await;
-    }));
+    let stop = dynav_proto::stop::Stop::new();
+    let srv = rt.spawn(server::run(cfg, stop.clone()));
 
     let cases = dir.path().join("cases.json");
     let models = json!({
@@ -49,7 +47,7 @@ fn python_client_gets_onnxruntime_answers_and_clear_errors() {
         .arg(&cases)
         .output()
         .expect("run the python client");
-    let _ = tx.send(());
+    stop.stop();
     rt.block_on(srv).expect("join").expect("server ran and stopped cleanly");
     assert!(out.status.success(), "python client failed: {}", String::from_utf8_lossy(&out.stderr));
     let report: Value = serde_json::from_slice(&out.stdout).expect("report JSON");

@@ -11,7 +11,7 @@ use dynav_recorder::against::{self, Against, AgainstConfig};
 use dynav_recorder::record::{self, RecordConfig};
 use dynav_recorder::Stop;
 use dynav_sim::config::SimConfig;
-use dynav_sim::service::{self, ServiceConfig, StopSignal};
+use dynav_sim::service::{self, ServiceConfig};
 use std::time::{Duration, Instant};
 
 #[test]
@@ -50,7 +50,7 @@ fn recorded_observations_against_the_same_and_another_policy() {
     cfg.policy = Some("pa".into());
     cfg.policy_timeout = Duration::from_secs(2);
     cfg.bus = BusConfig::peer(vec![sim_ep.clone()], vec![srv_ep.clone()]);
-    let sim_stop = StopSignal::new();
+    let sim_stop = Stop::new();
     let sim = rt.spawn(service::run(cfg, sim_stop.clone()));
 
     let mut rc = RecordConfig::new(&file);

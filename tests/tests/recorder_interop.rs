@@ -18,7 +18,7 @@ use dynav_recorder::record::{self, RecordConfig, RecordReport};
 use dynav_recorder::replay::{self, ReplayConfig};
 use dynav_recorder::Stop;
 use dynav_sim::config::SimConfig;
-use dynav_sim::service::{self, ServiceConfig, StopSignal};
+use dynav_sim::service::{self, ServiceConfig};
 use dynav_tests::TempDir;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -94,7 +94,7 @@ fn session() -> &'static Session {
         cfg.agents = 4;
         cfg.rate = 1.0;
         cfg.bus = BusConfig::peer(vec![sim_ep.clone()], vec![]);
-        let sim_stop = StopSignal::new();
+        let sim_stop = Stop::new();
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
         let sim = rt.spawn(service::run(cfg, sim_stop.clone()));
 

@@ -7,7 +7,7 @@ use dynav_proto::cdr;
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest};
 use dynav_proto::msg::std_msgs::Header;
 use dynav_sim::config::SimConfig;
-use dynav_sim::service::{self, ServiceConfig, StopSignal};
+use dynav_sim::service::{self, ServiceConfig, Stop};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -30,7 +30,7 @@ fn config(policy: &str, endpoint: &str) -> ServiceConfig {
 fn an_absent_policy_makes_every_decision_fail_safe() {
     let rt = rt();
     let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("port"));
-    let stop = StopSignal::new();
+    let stop = Stop::new();
     let s2 = stop.clone();
     let summary = rt.block_on(async move {
         let task = tokio::spawn(service::run(config("ghost", &endpoint), s2));
@@ -52,7 +52,7 @@ fn a_faulty_policy_server_is_survived_and_its_good_replies_used() {
     let rt = rt();
     let port = free_loopback_port().expect("port");
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let stop = StopSignal::new();
+    let stop = Stop::new();
     let served = Arc::new(AtomicU64::new(0));
     let (summary, served_n) = rt.block_on(async {
         let task = tokio::spawn(service::run(config("flaky", &endpoint), stop.clone()));

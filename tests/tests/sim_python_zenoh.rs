@@ -4,7 +4,7 @@
 
 use dynav_proto::bus::{free_loopback_port, BusConfig};
 use dynav_sim::config::SimConfig;
-use dynav_sim::service::{self, ServiceConfig, StopSignal};
+use dynav_sim::service::{self, ServiceConfig, Stop};
 use serde_json::Value;
 use std::process::Command;
 
@@ -19,7 +19,7 @@ fn python_zenoh_subscriber_sees_and_decodes_every_agent_topic() {
     cfg.agents = 4;
     cfg.rate = 1.0;
     cfg.bus = BusConfig::peer(vec![endpoint.clone()], vec![]);
-    let stop = StopSignal::new();
+    let stop = Stop::new();
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
     let sim = rt.spawn(service::run(cfg, stop.clone()));
 

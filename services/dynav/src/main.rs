@@ -35,6 +35,7 @@ mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
+mod signals;
 mod sitl_cmd;
 mod train_cmd;
 
@@ -319,15 +320,8 @@ fn run_sim(args: SimArgs) -> Result<()> {
         policy_timeout: std::time::Duration::from_millis(args.policy_timeout_ms),
     };
     let rt = runtime()?;
+    let stop = signals::stop_on_signals("finishing", signals::Repeat::Ignore);
     rt.block_on(async move {
-        let stop = dynav_sim::service::StopSignal::new();
-        let s2 = stop.clone();
-        tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                tracing::info!("interrupted: finishing");
-                s2.stop();
-            }
-        });
         let summary = dynav_sim::service::run(service, stop).await?;
         out!("{}", summary.format_table());
         anyhow::Ok(())

@@ -2,6 +2,7 @@
 //! of the recorder (crate `dynav-recorder`); this module only parses arguments and wires them
 //! to the library.
 
+use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use dynav_recorder::record::RecordConfig;
@@ -151,39 +152,6 @@ fn compression(s: &str) -> Result<Compression> {
     s.parse::<Compression>().map_err(anyhow::Error::from)
 }
 
-/// A Stop that Ctrl-C and SIGTERM set.
-fn stop_on_signals() -> Stop {
-    let stop = Stop::new();
-    let s2 = stop.clone();
-    std::thread::spawn(move || {
-        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
-        rt.block_on(async {
-            #[cfg(unix)]
-            {
-                use tokio::signal::unix::{signal, SignalKind};
-                match signal(SignalKind::terminate()) {
-                    Ok(mut term) => {
-                        tokio::select! {
-                            _ = tokio::signal::ctrl_c() => {}
-                            _ = term.recv() => {}
-                        }
-                    }
-                    Err(_) => {
-                        let _ = tokio::signal::ctrl_c().await;
-                    }
-                }
-            }
-            #[cfg(not(unix))]
-            {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        });
-        tracing::info!("signal received: finishing");
-        s2.stop();
-    });
-    stop
-}
-
 fn default_out() -> PathBuf {
     let t = dynav_recorder::format_utc(dynav_proto::msg::std_msgs::now_ns());
     let t: String = t.chars().take(19).map(|c| if c == ':' { '-' } else { c }).collect();
@@ -228,7 +196,7 @@ pub fn record(args: RecordArgs) -> Result<()> {
         usize::try_from(dynav_recorder::parse_size(&args.queue).context("--queue")?).unwrap_or(usize::MAX);
     cfg.duration = args.duration.as_deref().map(dynav_recorder::parse_duration).transpose().context("--duration")?;
     cfg.extra_metadata.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
-    let stop = stop_on_signals();
+    let stop = stop_on_signals("finishing", Repeat::Ignore);
     eprintln!("dynav record: {} -> {} (Ctrl-C or SIGTERM finishes the file)", cfg.keys.join(" "), cfg.out.display());
     // A progress line every 10 s while recording.
     let (progress, done) = (cfg.progress.clone(), Stop::new());
@@ -274,7 +242,7 @@ fn against(args: ReplayArgs, policy: &str) -> Result<()> {
             PathBuf::from(format!("{}-vs-{other}.svg", stem(&args.file)))
         }))
     };
-    let report = against::run(cfg, stop_on_signals())?;
+    let report = against::run(cfg, stop_on_signals("finishing", Repeat::Ignore))?;
     out!("{}", report.format());
     Ok(())
 }
@@ -295,7 +263,7 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
     cfg.end = args.end.as_deref().map(dynav_recorder::parse_duration).transpose().context("--end")?;
     cfg.settle = dynav_recorder::parse_duration(&args.settle).context("--settle")?;
     cfg.bus = args.zenoh.to_bus();
-    let report = dynav_recorder::replay::run(cfg, stop_on_signals())?;
+    let report = dynav_recorder::replay::run(cfg, stop_on_signals("finishing", Repeat::Ignore))?;
     out!("{}", report.format());
     Ok(())
 }

@@ -80,10 +80,8 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.options = opts;
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
     cfg.max_version_step = args.max_version_step;
-    rt.block_on(server::run(cfg, async {
-        let _ = tokio::signal::ctrl_c().await;
-        tracing::info!("interrupted: stopping");
-    }))?;
+    let stop = crate::signals::stop_on_signals("stopping", crate::signals::Repeat::Ignore);
+    rt.block_on(server::run(cfg, stop))?;
     Ok(())
 }
 

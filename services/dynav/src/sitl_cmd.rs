@@ -2,6 +2,7 @@
 //! the whole flight stack), `dynav bridge` (the bridge alone, for a real drone) and the virtual
 //! drone of `dynav sim --virtual-drone`. Wiring only.
 
+use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use dynav_bridge::bridge;
@@ -10,11 +11,12 @@ use dynav_bridge::ros::RosLayout;
 use dynav_learner::eval::evaluate;
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{self, BusConfig};
+use dynav_proto::stop::Stop;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::service::{aggregate, format_episodes};
 use dynav_sim::virtual_drone::{self, VirtualDroneConfig};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -108,11 +110,12 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         cfg.offboard.auto_engage = true;
     }
     cfg.validate()?;
+    let stop = stop_on_signals("stopping", Repeat::Ignore);
     rt.block_on(async {
         let session = bus::open(&args.zenoh.to_bus()).await?;
         let b = bridge::start(&session, cfg).await?;
-        eprintln!("dynav bridge running (Ctrl-C stops)");
-        let _ = tokio::signal::ctrl_c().await;
+        eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)");
+        stop.wait_async().await;
         let s = b.stats().clone();
         b.shutdown().await;
         let _ = session.close().await;
@@ -183,7 +186,7 @@ async fn sitl(
          (MAVLink over UDP, ROS 2 topics over Zenoh) asking policy {policy:?} on {policy_ep}",
         args.episodes, scenario
     );
-    let stop = Arc::new(AtomicBool::new(false));
+    let stop = stop_on_signals("finishing", Repeat::Ignore);
     let mut bridges = Vec::new();
     let mut handles = Vec::new();
     for k in 0..drones {
@@ -215,12 +218,6 @@ async fn sitl(
         let (session, stop) = (drone_session.clone(), stop.clone());
         handles.push(std::thread::spawn(move || virtual_drone::run(&session, &vc, &stop)));
     }
-    let ctrl_stop = stop.clone();
-    tokio::spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            ctrl_stop.store(true, Ordering::Relaxed);
-        }
-    });
     let mut episodes = Vec::new();
     let (mut losses, mut final_speeds) = (0, Vec::new());
     for (k, h) in handles.into_iter().enumerate() {
@@ -254,7 +251,7 @@ async fn sitl(
         let client = PolicyClient::new(&bridge_session, &policy, Duration::from_secs(5))?;
         let (h, sim2) = (tokio::runtime::Handle::current(), Arc::new(sim.clone()));
         let (n, seed) = (args.episodes, args.seed);
-        let flag = AtomicBool::new(false);
+        let flag = Stop::new();
         let direct = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim2, scenario, n, drones, seed, &flag))
             .await??;
         if let Some((r, _)) = direct {
@@ -303,13 +300,7 @@ pub fn virtual_drone_config(
 pub fn run_virtual_drone(vc: VirtualDroneConfig, bus_cfg: BusConfig, rt: tokio::runtime::Runtime) -> Result<()> {
     let scenario = vc.scenario;
     let session = rt.block_on(bus::open(&bus_cfg))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let s2 = stop.clone();
-    rt.spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            s2.store(true, Ordering::Relaxed);
-        }
-    });
+    let stop = stop_on_signals("finishing", Repeat::Ignore);
     eprintln!(
         "dynav sim --virtual-drone: scenario {scenario}, MAVLink {} -> {}, lidar on livox/lidar, odometry on Odometry",
         vc.mavlink_listen, vc.mavlink_peer

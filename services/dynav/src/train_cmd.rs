@@ -2,6 +2,7 @@
 //! loopback), `dynav train learner|worker` (the same parts as separate processes or hosts),
 //! `dynav train plot`, and `dynav eval`. Wiring only: the logic is dynav-learner's.
 
+use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use dynav_learner::eval::{evaluate, evaluate_pilot, ScenarioResult};
@@ -11,11 +12,11 @@ use dynav_learner::train::TrainConfig;
 use dynav_learner::worker::{run_worker, WorkerSpec};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{self, BusConfig};
+use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::planner::Pilot;
 use dynav_sim::scenario::Scenario;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -204,16 +205,9 @@ fn prepare(args: &RunArgs) -> Result<(Learner, Arc<SimConfig>)> {
     Ok((learner, Arc::new(sim)))
 }
 
-fn stop_on_ctrl_c(rt: &tokio::runtime::Runtime, stop: Arc<AtomicBool>) {
-    rt.spawn(async move {
-        if tokio::signal::ctrl_c().await.is_ok() {
-            eprintln!("interrupted: checkpointing and stopping (again to abort)");
-            stop.store(true, Ordering::Relaxed);
-            if tokio::signal::ctrl_c().await.is_ok() {
-                std::process::exit(130);
-            }
-        }
-    });
+/// The training commands' stop: the first signal checkpoints and stops, a second aborts.
+fn stop_on_signals_checkpointing() -> Stop {
+    stop_on_signals("checkpointing and stopping (again to abort)", Repeat::Abort)
 }
 
 fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
@@ -256,8 +250,7 @@ fn in_process(args: RunArgs, workers: Option<usize>, rt: tokio::runtime::Runtime
     let (learner, sim) = prepare(&args)?;
     let n_workers = workers.unwrap_or(learner.config().workers.count).max(1);
     let run_dir = learner.run_dir().clone();
-    let stop = Arc::new(AtomicBool::new(false));
-    stop_on_ctrl_c(&rt, stop.clone());
+    let stop = stop_on_signals_checkpointing();
     let summary = run_local(learner, sim, n_workers, stop, &rt, |setup| {
         eprintln!("dynav train: {setup} (Ctrl-C checkpoints and stops; --resume goes on)")
     })?;
@@ -282,8 +275,7 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         learner.version(),
         if srv.is_some() { ", serving it here" } else { "" }
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    stop_on_ctrl_c(&rt, stop.clone());
+    let stop = stop_on_signals_checkpointing();
     let run_dir = learner.run_dir().clone();
     let result = learner.run(&session, &stop, rt.handle());
     rt.block_on(async {
@@ -314,8 +306,7 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         bail!("--envs must be at least 1");
     }
     let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    stop_on_ctrl_c(&rt, stop.clone());
+    let stop = stop_on_signals_checkpointing();
     eprintln!(
         "dynav train worker {}: {} envs on {}, asking policy {:?}",
         spec.name, spec.envs, spec.scenario, spec.policy
@@ -365,7 +356,7 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
         bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
     }
-    let stop = AtomicBool::new(false);
+    let stop = Stop::new();
     let run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<ScenarioResult>>| -> Result<Vec<ScenarioResult>> {
         let mut results = Vec::new();
         for &s in &args.scenarios {

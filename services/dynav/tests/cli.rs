@@ -1,6 +1,7 @@
 //! The `dynav` binary as a user runs it: the README's demo, `dynav sim`, and clear errors.
 
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 fn dynav() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_dynav"));
@@ -42,6 +43,33 @@ fn sim_runs_a_bounded_session_with_the_goal_seeker() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("episodes 3 "), "{stdout}");
     assert!(stdout.contains(" s4 "), "{stdout}");
+}
+
+#[test]
+fn sim_stops_cleanly_on_sigterm() {
+    // A session far longer than the test: only the signal ends it.
+    let mut child = dynav()
+        .args(["sim", "--agents", "1", "--episodes", "1000000", "--rate", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start dynav sim");
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(child.try_wait().expect("try_wait").is_none(), "dynav sim ended before the signal");
+    let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().expect("kill").success();
+    assert!(ok, "kill -TERM");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().expect("try_wait").is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("dynav sim did not exit within 30 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().expect("output");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("episodes "), "the summary is printed: {stdout}");
 }
 
 #[test]

@@ -12,13 +12,13 @@ use crate::train::{TrainConfig, TrainError};
 use burn::tensor::Device;
 use dynav_policy::sampling;
 use dynav_proto::msg::dynav_msgs::OBS_MAP_LEN;
+use dynav_proto::stop::Stop;
 pub use dynav_proto::table::{format as format_table, Row};
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::vec_env::VecEnv;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -148,7 +148,7 @@ pub fn run(
             total_env_steps: Some(steps),
             progress: false,
         })?;
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = Stop::new();
         let s = run_local(learner, Arc::new(sim.clone()), 2, stop, rt, |_| {})?;
         let _ = std::fs::remove_dir_all(&dir);
         let rate = s.counters.env_steps as f64 / s.counters.wall_time.max(1e-9);

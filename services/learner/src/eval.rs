@@ -6,6 +6,7 @@ use crate::train::TrainError;
 use crate::worker::{act_retrying, request_for};
 use dynav_policy::PolicyClient;
 use dynav_proto::msg::dynav_msgs::ActRequest;
+use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::EpisodeMetrics;
 use dynav_sim::planner::Pilot;
@@ -13,7 +14,6 @@ use dynav_sim::scenario::Scenario;
 use dynav_sim::service::{aggregate, Aggregate};
 use dynav_sim::vec_env::VecEnv;
 use serde::Serialize;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 /// The result on one scenario: the simulator's [`Aggregate`] of its episodes (flattened into
@@ -72,7 +72,7 @@ pub fn evaluate(
     episodes: usize,
     envs: usize,
     seed: u64,
-    stop: &AtomicBool,
+    stop: &Stop,
 ) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
     let a_max = sim.drone.a_max;
     let mut versions = [u64::MAX, 0];
@@ -98,11 +98,11 @@ pub fn evaluate_pilot(
     episodes: usize,
     envs: usize,
     seed: u64,
-    stop: &AtomicBool,
+    stop: &Stop,
 ) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
     let pilot = pilot.clone().for_sim(&sim);
     let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             return Ok(None);
         }
         Ok(Some((0..venv.len()).map(|i| pilot.act(venv.env(i))).collect()))

@@ -23,13 +23,13 @@ use dynav_policy::PolicyClient;
 use dynav_proto::bus::{ZenohContext, ZenohError};
 use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
+use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
 use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 use zenoh::qos::CongestionControl;
@@ -265,7 +265,7 @@ impl Learner {
     pub fn run(
         mut self,
         session: &zenoh::Session,
-        stop: &AtomicBool,
+        stop: &Stop,
         rt: &tokio::runtime::Handle,
     ) -> Result<LearnerSummary, TrainError> {
         let policy = self.cfg.run.policy.clone();
@@ -301,13 +301,13 @@ impl Learner {
         let mut ep = EpisodeTally::default();
         let (eval_tx, eval_rx) = mpsc::channel::<(u64, u64, Vec<ScenarioResult>)>();
         let mut eval_running: Option<std::thread::JoinHandle<()>> = None;
-        let eval_stop = Arc::new(AtomicBool::new(false));
+        let eval_stop = Stop::new();
         tracing::info!(policy = %policy, version = self.counters.version, env_steps = self.counters.env_steps, total, "learner waiting for rollout chunks on {}", keys::ALL_ROLLOUTS);
         let finished = loop {
             if self.counters.env_steps >= total {
                 break true;
             }
-            if stop.load(Ordering::Relaxed) {
+            if stop.is_stopped() {
                 break false;
             }
             while let Ok((version, steps, results)) = eval_rx.try_recv() {
@@ -411,7 +411,7 @@ impl Learner {
         if let Err(e) = sub.undeclare().wait() {
             tracing::debug!("undeclaring the rollout subscriber: {e}");
         }
-        eval_stop.store(true, Ordering::Relaxed);
+        eval_stop.stop();
         if let Some(h) = eval_running.take() {
             let _ = h.join();
         }
@@ -431,7 +431,7 @@ impl Learner {
         session: &zenoh::Session,
         rt: &tokio::runtime::Handle,
         tx: mpsc::Sender<(u64, u64, Vec<ScenarioResult>)>,
-        stop: Arc<AtomicBool>,
+        stop: Stop,
     ) -> Result<std::thread::JoinHandle<()>, TrainError> {
         let client =
             PolicyClient::new(session, &self.cfg.run.policy, Duration::from_millis(self.cfg.workers.act_timeout_ms))?;

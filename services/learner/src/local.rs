@@ -8,10 +8,10 @@ use crate::train::TrainError;
 use crate::worker::{run_worker, WorkerSpec};
 use dynav_policy::server::{self, ModelSource, Server, ServerConfig};
 use dynav_proto::bus::{self, BusConfig};
+use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::vec_env::episode_seed;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -37,7 +37,7 @@ pub fn run_local(
     learner: Learner,
     sim: Arc<SimConfig>,
     workers: usize,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
     rt: &tokio::runtime::Runtime,
     announce: impl FnOnce(&str),
 ) -> Result<LearnerSummary, TrainError> {
@@ -89,7 +89,7 @@ pub fn run_local(
         handles.push(h);
     }
     let result = learner.run(&learner_session, &stop, rt.handle());
-    stop.store(true, Ordering::Relaxed);
+    stop.stop();
     for h in handles {
         match h.join() {
             Ok(Ok(_)) => {}

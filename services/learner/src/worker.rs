@@ -13,12 +13,13 @@ use dynav_policy::PolicyClient;
 use dynav_proto::bus::ZenohContext;
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats, COMMAND_LEN, STATE_LEN};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
+use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::{EpisodeMetrics, Outcome};
 use dynav_sim::scenario::Scenario;
 use dynav_sim::vec_env::{episode_seed, Batch, VecEnv};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::qos::{CongestionControl, Priority};
@@ -90,13 +91,13 @@ pub fn act_retrying(
     client: &PolicyClient,
     req: &ActRequest,
     rt: &tokio::runtime::Handle,
-    stop: &AtomicBool,
+    stop: &Stop,
     retries: &mut u64,
 ) -> Option<ActReply> {
     let mut last_log = Instant::now() - Duration::from_secs(60);
     let mut backoff = Duration::from_millis(50);
     loop {
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             return None;
         }
         match rt.block_on(client.act(req)) {
@@ -134,7 +135,7 @@ pub fn run_worker(
     session: &zenoh::Session,
     spec: &WorkerSpec,
     sim: Arc<SimConfig>,
-    stop: &AtomicBool,
+    stop: &Stop,
     rt: &tokio::runtime::Handle,
 ) -> Result<WorkerSummary, TrainError> {
     let client = PolicyClient::new(session, &spec.policy, spec.act_timeout)?;
@@ -177,13 +178,13 @@ pub fn run_worker(
     };
     let (mut version, mut at_version) = (0u64, 0u64);
     tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
-    while !stop.load(Ordering::Relaxed) && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
+    while !stop.is_stopped() && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
         if let Some(cap) = spec.chunks_per_version {
             if at_version >= cap {
                 let since = Instant::now();
                 while announced.load(Ordering::Relaxed) <= version
                     && since.elapsed() < VERSION_WAIT
-                    && !stop.load(Ordering::Relaxed)
+                    && !stop.is_stopped()
                 {
                     std::thread::sleep(Duration::from_millis(5));
                 }

@@ -843,13 +843,13 @@ fn reply_for(
     }
 }
 
-/// Opens a session and serves until `shutdown` resolves.
-pub async fn run(cfg: ServerConfig, shutdown: impl std::future::Future<Output = ()>) -> Result<(), ServerError> {
+/// Opens a session and serves until `stop` is asked for (awaits [`dynav_proto::stop::Stop::wait_async`]).
+pub async fn run(cfg: ServerConfig, stop: dynav_proto::stop::Stop) -> Result<(), ServerError> {
     let session = dynav_proto::bus::open(&cfg.bus).await?;
     let names: Vec<String> = cfg.models.iter().map(|m| m.name.clone()).collect();
     let server = start(&session, cfg).await?;
     tracing::info!(policies = ?names, "dynav serve ready");
-    shutdown.await;
+    stop.wait_async().await;
     for name in &names {
         if let Some(s) = server.served.get(name) {
             let version = s.info.lock().map(|i| i.version).unwrap_or(0);

@@ -48,7 +48,6 @@ pub mod types;
 pub mod writer;
 
 use std::path::PathBuf;
-use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 pub use writer::{Compression, Split, WriterOptions};
@@ -186,44 +185,10 @@ impl RecorderError {
     }
 }
 
-/// A cooperative stop request shared between a signal handler and a running entry point.
-/// Waiting on it wakes as soon as [`Stop::stop`] is called.
-#[derive(Debug, Clone, Default)]
-pub struct Stop(Arc<(Mutex<bool>, Condvar)>);
-
-impl Stop {
-    /// A request that has not been made.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Asks the entry point to finish (the recorder then completes its file).
-    pub fn stop(&self) {
-        let (flag, cv) = &*self.0;
-        if let Ok(mut f) = flag.lock() {
-            *f = true;
-        }
-        cv.notify_all();
-    }
-
-    /// Whether a stop was asked for.
-    pub fn is_stopped(&self) -> bool {
-        self.0 .0.lock().map(|f| *f).unwrap_or(true)
-    }
-
-    /// Sleeps up to `timeout`, returning early (with `true`) when a stop is asked for.
-    pub fn wait_timeout(&self, timeout: Duration) -> bool {
-        let (flag, cv) = &*self.0;
-        let Ok(guard) = flag.lock() else { return true };
-        if *guard {
-            return true;
-        }
-        match cv.wait_timeout_while(guard, timeout, |stopped| !*stopped) {
-            Ok((g, _)) => *g,
-            Err(_) => true,
-        }
-    }
-}
+/// The cooperative stop request every recorder entry point takes (dynav's one stop type, from
+/// `dynav-proto`): [`Stop::stop`] makes the recorder finish its file; waiting on it wakes as soon
+/// as a stop is asked for.
+pub use dynav_proto::stop::Stop;
 
 /// The machine's host name (`/proc/sys/kernel/hostname`, `/etc/hostname`, `$HOSTNAME`), or
 /// `"unknown"`.

@@ -28,7 +28,6 @@ use dynav_proto::msg::geometry_msgs::{
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
 use dynav_proto::msg::std_msgs::Header;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -75,24 +74,9 @@ impl ServiceConfig {
     }
 }
 
-/// Cooperative stop flag shared with signal handlers.
-#[derive(Debug, Clone, Default)]
-pub struct StopSignal(Arc<AtomicBool>);
-
-impl StopSignal {
-    /// A flag that is not set.
-    pub fn new() -> Self {
-        Self::default()
-    }
-    /// Asks the service to finish.
-    pub fn stop(&self) {
-        self.0.store(true, Ordering::SeqCst);
-    }
-    /// Whether a stop was asked for.
-    pub fn is_stopped(&self) -> bool {
-        self.0.load(Ordering::SeqCst)
-    }
-}
+/// The service's stop request (dynav's one stop type, from `dynav-proto`), shared with signal
+/// handlers: [`run`] finishes at the next decision step after [`Stop::stop`].
+pub use dynav_proto::stop::Stop;
 
 /// What a run did.
 #[derive(Debug, Clone, Default)]
@@ -305,7 +289,7 @@ async fn ask_policy(client: &PolicyClient, batch: &crate::vec_env::Batch, stamp:
 }
 
 /// Runs the service until `stop` or the episode budget. Returns what happened.
-pub async fn run(cfg: ServiceConfig, stop: StopSignal) -> Result<Summary, SimError> {
+pub async fn run(cfg: ServiceConfig, stop: Stop) -> Result<Summary, SimError> {
     let session = open_session(&cfg.bus).await?;
     let summary = run_on(&session, cfg, stop).await;
     let _ = session.close().await;
@@ -313,7 +297,7 @@ pub async fn run(cfg: ServiceConfig, stop: StopSignal) -> Result<Summary, SimErr
 }
 
 /// Runs the service on an open session.
-pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: StopSignal) -> Result<Summary, SimError> {
+pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Result<Summary, SimError> {
     if cfg.agents == 0 {
         return Err(SimError::Config("agents must be at least 1".into()));
     }
@@ -569,7 +553,7 @@ pub async fn demo(
         }
         seen
     });
-    let summary = run_on(&sim_session, cfg, StopSignal::new()).await?;
+    let summary = run_on(&sim_session, cfg, Stop::new()).await?;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let _ = sim_session.close().await;
     let _ = watcher.close().await;

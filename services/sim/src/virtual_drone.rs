@@ -31,10 +31,10 @@ use dynav_proto::msg::geometry_msgs::{Point, PointStamped, Pose, Quaternion, Twi
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::PointCloud2;
 use dynav_proto::msg::std_msgs::{now_ns, Header};
+use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use mavlink::dialects::common::{MavCmd, MavFrame, MavMessage};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -196,11 +196,7 @@ fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'_>, msg: &T) {
 ///
 /// # Errors
 /// [`SimError`] if the env, the keys or the MAVLink socket cannot be set up.
-pub fn run(
-    session: &zenoh::Session,
-    cfg: &VirtualDroneConfig,
-    stop: &AtomicBool,
-) -> Result<VirtualDroneSummary, SimError> {
+pub fn run(session: &zenoh::Session, cfg: &VirtualDroneConfig, stop: &Stop) -> Result<VirtualDroneSummary, SimError> {
     let link = Arc::new(Link::open(mav::LinkConfig {
         local: cfg.mavlink_listen.clone(),
         peer: cfg.mavlink_peer,
@@ -216,13 +212,13 @@ pub fn run(
     let goal_pub = declare(&keys::agent_goal(cfg.agent_id)?)?;
     let ap = Arc::new(Mutex::new(Autopilot::default()));
     let loss = Duration::from_secs_f32(cfg.offboard_loss_s);
-    let rx_stop = Arc::new(AtomicBool::new(false));
+    let rx_stop = Stop::new();
     let rx = {
         let (ap, link, rx_stop) = (ap.clone(), link.clone(), rx_stop.clone());
         std::thread::Builder::new()
             .name("dynav-vdrone-mav".into())
             .spawn(move || {
-                while !rx_stop.load(Ordering::Relaxed) {
+                while !rx_stop.is_stopped() {
                     match link.recv() {
                         Ok(r) => r.messages.into_iter().for_each(|(_, m)| handle(&ap, &link, m, loss)),
                         Err(e) => {
@@ -235,7 +231,7 @@ pub fn run(
             .map_err(|source| SimError::Io { what: "cannot start the MAVLink thread".into(), source })?
     };
     let result = fly(cfg, &ap, &link, &points_pub, &odom_pub, &goal_pub, stop);
-    rx_stop.store(true, Ordering::Relaxed);
+    rx_stop.stop();
     let _ = rx.join();
     result
 }
@@ -248,7 +244,7 @@ fn fly(
     points_pub: &zenoh::pubsub::Publisher<'_>,
     odom_pub: &zenoh::pubsub::Publisher<'_>,
     goal_pub: &zenoh::pubsub::Publisher<'_>,
-    stop: &AtomicBool,
+    stop: &Stop,
 ) -> Result<VirtualDroneSummary, SimError> {
     let sim = Arc::new(cfg.sim.clone());
     let a_max = sim.drone.a_max;
@@ -264,7 +260,7 @@ fn fly(
     let mut last_goal = Instant::now() - Duration::from_secs(2);
     let mut next = Instant::now();
     tracing::info!(scenario = %cfg.scenario, mavlink = %cfg.mavlink_listen, peer = %cfg.mavlink_peer, "virtual drone up");
-    while !stop.load(Ordering::Relaxed) && cfg.episodes.is_none_or(|n| (summary.episodes.len() as u64) < n) {
+    while !stop.is_stopped() && cfg.episodes.is_none_or(|n| (summary.episodes.len() as u64) < n) {
         next += period;
         let (armed, offboard, setpoint) = {
             let Ok(mut a) = ap.lock() else { break };
