@@ -54,6 +54,17 @@ fn sim_stops_cleanly_on_sigterm() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start dynav sim");
+    // Drain both pipes while it runs: the episode table can outgrow a pipe's buffer, and a
+    // child blocked on a full pipe would never exit.
+    let drain = |mut r: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = r.read_to_string(&mut s);
+            s
+        })
+    };
+    let stdout = drain(Box::new(child.stdout.take().expect("stdout")));
+    let stderr = drain(Box::new(child.stderr.take().expect("stderr")));
     std::thread::sleep(Duration::from_millis(1500));
     assert!(child.try_wait().expect("try_wait").is_none(), "dynav sim ended before the signal");
     let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().expect("kill").success();
@@ -66,9 +77,9 @@ fn sim_stops_cleanly_on_sigterm() {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    let out = child.wait_with_output().expect("output");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(0), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    let status = child.wait().expect("wait");
+    let (stdout, stderr) = (stdout.join().expect("stdout reader"), stderr.join().expect("stderr reader"));
+    assert_eq!(status.code(), Some(0), "{stderr}\n{stdout}");
     assert!(stdout.contains("episodes "), "the summary is printed: {stdout}");
 }
 
