@@ -364,6 +364,13 @@ mod tests {
         assert_eq!(c.workers, WorkersConfig::default());
         assert_eq!(c.eval, EvalConfig::default());
         assert_eq!(c.net.label(), "tiny");
+        // The recipe flies the goal frame; an absent key still means the world frame (older
+        // configs and checkpoints).
+        assert_eq!(c.net.frame, crate::config::Frame::Goal);
+        assert_eq!(
+            TrainConfig::from_toml("[net]\npreset = \"tiny\"\n").unwrap().net.frame,
+            crate::config::Frame::World
+        );
         assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
     }
 
