@@ -77,12 +77,13 @@ pub fn evaluate(
     let a_max = sim.drone.a_max;
     let mut versions = [u64::MAX, 0];
     let mut retries = 0;
-    let n = envs.clamp(1, episodes.max(1));
     let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
         let req = request_for(venv.batch(), client.name(), ActRequest::MODE_DETERMINISTIC, 0)?;
         let Some(reply) = act_retrying(client, &req, rt, stop, &mut retries) else { return Ok(None) };
         versions = [versions[0].min(reply.policy_version), versions[1].max(reply.policy_version)];
-        Ok(Some((0..n).map(|i| reply.accel_of(i).map_or([0.0, 0.0], |a| [a[0] / a_max, a[1] / a_max])).collect()))
+        Ok(Some(
+            (0..venv.len()).map(|i| reply.accel_of(i).map_or([0.0, 0.0], |a| [a[0] / a_max, a[1] / a_max])).collect(),
+        ))
     })?;
     Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, versions), all)))
 }

@@ -25,6 +25,7 @@ use crate::net::{command_scale, goal_frame_tables, sector_centres, state_scale, 
 use burn::module::Param;
 use burn::tensor::Tensor;
 use dynav_proto::encoder::EncoderConfig;
+use dynav_proto::msg::dynav_msgs::OBS_MAP_ROWS;
 use onnx_protobuf::attribute_proto::AttributeType;
 use onnx_protobuf::tensor_proto::DataType;
 use onnx_protobuf::tensor_shape_proto::{dimension, Dimension};
@@ -293,7 +294,7 @@ struct GoalFrameNodes {
 }
 
 fn goal_frame(g: &mut Graph) -> GoalFrameNodes {
-    let n = OBS_ROWS;
+    let n = OBS_MAP_ROWS as i64;
     let centres = g.init("goal.centres", &[2, n as usize], sector_centres());
     let scores = g.op("MatMul", "goal.scores", &[INPUT_COMMAND, &centres], "goal.scores.out", vec![]);
     let k = g.op("ArgMax", "goal.sector", &[&scores], "goal.sector.out", vec![int("axis", 1), int("keepdims", 1)]);
@@ -318,9 +319,6 @@ fn goal_frame(g: &mut Graph) -> GoalFrameNodes {
     let command = g.turn(INPUT_COMMAND, &into, 2, "goal.command");
     GoalFrameNodes { map, state, command, back }
 }
-
-/// Sector rows of the contract's map.
-const OBS_ROWS: i64 = 36;
 
 /// Builds the ONNX ModelProto of `net` with `meta`.
 pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, ExportError> {

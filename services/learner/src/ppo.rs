@@ -504,6 +504,50 @@ impl ModuleMapper for LoadParams<'_> {
     }
 }
 
+/// Rows `idx` of row-major observations (`maps` `[S, 1296]`, `states` `[S, 4]`, `commands`
+/// `[S, 2]`) as the network's three input tensors on `dev`.
+pub fn observation_tensors(
+    maps: &[f32],
+    states: &[f32],
+    commands: &[f32],
+    idx: &[usize],
+    dev: &Device,
+) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
+    let n = idx.len();
+    let (mut m, mut s, mut c) =
+        (Vec::with_capacity(n * OBS_MAP_LEN), Vec::with_capacity(n * STATE_LEN), Vec::with_capacity(n * COMMAND_LEN));
+    for &i in idx {
+        m.extend_from_slice(&maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN]);
+        s.extend_from_slice(&states[i * STATE_LEN..(i + 1) * STATE_LEN]);
+        c.extend_from_slice(&commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
+    }
+    (
+        Tensor::<4>::from_data(TensorData::new(m, [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), dev),
+        Tensor::<2>::from_data(TensorData::new(s, [n, STATE_LEN]), dev),
+        Tensor::<2>::from_data(TensorData::new(c, [n, COMMAND_LEN]), dev),
+    )
+}
+
+/// One optimiser step from `grads` of a loss of `net`: the gradients flattened, clipped to the
+/// global norm `max_norm`, Adam on `params` at `lr`, and the parameters loaded back (trainable).
+/// Returns the network and the gradient norm before the clip.
+///
+/// # Errors
+/// [`ParamCountError`] if `params` was not flattened from `net`.
+pub fn gradient_step(
+    net: PolicyNet,
+    grads: &Gradients,
+    params: &mut [f32],
+    adam: &mut Adam,
+    max_norm: f32,
+    lr: f32,
+) -> Result<(PolicyNet, f32), ParamCountError> {
+    let mut g = flatten_grads(&net, grads);
+    let norm = clip_global_norm(&mut g, max_norm);
+    adam.step(params, &g, lr);
+    Ok((load_params(net, params, true)?, norm))
+}
+
 /// The network's parameters in traversal order (weights, biases, log-std), as one vector.
 pub fn flatten_params(net: &PolicyNet) -> Vec<f32> {
     let mut v = FlattenParams { out: Vec::with_capacity(net.num_params()) };
@@ -670,7 +714,6 @@ impl Trainer {
         let (mut pl, mut vl, mut ent, mut kl, mut cf, mut gn, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
         let started = std::time::Instant::now();
         let mut samples = 0usize;
-        let (mut maps, mut states, mut cmds) = (Vec::new(), Vec::new(), Vec::new());
         let (mut u, mut jac, mut old_lp, mut adv, mut old_v, mut ret) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..self.cfg.epochs {
@@ -678,9 +721,6 @@ impl Trainer {
             // Whole minibatches only (the remainder waits for the next epoch's shuffle).
             for chunk in idx.chunks_exact(mb) {
                 let n = chunk.len();
-                maps.clear();
-                states.clear();
-                cmds.clear();
                 u.clear();
                 jac.clear();
                 old_lp.clear();
@@ -688,9 +728,6 @@ impl Trainer {
                 old_v.clear();
                 ret.clear();
                 for &i in chunk {
-                    maps.extend_from_slice(&buf.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN]);
-                    states.extend_from_slice(&buf.states[i * STATE_LEN..(i + 1) * STATE_LEN]);
-                    cmds.extend_from_slice(&buf.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
                     let a = [buf.actions[2 * i], buf.actions[2 * i + 1]];
                     u.extend_from_slice(&[sampling::atanh_clamped(a[0]), sampling::atanh_clamped(a[1])]);
                     jac.push(sampling::squash_log_jacobian(a));
@@ -707,9 +744,7 @@ impl Trainer {
                 }
                 let d = &self.device;
                 let t1 = |v: &Vec<f32>| Tensor::<1>::from_data(TensorData::new(v.clone(), [n]), d);
-                let map = Tensor::<4>::from_data(TensorData::new(maps.clone(), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), d);
-                let state = Tensor::<2>::from_data(TensorData::new(states.clone(), [n, STATE_LEN]), d);
-                let cmd = Tensor::<2>::from_data(TensorData::new(cmds.clone(), [n, COMMAND_LEN]), d);
+                let (map, state, cmd) = observation_tensors(&buf.maps, &buf.states, &buf.commands, chunk, d);
                 let (mu, log_std, value) = self.net.forward_heads(map, state, cmd);
                 let u_t = Tensor::<2>::from_data(TensorData::new(u.clone(), [n, 2]), d);
                 let new_lp = gaussian_log_prob(u_t, mu, log_std.clone()) - t1(&jac);
@@ -737,12 +772,13 @@ impl Trainer {
                 kl += ratio.iter().map(|r| (r - 1.0) - r.max(1e-12).ln()).sum::<f32>() / n as f32;
                 cf += ratio.iter().filter(|r| (**r - 1.0).abs() > sched.epsilon).count() as f32 / n as f32;
                 let grads = losses.total.backward();
-                let mut g = flatten_grads(&self.net, &grads);
-                gn += clip_global_norm(&mut g, self.cfg.max_grad_norm);
-                self.adam.step(&mut self.params, &g, sched.learning_rate);
+                let (max_norm, lr) = (self.cfg.max_grad_norm, sched.learning_rate);
                 // The count always matches: `params` was flattened from this network.
-                match load_params(self.net.clone(), &self.params, true) {
-                    Ok(net) => self.net = net,
+                match gradient_step(self.net.clone(), &grads, &mut self.params, &mut self.adam, max_norm, lr) {
+                    Ok((net, norm)) => {
+                        self.net = net;
+                        gn += norm;
+                    }
                     Err(e) => tracing::error!("{e}"),
                 }
                 count += 1;

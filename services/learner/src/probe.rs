@@ -16,7 +16,7 @@
 
 use crate::config::NetConfig;
 use crate::net::PolicyNet;
-use crate::ppo::{clip_global_norm, flatten_grads, flatten_params, load_params, Adam};
+use crate::ppo::{flatten_params, gradient_step, observation_tensors, Adam};
 use crate::train::TrainError;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -148,18 +148,7 @@ pub struct ProbeScore {
 }
 
 fn batch_tensors(d: &ProbeData, idx: &[usize], dev: &Device) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
-    let n = idx.len();
-    let (mut m, mut s, mut c) = (Vec::with_capacity(n * OBS_MAP_LEN), Vec::new(), Vec::new());
-    for &i in idx {
-        m.extend_from_slice(&d.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN]);
-        s.extend_from_slice(&d.states[i * STATE_LEN..(i + 1) * STATE_LEN]);
-        c.extend_from_slice(&d.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
-    }
-    (
-        Tensor::<4>::from_data(TensorData::new(m, [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), dev),
-        Tensor::<2>::from_data(TensorData::new(s, [n, STATE_LEN]), dev),
-        Tensor::<2>::from_data(TensorData::new(c, [n, COMMAND_LEN]), dev),
-    )
+    observation_tensors(&d.maps, &d.states, &d.commands, idx, dev)
 }
 
 /// Trains a fresh network of `cfg` on `train` for `epochs` and scores it on `test`.
@@ -206,10 +195,7 @@ pub fn run(
                 }
             };
             let grads = loss.backward();
-            let mut g = flatten_grads(&net, &grads);
-            clip_global_norm(&mut g, 1.0);
-            adam.step(&mut params, &g, 1e-3);
-            net = load_params(net, &params, true)?;
+            net = gradient_step(net, &grads, &mut params, &mut adam, 1.0, 1e-3)?.0;
             seen += n;
         }
     }

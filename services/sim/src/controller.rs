@@ -28,12 +28,20 @@ impl GoalSeeker {
         let g = (gx * gx + gy * gy).sqrt();
         let speed = self.cruise_speed.min((2.0 * self.braking * g).sqrt());
         let (dx, dy) = if g > 1e-6 { (gx / g, gy / g) } else { (0.0, 0.0) };
-        let mut a = [self.gain * (dx * speed - vx), self.gain * (dy * speed - vy)];
-        let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
-        if n > a_max {
-            a = [a[0] * a_max / n, a[1] * a_max / n];
-        }
+        let a = track_velocity([dx * speed, dy * speed], [vx, vy], self.gain, a_max);
         [a[0] / a_max, a[1] / a_max]
+    }
+}
+
+/// The velocity-tracking law of the hand-written pilots: `gain (u - v)`, its norm clipped to
+/// `a_max` (m/s^2).
+pub fn track_velocity(u: [f32; 2], v: [f32; 2], gain: f32, a_max: f32) -> [f32; 2] {
+    let a = [gain * (u[0] - v[0]), gain * (u[1] - v[1])];
+    let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
+    if n > a_max {
+        [a[0] * a_max / n, a[1] * a_max / n]
+    } else {
+        a
     }
 }
 

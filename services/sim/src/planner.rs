@@ -12,7 +12,7 @@
 //! the simulator.
 
 use crate::config::SimConfig;
-use crate::controller::GoalSeeker;
+use crate::controller::{track_velocity, GoalSeeker};
 use crate::env::Env;
 use std::fmt;
 use std::str::FromStr;
@@ -170,26 +170,14 @@ impl SensorPlanner {
     /// The velocity the planner chooses, m/s in H.
     pub fn choose(&self, map: &[f32], state: &[f32], command: &[f32]) -> [f32; 2] {
         let v = [state[0], state[1]];
-        let g = [command[0], command[1]];
-        let dist = (g[0] * g[0] + g[1] * g[1]).sqrt();
+        let goal = GoalTerms::new([command[0], command[1]], self.braking);
         let points = self.points(map, v);
-        let cap = (2.0 * self.braking * dist).sqrt();
-        let gdir = if dist > 1e-6 { [g[0] / dist, g[1] / dist] } else { [0.0, 0.0] };
         let vnorm = (v[0] * v[0] + v[1] * v[1]).sqrt();
-        let top = self.speeds.iter().copied().fold(0.0, f32::max);
+        // A stop (no heading change), then the goal-seeking candidates.
         let mut best = ([0.0, 0.0], self.hazard([0.0, 0.0], v, &points));
-        // The candidates: a stop, straight at the goal as fast as it can still stop there, and
-        // `headings` x `speeds`.
-        let direct = std::iter::once((gdir, cap.min(top)));
-        let fan = (0..self.headings).flat_map(|h| {
-            let a = std::f32::consts::TAU * h as f32 / self.headings as f32;
-            self.speeds.iter().map(move |&s| ([a.cos(), a.sin()], s))
-        });
-        for (dir, s) in direct.chain(fan) {
+        for (dir, s) in goal.candidates(self.headings, &self.speeds) {
             let u = [dir[0] * s, dir[1] * s];
-            // Progress counts up to the speed that can still stop at the goal; faster costs
-            // more than it gains, so near the goal only a hazard makes the drone move fast.
-            let progress = (u[0] * gdir[0] + u[1] * gdir[1]).min(cap) - self.w_overspeed * (s - cap).max(0.0);
+            let progress = goal.progress(u, s, self.w_overspeed);
             let turn = if vnorm > 0.5 {
                 let cos = ((dir[0] * v[0] + dir[1] * v[1]) / vnorm).clamp(-1.0, 1.0);
                 cos.acos()
@@ -207,11 +195,7 @@ impl SensorPlanner {
     /// Action in [-1, 1]^2 (acceleration / `a_max`) for one observation.
     pub fn act(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> [f32; 2] {
         let u = self.choose(map, state, command);
-        let mut a = [self.gain * (u[0] - state[0]), self.gain * (u[1] - state[1])];
-        let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
-        if n > a_max {
-            a = [a[0] * a_max / n, a[1] * a_max / n];
-        }
+        let a = track_velocity(u, [state[0], state[1]], self.gain, a_max);
         [a[0] / a_max, a[1] / a_max]
     }
 }
@@ -293,21 +277,13 @@ impl PrivilegedPlanner {
                     .collect(),
             );
         }
-        let goal = env.goal();
-        let g = [goal[0] - p0[0], goal[1] - p0[1]];
-        let dist = g[0].hypot(g[1]);
-        let gdir = if dist > 1e-6 { [g[0] / dist, g[1] / dist] } else { [0.0, 0.0] };
-        let cap = (2.0 * self.braking * dist).sqrt();
-        let top = self.speeds.iter().copied().fold(0.0, f32::max);
+        let target = env.goal();
+        let goal = GoalTerms::new([target[0] - p0[0], target[1] - p0[1]], self.braking);
         let rollout = |u: [f32; 2]| -> f32 {
             let (mut p, mut v) = (p0, v0);
             let mut cost = 0.0;
             for (k, t) in (1..=steps).map(|k| (k, k as f32 * self.step_s)) {
-                let mut a = [self.gain * (u[0] - v[0]), self.gain * (u[1] - v[1])];
-                let n = a[0].hypot(a[1]);
-                if n > a_max {
-                    a = [a[0] * a_max / n, a[1] * a_max / n];
-                }
+                let a = track_velocity(u, v, self.gain, a_max);
                 v = [v[0] + a[0] * self.step_s, v[1] + a[1] * self.step_s];
                 p = [p[0] + v[0] * self.step_s, p[1] + v[1] * self.step_s];
                 let mut clear = world.static_distance(p);
@@ -327,17 +303,11 @@ impl PrivilegedPlanner {
             }
             cost
         };
-        let candidates = std::iter::once(([0.0, 0.0], 0.0)).chain(std::iter::once((gdir, cap.min(top)))).chain(
-            (0..self.headings).flat_map(|h| {
-                let a = std::f32::consts::TAU * h as f32 / self.headings as f32;
-                self.speeds.iter().map(move |&s| ([a.cos(), a.sin()], s))
-            }),
-        );
-        let mut best = ([0.0, 0.0], f32::INFINITY);
-        for (dir, s) in candidates {
+        // A stop, then the goal-seeking candidates.
+        let mut best = ([0.0, 0.0], rollout([0.0, 0.0]));
+        for (dir, s) in goal.candidates(self.headings, &self.speeds) {
             let u = [dir[0] * s, dir[1] * s];
-            let progress = (u[0] * gdir[0] + u[1] * gdir[1]).min(cap) - self.w_overspeed * (s - cap).max(0.0);
-            let cost = rollout(u) - progress;
+            let cost = rollout(u) - goal.progress(u, s, self.w_overspeed);
             if cost < best.1 {
                 best = (u, cost);
             }
@@ -350,12 +320,44 @@ impl PrivilegedPlanner {
         let u = self.choose(env);
         let d = env.drone();
         let a_max = env.config().drone.a_max;
-        let mut a = [self.gain * (u[0] - d.vel[0]), self.gain * (u[1] - d.vel[1])];
-        let n = a[0].hypot(a[1]);
-        if n > a_max {
-            a = [a[0] * a_max / n, a[1] * a_max / n];
-        }
+        let a = track_velocity(u, [d.vel[0], d.vel[1]], self.gain, a_max);
         [a[0] / a_max, a[1] / a_max]
+    }
+}
+
+/// The goal's part of both planners' scoring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GoalTerms {
+    /// Unit vector to the goal (0 on it).
+    dir: [f32; 2],
+    /// The speed from which the drone can still stop at the goal, m/s.
+    cap: f32,
+}
+
+impl GoalTerms {
+    /// For the goal vector `g` (m) and the planned deceleration `braking` (m/s^2).
+    fn new(g: [f32; 2], braking: f32) -> Self {
+        let dist = (g[0] * g[0] + g[1] * g[1]).sqrt();
+        let dir = if dist > 1e-6 { [g[0] / dist, g[1] / dist] } else { [0.0, 0.0] };
+        Self { dir, cap: (2.0 * braking * dist).sqrt() }
+    }
+
+    /// The moving candidates as (direction, speed): straight at the goal as fast as it can
+    /// still stop there (at most the top speed), then `headings` directions x `speeds`.
+    fn candidates<'a>(&self, headings: usize, speeds: &'a [f32]) -> impl Iterator<Item = ([f32; 2], f32)> + 'a {
+        let top = speeds.iter().copied().fold(0.0, f32::max);
+        let fan = (0..headings).flat_map(move |h| {
+            let a = std::f32::consts::TAU * h as f32 / headings as f32;
+            speeds.iter().map(move |&s| ([a.cos(), a.sin()], s))
+        });
+        std::iter::once((self.dir, self.cap.min(top))).chain(fan)
+    }
+
+    /// The progress credit of velocity `u` of speed `s`: it counts up to the speed that can
+    /// still stop at the goal, and faster costs `w_overspeed` per m/s more than it gains, so
+    /// near the goal only a hazard makes the drone move fast.
+    fn progress(&self, u: [f32; 2], s: f32, w_overspeed: f32) -> f32 {
+        (u[0] * self.dir[0] + u[1] * self.dir[1]).min(self.cap) - w_overspeed * (s - self.cap).max(0.0)
     }
 }
 

@@ -174,14 +174,8 @@ fn handle(ap: &Mutex<Autopilot>, link: &Link, msg: MavMessage, loss: Duration) {
 
 /// The autopilot's own velocity loop (PX4's, simplified): `a = 1.5 (v_sp - v)`, at most 3 m/s^2.
 /// Holding zero velocity is the brake of AUTO_LOITER.
-fn track_velocity(v_sp: [f32; 2], v: [f32; 2]) -> [f32; 2] {
-    let a = [1.5 * (v_sp[0] - v[0]), 1.5 * (v_sp[1] - v[1])];
-    let n = a[0].hypot(a[1]);
-    if n > 3.0 {
-        [a[0] * 3.0 / n, a[1] * 3.0 / n]
-    } else {
-        a
-    }
+fn autopilot_velocity_loop(v_sp: [f32; 2], v: [f32; 2]) -> [f32; 2] {
+    crate::controller::track_velocity(v_sp, v, 1.5, 3.0)
 }
 
 fn put<T: serde::Serialize>(p: &zenoh::pubsub::Publisher<'_>, msg: &T) {
@@ -280,8 +274,8 @@ fn fly(
             let v = env.drone().vel;
             let a = match setpoint {
                 Some((_, Target::Accel(acc))) if offboard => [acc[0], acc[1]],
-                Some((_, Target::Velocity(vs))) if offboard => track_velocity([vs[0], vs[1]], [v[0], v[1]]),
-                _ => track_velocity([0.0; 2], [v[0], v[1]]),
+                Some((_, Target::Velocity(vs))) if offboard => autopilot_velocity_loop([vs[0], vs[1]], [v[0], v[1]]),
+                _ => autopilot_velocity_loop([0.0; 2], [v[0], v[1]]),
             };
             let info = env.step([a[0] / a_max, a[1] / a_max]);
             if let Some(m) = info.metrics {
