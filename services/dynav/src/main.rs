@@ -179,7 +179,7 @@ struct SimArgs {
     /// Number of simulated agents.
     #[arg(long, default_value_t = 4)]
     agents: u32,
-    /// Scenario: train, or 1..5 (Table III).
+    /// Scenario: train, mix, or 1..5 (Table III).
     #[arg(long, default_value = "1")]
     scenario: String,
     /// Ask this policy (dynav/policy/{name}/act) for actions; default: the built-in straight-to-goal controller.

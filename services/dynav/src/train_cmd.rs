@@ -66,6 +66,10 @@ pub struct RunArgs {
     /// Env-step budget (overrides [run] total_env_steps, also on resume).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Fine-tune: start from this checkpoint's weights with a fresh optimiser, counters and
+    /// schedules (overrides [run] init_from; the networks must match).
+    #[arg(long, value_name = "CHECKPOINT", conflicts_with = "resume")]
+    pub init_from: Option<PathBuf>,
     /// Network preset (overrides [net]).
     #[arg(long)]
     pub preset: Option<String>,
@@ -110,7 +114,7 @@ pub struct WorkerArgs {
     /// Seed of the envs and the sampling (give each worker its own).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Scenario: train or 1..5.
+    /// Scenario: train, mix or 1..5.
     #[arg(long, default_value = "train")]
     pub scenario: String,
     /// Decisions per chunk (the learner's [ppo] time_horizon).
@@ -181,6 +185,9 @@ fn train_config(args: &RunArgs) -> Result<TrainConfig> {
     }
     if let Some(e) = args.envs {
         cfg.workers.envs = e;
+    }
+    if let Some(p) = &args.init_from {
+        cfg.run.init_from = Some(p.display().to_string());
     }
     cfg.validate()?;
     Ok(cfg)

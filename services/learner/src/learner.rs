@@ -116,6 +116,30 @@ fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
     std::fs::write(path, text).map_err(|e| TrainError::io(path, e))
 }
 
+/// Loads the weights of the checkpoint at `path` into `trainer` (a fine-tuning start); returns its
+/// value-target statistics when this run normalises values.
+fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Option<ValueNorm>, TrainError> {
+    let c = Checkpoint::load(path)?;
+    let bad = |detail: String| TrainError::Checkpoint { path: path.display().to_string(), detail };
+    let theirs = TrainConfig::from_toml(&c.meta.config_toml).map_err(|e| bad(format!("its config: {e}")))?;
+    if theirs.net != cfg.net {
+        return Err(bad(format!(
+            "its network differs from this run's [net], so its weights cannot start it (its [net]: {:?}; this run's: {:?})",
+            theirs.net, cfg.net
+        )));
+    }
+    let mut adam = trainer.adam.clone();
+    adam.m = vec![0.0; c.params.len()];
+    adam.v = vec![0.0; c.params.len()];
+    adam.t = 0;
+    trainer
+        .restore(c.params, adam)
+        .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
+    let RunCounters { version, env_steps, .. } = c.meta.counters;
+    tracing::info!(version, env_steps, "network initialised from {}", path.display());
+    Ok(if cfg.ppo.normalize_values { c.meta.value_norm } else { None })
+}
+
 impl Learner {
     /// Builds (or, with `resume`, restores) the learner and writes the current model to
     /// `policy.onnx`.
@@ -175,6 +199,8 @@ impl Learner {
             counters = c.meta.counters;
             let RunCounters { version, env_steps, updates, .. } = counters;
             tracing::info!(version, env_steps, updates, "resumed {}", run.checkpoint().display());
+        } else if let Some(from) = &cfg.run.init_from {
+            value_norm = init_from(&mut trainer, &cfg, Path::new(from))?.unwrap_or_default();
         }
         write_file(&run.config(), &cfg.to_toml())?;
         write_file(&run.sim(), &toml::to_string(&opts.sim).unwrap_or_default())?;
@@ -680,5 +706,54 @@ mod tests {
         let mut raw = RolloutBuffer::default();
         append_chunk(&mut raw, &chunk, 0.5, 1.0, None);
         assert_eq!(raw.advantages, vec![1.0 + 0.5 * -0.5 - 0.5 + 0.5 * (-10.0 + 0.5), -9.5]);
+    }
+
+    fn options(dir: &Path, cfg: TrainConfig) -> LearnerOptions {
+        LearnerOptions {
+            run_dir: dir.to_path_buf(),
+            config: cfg,
+            sim: SimConfig::default(),
+            resume: false,
+            total_env_steps: None,
+            progress: false,
+        }
+    }
+
+    /// A fine-tuning run starts from the source's weights and value statistics, with its own
+    /// fresh counters and optimiser; a source with another network is refused by name.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn init_from_copies_the_weights_and_refuses_another_network() {
+        let tmp = std::env::temp_dir().join(format!("dynav-init-from-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let mut cfg = TrainConfig { net: crate::NetConfig::preset(crate::config::Preset::Tiny), ..Default::default() };
+        cfg.run.seed = 3;
+        let mut source = Learner::prepare(options(&tmp.join("a"), cfg.clone())).unwrap();
+        source.value_norm.update(&[2.0, 4.0, 9.0]);
+        source.counters.env_steps = 12_345;
+        source.counters.version = 7;
+        source.trainer.adam.t = 99;
+        source.checkpoint(1.0).unwrap();
+        let ckpt = source.run.checkpoint();
+
+        let mut fresh = cfg.clone();
+        fresh.run.seed = 4;
+        let other = Learner::prepare(options(&tmp.join("b"), fresh.clone())).unwrap();
+        assert_ne!(other.trainer.params, source.trainer.params, "another seed draws other weights");
+        fresh.run.init_from = Some(ckpt.display().to_string());
+        let tuned = Learner::prepare(options(&tmp.join("c"), fresh.clone())).unwrap();
+        assert_eq!(tuned.trainer.params, source.trainer.params);
+        assert_eq!(tuned.value_norm, source.value_norm);
+        assert_eq!((tuned.counters.version, tuned.counters.env_steps, tuned.trainer.adam.t), (1, 0, 0));
+        assert!(tuned.trainer.adam.m.iter().chain(&tuned.trainer.adam.v).all(|x| *x == 0.0));
+        assert!(tuned.run.config().exists());
+        let written = std::fs::read_to_string(tuned.run.config()).unwrap();
+        assert!(written.contains("init_from"), "the run's config.toml says where it started: {written}");
+
+        let mut small = fresh;
+        small.net = crate::NetConfig::preset(crate::config::Preset::Small);
+        let e = Learner::prepare(options(&tmp.join("d"), small)).unwrap_err();
+        assert!(e.to_string().contains("network differs"), "{e}");
+        let _ = std::fs::remove_dir_all(&tmp);
     }
 }

@@ -175,8 +175,14 @@ pub struct RunConfig {
     pub seed: u64,
     /// Env steps learned from before the run ends.
     pub total_env_steps: u64,
-    /// Training scenario: `train` or `1`..`5`.
+    /// Training scenario: `train`, `mix` or `1`..`5`.
     pub scenario: String,
+    /// Start from this checkpoint's network weights (and value-target statistics) instead of a
+    /// fresh network: a fine-tuning run. Its optimiser, counters and schedules start fresh; its
+    /// `[net]` must equal this run's. Relative paths are taken from the working directory.
+    /// Ignored on resume (the run's own checkpoint holds the weights then).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<String>,
 }
 
 impl Default for RunConfig {
@@ -187,6 +193,7 @@ impl Default for RunConfig {
             seed: 1,
             total_env_steps: 3_000_000,
             scenario: "train".into(),
+            init_from: None,
         }
     }
 }

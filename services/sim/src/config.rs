@@ -28,6 +28,8 @@ pub struct SimConfig {
     pub goal: GoalConfig,
     /// The paper's training arena generator.
     pub arena: ArenaConfig,
+    /// The `mix` training scenario: the paper's arena mixed with benchmark-like wandering worlds.
+    pub mix: MixConfig,
     /// Domain randomisation ranges (sampled per episode).
     pub randomization: RandomizationConfig,
 }
@@ -95,6 +97,19 @@ impl SimConfig {
         }
         if a.static_count[0] > a.static_count[1] {
             return bad("arena.static_count must be [min, max] with min <= max".into());
+        }
+        let m = &self.mix;
+        if !(0.0..=1.0).contains(&m.arena_probability) {
+            return bad(format!("mix.arena_probability must be in [0, 1], got {}", m.arena_probability));
+        }
+        if !(m.dynamic_speed[0] <= m.dynamic_speed[1] && m.dynamic_speed[0] >= 0.0) {
+            return bad(format!(
+                "mix.dynamic_speed must be [min, max] with 0 <= min <= max, got {:?}",
+                m.dynamic_speed
+            ));
+        }
+        if m.dynamic_count[0] > m.dynamic_count[1] || m.static_count[0] > m.static_count[1] {
+            return bad("mix.dynamic_count and mix.static_count must be [min, max] with min <= max".into());
         }
         for (name, r) in [
             ("randomization.lag_s", self.randomization.lag_s),
@@ -259,6 +274,30 @@ impl Default for ArenaConfig {
             cylinder_radius: [0.2, 0.8],
             goal_clearance: 1.0,
         }
+    }
+}
+
+/// The `mix` training scenario (issue 10, item 5). Each episode is the paper's arena with
+/// probability `arena_probability`; otherwise a wandering world like the benchmark's (20 m side,
+/// start and goal at least 10 m apart, obstacles that wander and bounce), with its dynamic and
+/// static counts drawn uniformly from the ranges below, so that training sees every density from
+/// empty to beyond scenario 3. The shapes and sizes come from `[arena]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MixConfig {
+    /// Probability that an episode is the paper's training arena.
+    pub arena_probability: f32,
+    /// Dynamic obstacle count range of a wandering world, inclusive.
+    pub dynamic_count: [u32; 2],
+    /// Static obstacle count range of a wandering world, inclusive.
+    pub static_count: [u32; 2],
+    /// Speed range of the wandering obstacles, m/s.
+    pub dynamic_speed: [f32; 2],
+}
+
+impl Default for MixConfig {
+    fn default() -> Self {
+        Self { arena_probability: 0.25, dynamic_count: [0, 40], static_count: [0, 30], dynamic_speed: [0.0, 4.0] }
     }
 }
 

@@ -13,6 +13,9 @@ pub enum Scenario {
     Training,
     /// Benchmark scenario 1..=5 of Table III.
     Benchmark(u8),
+    /// Training: the paper's arena mixed with benchmark-like wandering worlds of random density
+    /// (`[mix]` of the sim config).
+    Mix,
 }
 
 /// How the dynamic obstacles of a world move.
@@ -50,13 +53,14 @@ impl std::str::FromStr for Scenario {
     fn from_str(s: &str) -> Result<Self, SimError> {
         match s.trim().to_ascii_lowercase().as_str() {
             "train" | "training" => Ok(Scenario::Training),
+            "mix" => Ok(Scenario::Mix),
             other => {
                 let digits = other.trim_start_matches("scenario").trim_start_matches('s');
                 match digits.parse::<u8>() {
                     Ok(n @ 1..=5) => Ok(Scenario::Benchmark(n)),
-                    _ => {
-                        Err(SimError::Config(format!("unknown scenario {s:?}: expected train, or 1..5 (also s1..s5)")))
-                    }
+                    _ => Err(SimError::Config(format!(
+                        "unknown scenario {s:?}: expected train, mix, or 1..5 (also s1..s5)"
+                    ))),
                 }
             }
         }
@@ -67,6 +71,7 @@ impl std::fmt::Display for Scenario {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Scenario::Training => write!(f, "train"),
+            Scenario::Mix => write!(f, "mix"),
             Scenario::Benchmark(n) => write!(f, "s{n}"),
         }
     }
@@ -148,13 +153,28 @@ pub fn edge_spawn<R: Rng>(half: f32, radius: f32, target: [f32; 2], aim: f32, rn
     (pos, dir)
 }
 
+/// The benchmark's wandering motion at `speed`.
+fn wander(speed: [f32; 2]) -> Motion {
+    Motion::Wander { speed, turn_rate: 1.5, change_s: [0.5, 2.0] }
+}
+
 /// Draws an episode layout for `scenario`.
 pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Result<Layout, SimError> {
     let a = &cfg.arena;
     let alt = cfg.drone.altitude;
     let clearance = a.goal_clearance.max(cfg.drone.radius);
     for _attempt in 0..50 {
-        let (side, n_static, n_dynamic, motion, min_goal) = match scenario {
+        let world_kind = match scenario {
+            Scenario::Mix if rng.random_bool(cfg.mix.arena_probability.clamp(0.0, 1.0) as f64) => Scenario::Training,
+            other => other,
+        };
+        let (side, n_static, n_dynamic, motion, min_goal) = match world_kind {
+            Scenario::Mix => {
+                let m = &cfg.mix;
+                let st = rng.random_range(m.static_count[0]..=m.static_count[1].max(m.static_count[0]));
+                let dy = rng.random_range(m.dynamic_count[0]..=m.dynamic_count[1].max(m.dynamic_count[0]));
+                (BENCHMARK_SIDE, st, dy, wander(m.dynamic_speed), BENCHMARK_MIN_GOAL_DISTANCE)
+            }
             Scenario::Training => {
                 let side = uniform(rng, a.side);
                 let per100 = if a.static_count[1] > a.static_count[0] {
@@ -168,8 +188,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
             }
             Scenario::Benchmark(k) => {
                 let (dy, st) = BENCHMARK_COUNTS[(k.clamp(1, 5) - 1) as usize];
-                let motion = Motion::Wander { speed: [0.0, 4.0], turn_rate: 1.5, change_s: [0.5, 2.0] };
-                (BENCHMARK_SIDE, st, dy, motion, BENCHMARK_MIN_GOAL_DISTANCE)
+                (BENCHMARK_SIDE, st, dy, wander([0.0, 4.0]), BENCHMARK_MIN_GOAL_DISTANCE)
             }
         };
         let mut world = World::new(side);
@@ -270,6 +289,7 @@ pub fn advance_dynamics<R: Rng>(world: &mut World, motion: &Motion, dt: f32, dro
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::config::MixConfig;
     use rand::SeedableRng;
 
     #[test]
@@ -320,6 +340,42 @@ mod tests {
                 assert!(on_edge, "spawned on an edge: {:?}", o.pos);
             }
         }
+    }
+
+    #[test]
+    fn mix_draws_the_arena_and_wandering_worlds_of_every_density() {
+        let cfg = SimConfig::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (mut arena, mut wander, mut dense, mut empty) = (0, 0, 0, 0);
+        for _ in 0..400 {
+            let l = generate(Scenario::Mix, &cfg, &mut rng).unwrap();
+            match l.motion {
+                Motion::EdgeSpawn { .. } => {
+                    arena += 1;
+                    assert_eq!(l.world.dynamics.len() as u32, cfg.arena.dynamic_count);
+                }
+                Motion::Wander { speed, .. } => {
+                    wander += 1;
+                    assert_eq!(speed, cfg.mix.dynamic_speed);
+                    assert_eq!(l.world.half, BENCHMARK_SIDE / 2.0);
+                    let (dy, st) = (l.world.dynamics.len() as u32, l.world.statics.len() as u32);
+                    assert!(dy <= 40 && st <= 30, "{dy} dynamic, {st} static");
+                    let d = ((l.goal[0] - l.start[0]).powi(2) + (l.goal[1] - l.start[1]).powi(2)).sqrt();
+                    assert!(d >= BENCHMARK_MIN_GOAL_DISTANCE);
+                    dense += u32::from(dy >= 35 && st >= 25);
+                    empty += u32::from(dy <= 5 && st <= 4);
+                }
+            }
+        }
+        // 25 % arena: 100 expected, sd 8.7.
+        assert!((70..=130).contains(&arena), "{arena} arena episodes of 400");
+        assert_eq!(arena + wander, 400);
+        assert!(dense > 0 && empty > 0, "densities from empty ({empty}) to beyond s3 ({dense})");
+        let only_arena = SimConfig { mix: MixConfig { arena_probability: 1.0, ..MixConfig::default() }, ..cfg.clone() };
+        let l = generate(Scenario::Mix, &only_arena, &mut rng).unwrap();
+        assert!(matches!(l.motion, Motion::EdgeSpawn { .. }));
+        assert_eq!("mix".parse::<Scenario>().unwrap(), Scenario::Mix);
+        assert_eq!(Scenario::Mix.to_string(), "mix");
     }
 
     #[test]
