@@ -10,7 +10,8 @@
 //! MAVLink framing and the PX4 messages (`dynav_proto::mav`, shared with the simulator's virtual
 //! drone) and the ENU/NED conversions (`dynav_proto::frames`) are in the proto crate.
 //! * [`config`]: the bridge's TOML config.
-//! * [`bridge`]: the service.
+//! * [`bridge`]: the service: [`bridge::start`] and the running [`bridge::Bridge`]; its jobs (sensors,
+//!   policy loop, setpoint loop, MAVLink receive) are private submodules sharing one state.
 
 pub mod bridge;
 pub mod config;
