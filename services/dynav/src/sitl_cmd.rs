@@ -7,18 +7,13 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use dynav_bridge::bridge;
 use dynav_bridge::config::BridgeConfig;
-use dynav_bridge::ros::RosLayout;
-use dynav_learner::eval::evaluate;
-use dynav_policy::PolicyClient;
+use dynav_learner::sitl::{self, PolicySource, SitlConfig};
 use dynav_proto::bus::{self, BusConfig};
-use dynav_proto::stop::Stop;
 use dynav_sim::scenario::Scenario;
-use dynav_sim::service::{aggregate, format_episodes};
+use dynav_sim::service::format_episodes;
 use dynav_sim::virtual_drone::{self, VirtualDroneConfig};
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
-use std::time::Duration;
 
 /// Fly a benchmark scenario through the whole flight stack: virtual drones (sim + MAVLink
 /// autopilot + ROS 2 sensor topics), bridges, and a policy server.
@@ -138,139 +133,58 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     if !matches!(scenario, Scenario::Benchmark(_)) {
         bail!("--scenario must be a benchmark scenario 1..5");
     }
-    let drones = args.drones.clamp(1, args.episodes.max(1));
     let tmp = std::env::temp_dir().join(format!("dynav-sitl-{}", std::process::id()));
-    let result = rt.block_on(sitl(&args, sim, scenario, drones, &tmp));
-    let _ = std::fs::remove_dir_all(&tmp);
-    result
-}
-
-async fn sitl(
-    args: &SitlArgs,
-    sim: dynav_sim::config::SimConfig,
-    scenario: Scenario,
-    drones: usize,
-    tmp: &std::path::Path,
-) -> Result<()> {
-    let ground_port = bus::free_loopback_port()?;
-    let ground = format!("tcp/127.0.0.1:{ground_port}");
-    // The ground: a policy server, unless one is given.
-    let (server_session, server, policy, policy_ep) = match &args.policy_endpoint {
-        Some(ep) => (None, None, args.policy.clone(), ep.clone()),
-        None => {
-            let model = match &args.model {
-                Some(p) => p.clone(),
-                None => {
-                    std::fs::create_dir_all(tmp)?;
-                    let p = tmp.join("dynav-default.onnx");
-                    std::fs::write(&p, crate::demo_cmd::DEFAULT_MODEL)?;
-                    p
-                }
-            };
-            dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
-            let name = dynav_policy::model::PolicyModel::from_file(&model, &Default::default())?.meta().name.clone();
-            let s = bus::open(&BusConfig::peer(vec![ground.clone()], vec![])).await?;
-            let srv = dynav_learner::local::start_server(&s, &name, &model).await?;
-            (Some(s), Some(srv), name, ground.clone())
+    let policy = match (&args.policy_endpoint, &args.model) {
+        (Some(ep), _) => PolicySource::Remote { endpoint: ep.clone(), name: args.policy.clone() },
+        (None, Some(p)) => PolicySource::Serve(p.clone()),
+        (None, None) => {
+            std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+            let p = tmp.join("dynav-default.onnx");
+            std::fs::write(&p, crate::demo_cmd::DEFAULT_MODEL).with_context(|| format!("writing {}", p.display()))?;
+            PolicySource::Serve(p)
         }
     };
-    // The drone side: virtual drones on one session, bridges on another, both reaching the
-    // ground; the bridges also reach the drones' session (peers do not route for each other).
-    let drone_port = bus::free_loopback_port()?;
-    let drone_ep = format!("tcp/127.0.0.1:{drone_port}");
-    let drone_session = bus::open(&BusConfig::peer(vec![drone_ep.clone()], vec![policy_ep.clone()])).await?;
-    let bridge_session = bus::open(&BusConfig::peer(vec![], vec![policy_ep.clone(), drone_ep.clone()])).await?;
-    let base = bridge_base(&args.bridge_config)?;
-    eprintln!(
-        "dynav sitl: {} episodes of scenario {} on {drones} virtual drones, each flown by a bridge \
-         (MAVLink over UDP, ROS 2 topics over Zenoh) asking policy {policy:?} on {policy_ep}",
-        args.episodes, scenario
-    );
+    let cfg = SitlConfig {
+        sim,
+        scenario,
+        episodes: args.episodes,
+        drones: args.drones,
+        seed: args.seed,
+        policy,
+        bridge: bridge_base(&args.bridge_config)?,
+        compare: args.compare,
+    };
     let stop = stop_on_signals("finishing", Repeat::Ignore);
-    let mut bridges = Vec::new();
-    let mut handles = Vec::new();
-    for k in 0..drones {
-        let quota = args.episodes / drones + usize::from(k < args.episodes % drones);
-        let (bport, vport) = (bus::free_loopback_udp_port()?, bus::free_loopback_udp_port()?);
-        let mut bc = base.clone();
-        bc.agent_id = k as u32;
-        bc.policy = policy.clone();
-        bc.goal = None;
-        bc.ros.layout = RosLayout::Ros2dds { namespace: format!("uav{k}") };
-        bc.mavlink.listen = format!("127.0.0.1:{bport}");
-        bc.mavlink.peer = format!("127.0.0.1:{vport}");
-        // The virtual drones have no operator: the bridges engage them once everything is fresh.
-        bc.offboard.auto_engage = true;
-        bc.a_max = sim.drone.a_max;
-        bc.encoder = sim.encoder.clone();
-        let signing = bc.mavlink.link()?.signing;
-        bridges.push(bridge::start(&bridge_session, bc).await?);
-        let mut vc = VirtualDroneConfig::new(sim.clone());
-        vc.scenario = scenario;
-        vc.seed = args.seed;
-        vc.episodes = Some(quota as u64);
-        vc.agent_id = k as u32;
-        vc.points_key = format!("uav{k}/livox/lidar");
-        vc.odom_key = format!("uav{k}/Odometry");
-        vc.mavlink_listen = format!("127.0.0.1:{vport}");
-        vc.mavlink_peer = std::net::SocketAddr::from(([127, 0, 0, 1], bport));
-        vc.mavlink_signing = signing;
-        let (session, stop) = (drone_session.clone(), stop.clone());
-        handles.push(std::thread::spawn(move || virtual_drone::run(&session, &vc, &stop)));
-    }
-    let mut episodes = Vec::new();
-    let (mut losses, mut final_speeds) = (0, Vec::new());
-    for (k, h) in handles.into_iter().enumerate() {
-        let s = tokio::task::spawn_blocking(move || h.join())
-            .await?
-            .map_err(|_| anyhow::anyhow!("virtual drone {k} panicked"))??;
-        losses += s.offboard_losses;
-        final_speeds.push(s.final_speed);
-        episodes.extend(s.episodes.into_iter().map(|m| (k as u32, m)));
-    }
-    let mut engagements = 0;
-    let mut missed = 0;
-    let mut reasons: std::collections::BTreeMap<String, u64> = std::collections::BTreeMap::new();
-    for b in bridges {
-        for (_, t) in b.transitions() {
-            if let (dynav_bridge::failsafe::Mode::Nominal, dynav_bridge::failsafe::Mode::Hover(r)) = (&t.from, &t.to) {
-                *reasons.entry(r.to_string()).or_default() += 1;
-            }
+    eprintln!(
+        "dynav sitl: {} episodes of scenario {scenario} on {} virtual drones, each flown by a bridge \
+         (MAVLink over UDP, ROS 2 topics over Zenoh) asking {}",
+        cfg.episodes,
+        cfg.drones.clamp(1, cfg.episodes.max(1)),
+        match &cfg.policy {
+            PolicySource::Serve(p) => format!("a policy server of {}", p.display()),
+            PolicySource::Remote { endpoint, name } => format!("policy {name:?} on {endpoint}"),
         }
-        engagements += b.stats().engagements.load(Ordering::Relaxed);
-        missed += b.stats().policy_missed.load(Ordering::Relaxed);
-        b.shutdown().await;
-    }
-    out!("{}", format_episodes(&episodes));
-    outln!(
-        "bridge failsafe engagements {engagements} {reasons:?}, policy replies missed {missed}, offboard losses {losses}, final speeds {:?} m/s",
-        final_speeds.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>()
     );
-    let through_bridge = aggregate(episodes.iter().map(|(_, m)| m));
-    if args.compare {
-        let client = PolicyClient::new(&bridge_session, &policy, Duration::from_secs(5))?;
-        let (h, sim2) = (tokio::runtime::Handle::current(), Arc::new(sim.clone()));
-        let (n, seed) = (args.episodes, args.seed);
-        let flag = Stop::new();
-        let direct = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim2, scenario, n, drones, seed, &flag))
-            .await??;
-        if let Some((r, _)) = direct {
-            outln!(
-                "through the bridge: success {:.1}% ({} episodes); direct evaluation, same policy and seeds: {:.1}%; difference {:+.1} points",
-                through_bridge.success_rate * 100.0,
-                through_bridge.episodes,
-                r.summary.success_rate * 100.0,
-                (through_bridge.success_rate - r.summary.success_rate) * 100.0
-            );
-        }
-    }
-    let _ = bridge_session.close().await;
-    let _ = drone_session.close().await;
-    if let Some(srv) = server {
-        srv.shutdown().await;
-    }
-    if let Some(s) = server_session {
-        let _ = s.close().await;
+    let result = rt.block_on(sitl::run(&cfg, &stop));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let s = result?;
+    out!("{}", format_episodes(&s.episodes));
+    outln!(
+        "bridge failsafe engagements {} {:?}, policy replies missed {}, offboard losses {}, final speeds {:?} m/s",
+        s.failsafe_engagements,
+        s.hover_reasons,
+        s.policy_missed,
+        s.offboard_losses,
+        s.final_speeds.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>()
+    );
+    if let Some(d) = &s.direct {
+        outln!(
+            "through the bridge: success {:.1}% ({} episodes); direct evaluation, same policy and seeds: {:.1}%; difference {:+.1} points",
+            s.through_bridge.success_rate * 100.0,
+            s.through_bridge.episodes,
+            d.summary.success_rate * 100.0,
+            (s.through_bridge.success_rate - d.summary.success_rate) * 100.0
+        );
     }
     Ok(())
 }

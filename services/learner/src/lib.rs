@@ -42,6 +42,7 @@ pub mod local;
 pub mod net;
 pub mod ppo;
 pub mod probe;
+pub mod sitl;
 pub mod train;
 pub mod worker;
 
