@@ -163,6 +163,10 @@ pub struct EvalArgs {
     /// Simulator config (TOML); default: the embedded one.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
+    /// Mean speed of the benchmark's dynamic obstacles, m/s (Table IV): speeds are drawn from
+    /// [0, 2 MEAN] instead of the config's `[benchmark] dynamic_speed` (default [0, 4]).
+    #[arg(long, value_name = "MEAN")]
+    pub obstacle_speed: Option<f32>,
     /// Also write the results as JSON.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -330,13 +334,13 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 /// Formats evaluation results as a Table III-like table.
 pub fn format_results(results: &[ScenarioResult]) -> String {
     let mut s = String::from(
-        "scenario  episodes  success  95% interval    collision (static dynamic wall)  timeout  speed_m/s  R_l    time_s  versions\n",
+        "scenario  episodes  success  95% interval    collision (static dynamic wall)  timeout  speed_m/s  R_l    time_s  t_p_ms  versions\n",
     );
     for r in results {
         let (lo, hi) = r.success_interval();
         let a = &r.summary;
         s.push_str(&format!(
-            "{:<8}  {:>8}  {:>6.1}%  [{:>5.1}, {:>5.1}]%  {:>8.1}% ({:>5.1} {:>5.1} {:>5.1})%  {:>6.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {}..{}\n",
+            "{:<8}  {:>8}  {:>6.1}%  [{:>5.1}, {:>5.1}]%  {:>8.1}% ({:>5.1} {:>5.1} {:>5.1})%  {:>6.1}%  {:>9.2}  {:>5.2}  {:>6.2}  {:>6.3}  {}..{}\n",
             r.scenario,
             a.episodes,
             a.success_rate * 100.0,
@@ -350,6 +354,7 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
             a.average_speed,
             a.path_ratio,
             a.time_s,
+            r.processing.t_p_ms,
             r.versions[0],
             r.versions[1]
         ));
@@ -359,7 +364,14 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
 
 /// `dynav eval`.
 pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
-    let sim = Arc::new(load_sim(&args.sim_config)?);
+    let mut sim = load_sim(&args.sim_config)?;
+    if let Some(mean) = args.obstacle_speed {
+        if !(mean.is_finite() && mean >= 0.0) {
+            bail!("--obstacle-speed must be a speed >= 0 m/s, got {mean}");
+        }
+        sim.benchmark = dynav_sim::config::BenchmarkConfig::with_mean_speed(mean);
+    }
+    let sim = Arc::new(sim);
     if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
         bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
     }
@@ -385,10 +397,9 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     } else {
         let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
         dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
-        let model = dynav_policy::model::PolicyModel::from_file(model_path, &Default::default())
+        let mut model = dynav_policy::model::PolicyModel::from_file(model_path, &Default::default())
             .with_context(|| format!("loading {}", model_path.display()))?;
         let name = model.meta().name.clone();
-        drop(model);
         let port = bus::free_loopback_port().context("no free loopback port")?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let (a, b) = rt.block_on(async {
@@ -399,7 +410,8 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         let srv = rt.block_on(start_server(&a, &name, model_path))?;
         let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
         let results = run_all(&mut |sc| {
-            Ok(evaluate(&client, rt.handle(), sim.clone(), sc, args.episodes, args.envs, args.seed, &stop)?
+            let timing = Some(&mut model);
+            Ok(evaluate(&client, rt.handle(), sim.clone(), sc, args.episodes, args.envs, args.seed, &stop, timing)?
                 .map(|r| r.0))
         });
         rt.block_on(async {
@@ -413,11 +425,23 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             serde_json::json!({ "model": model_path, "policy": name }),
         )
     };
-    outln!("{what}, seeds from {}, deterministic actions", args.seed);
+    let [lo, hi] = sim.benchmark.dynamic_speed;
+    outln!("{what}, seeds from {}, deterministic actions, dynamic obstacles at {lo}..{hi} m/s", args.seed);
     out!("{}", format_results(&results));
+    if let Some(r) = results.first() {
+        let p = &r.processing;
+        let decide = if args.planner.is_some() { "planning" } else { "inference on one observation, in process" };
+        outln!(
+            "t_p (ms per decision, this machine, {}): encoder {:.3} + {decide} {:.3}",
+            r.scenario,
+            p.encoder_ms,
+            p.decide_ms
+        );
+    }
     if let Some(p) = &args.json {
         let mut v = json_name;
         v["seed"] = serde_json::json!(args.seed);
+        v["dynamic_speed"] = serde_json::json!(sim.benchmark.dynamic_speed);
         v["results"] = serde_json::to_value(&results)?;
         std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;
     }

@@ -128,14 +128,22 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
         let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
         assert_eq!(v["planner"], planner);
         assert_eq!(v["results"][0]["episodes"], 6);
-        (stdout, v["results"][0]["success_rate"].as_f64().expect("rate"))
+        assert!(stdout.contains("t_p_ms") && stdout.contains("t_p (ms per decision"), "{stdout}");
+        let rate = v["results"][0]["success_rate"].as_f64().expect("rate");
+        // Everything but the measured processing time repeats exactly on the same seeds.
+        let mut results = v["results"].clone();
+        for r in results.as_array_mut().expect("results") {
+            assert!(r["processing"]["t_p_ms"].as_f64().is_some_and(|t| t >= 0.0), "{r}");
+            r.as_object_mut().expect("object").remove("processing");
+        }
+        (results, rate)
     };
     // Hovering never reaches a goal; the blind flyer reaches some in the obstacle-free-ish s4.
     let (_, hover) = run("hover");
     assert_eq!(hover, 0.0);
     let (first, straight) = run("straight");
     assert!(straight > 0.0, "{first}");
-    // Same seeds, same episodes, same table.
+    // Same seeds, same episodes, same results.
     let (again, _) = run("straight");
     assert_eq!(first, again);
     let (_, sensor) = run("sensor");

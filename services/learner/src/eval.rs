@@ -1,20 +1,23 @@
 //! Deterministic evaluation on the benchmark scenarios (Table III) through the policy server:
 //! `episodes` episodes per scenario with a fixed seed set (episode `k` of env `i` has seed
-//! `episode_seed(seed, i, k)`), mean actions, the same metrics as `dynav sim`.
+//! `episode_seed(seed, i, k)`), mean actions, the same metrics as `dynav sim`, and the measured
+//! per-decision processing time `t_p` of Table III.
 
 use crate::train::TrainError;
 use crate::worker::{act_retrying, request_for};
+use dynav_policy::model::PolicyModel;
 use dynav_policy::PolicyClient;
 use dynav_proto::msg::dynav_msgs::ActRequest;
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
-use dynav_sim::env::EpisodeMetrics;
+use dynav_sim::env::{EpisodeMetrics, Profile, COMMAND_LEN, STATE_LEN};
 use dynav_sim::planner::Pilot;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::service::{aggregate, Aggregate};
 use dynav_sim::vec_env::VecEnv;
 use serde::Serialize;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// The result on one scenario: the simulator's [`Aggregate`] of its episodes (flattened into
 /// the same JSON object), the scenario and the policy versions that answered.
@@ -27,11 +30,30 @@ pub struct ScenarioResult {
     pub summary: Aggregate,
     /// Lowest and highest policy version that answered (`[0, 0]` for a hand-written pilot).
     pub versions: [u64; 2],
+    /// Measured processing time per decision.
+    pub processing: Processing,
+}
+
+/// Processing time per decision, measured during the evaluation on this machine (the paper's
+/// `t_p`: "the inference time for learning-based approaches or the combined perception and
+/// planning duration for optimization-based methods").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Processing {
+    /// The obstacle-map encoder (one lidar sub-scan into the map), mean ms per decision.
+    pub encoder_ms: f64,
+    /// Deciding, mean ms per decision: a pilot's planning, or a learned policy's inference on
+    /// one observation in this process (ONNX Runtime, the served model, batch 1). 0 if unmeasured.
+    pub decide_ms: f64,
+    /// Decisions the means are taken over (`decide` may be sampled: see [`evaluate`]).
+    pub decisions: u64,
+    /// `t_p`, ms: encoder + decide for methods that perceive through the map (learned
+    /// policies, the sensor planner), decide alone for the privileged and blind pilots.
+    pub t_p_ms: f64,
 }
 
 impl ScenarioResult {
-    fn new(scenario: Scenario, summary: Aggregate, versions: [u64; 2]) -> Self {
-        Self { scenario: scenario.to_string(), summary, versions }
+    fn new(scenario: Scenario, summary: Aggregate, versions: [u64; 2], processing: Processing) -> Self {
+        Self { scenario: scenario.to_string(), summary, versions, processing }
     }
 
     /// The 95 % Wilson score interval of the success rate.
@@ -63,6 +85,9 @@ pub fn wilson_interval(successes: u64, n: u64, z: f64) -> (f64, f64) {
 ///
 /// # Errors
 /// [`TrainError::Sim`] if the envs cannot be built.
+///
+/// With `timing`, the same model runs in this process on one observation (batch 1) at every
+/// [`TIMING_EVERY`]-th step, for `t_p`; its actions are not used.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     client: &PolicyClient,
@@ -73,11 +98,21 @@ pub fn evaluate(
     envs: usize,
     seed: u64,
     stop: &Stop,
+    mut timing: Option<&mut PolicyModel>,
 ) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
     let a_max = sim.drone.a_max;
     let mut versions = [u64::MAX, 0];
     let mut retries = 0;
+    let (mut step, mut inferred, mut infer_time) = (0u64, 0u64, Duration::ZERO);
     let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
+        if let (Some(model), true) = (timing.as_deref_mut(), step % TIMING_EVERY == 0) {
+            let (b, m) = (venv.batch(), venv.batch().maps.len() / venv.len());
+            let t = Instant::now();
+            model.run(1, &b.maps[..m], &b.states[..STATE_LEN], &b.commands[..COMMAND_LEN])?;
+            infer_time += t.elapsed();
+            inferred += 1;
+        }
+        step += 1;
         let req = request_for(venv.batch(), client.name(), ActRequest::MODE_DETERMINISTIC, 0)?;
         let Some(reply) = act_retrying(client, &req, rt, stop, &mut retries) else { return Ok(None) };
         versions = [versions[0].min(reply.policy_version), versions[1].max(reply.policy_version)];
@@ -85,7 +120,18 @@ pub fn evaluate(
             (0..venv.len()).map(|i| reply.accel_of(i).map_or([0.0, 0.0], |a| [a[0] / a_max, a[1] / a_max])).collect(),
         ))
     })?;
-    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, versions), all)))
+    Ok(run.map(|r| {
+        let decide_ms = if inferred > 0 { ms(infer_time) / inferred as f64 } else { 0.0 };
+        let processing = r.processing(decide_ms, inferred, true);
+        (ScenarioResult::new(scenario, r.summary, versions, processing), r.episodes)
+    }))
+}
+
+/// [`evaluate`] times one in-process inference every this many steps.
+pub const TIMING_EVERY: u64 = 5;
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
 }
 
 /// [`evaluate`] for a hand-written pilot instead of a served policy, on the same episodes.
@@ -102,13 +148,39 @@ pub fn evaluate_pilot(
     stop: &Stop,
 ) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
     let pilot = pilot.clone().for_sim(&sim);
+    let (mut decisions, mut spent) = (0u64, Duration::ZERO);
     let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
         if stop.is_stopped() {
             return Ok(None);
         }
-        Ok(Some((0..venv.len()).map(|i| pilot.act(venv.env(i))).collect()))
+        let t = Instant::now();
+        let actions = (0..venv.len()).map(|i| pilot.act(venv.env(i))).collect();
+        spent += t.elapsed();
+        decisions += venv.len() as u64;
+        Ok(Some(actions))
     })?;
-    Ok(run.map(|(agg, all)| (ScenarioResult::new(scenario, agg, [0, 0]), all)))
+    Ok(run.map(|r| {
+        let decide_ms = if decisions > 0 { ms(spent) / decisions as f64 } else { 0.0 };
+        let processing = r.processing(decide_ms, decisions, pilot.reads_map());
+        (ScenarioResult::new(scenario, r.summary, [0, 0], processing), r.episodes)
+    }))
+}
+
+/// What [`run_episodes`] measured.
+struct Run {
+    summary: Aggregate,
+    episodes: Vec<EpisodeMetrics>,
+    /// The envs' encoder time and decisions.
+    profile: Profile,
+}
+
+impl Run {
+    fn processing(&self, decide_ms: f64, decisions: u64, reads_map: bool) -> Processing {
+        let p = &self.profile;
+        let encoder_ms = if p.steps > 0 { p.encoder_ns as f64 * 1e-6 / p.steps as f64 } else { 0.0 };
+        let t_p_ms = if reads_map { encoder_ms + decide_ms } else { decide_ms };
+        Processing { encoder_ms, decide_ms, decisions, t_p_ms }
+    }
 }
 
 /// The episode loop shared by policies and pilots: `act` maps the envs (their batch of
@@ -121,11 +193,12 @@ fn run_episodes(
     envs: usize,
     seed: u64,
     mut act: impl FnMut(&VecEnv) -> Result<Option<Vec<[f32; 2]>>, TrainError>,
-) -> Result<Option<(Aggregate, Vec<EpisodeMetrics>)>, TrainError> {
+) -> Result<Option<Run>, TrainError> {
     let envs = envs.clamp(1, episodes.max(1));
     // Env i runs quota[i] episodes: the first `episodes % envs` envs one more.
     let quota: Vec<usize> = (0..envs).map(|i| episodes / envs + usize::from(i < episodes % envs)).collect();
     let mut venv = VecEnv::new(sim, scenario, envs, seed, 1)?;
+    venv.set_profiling(true);
     let mut done = vec![Vec::new(); envs];
     while done.iter().zip(&quota).any(|(d, q)| d.len() < *q) {
         let Some(actions) = act(&venv)? else { return Ok(None) };
@@ -136,14 +209,35 @@ fn run_episodes(
             }
         }
     }
-    let all: Vec<EpisodeMetrics> = done.into_iter().flatten().collect();
-    let agg = aggregate(all.iter());
-    Ok(Some((agg, all)))
+    let episodes: Vec<EpisodeMetrics> = done.into_iter().flatten().collect();
+    Ok(Some(Run { summary: aggregate(episodes.iter()), episodes, profile: venv.profile() }))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// t_p is measured, not assumed: the envs' encoder and the pilot's planning both take time,
+    /// and only a pilot that perceives through the map is charged for the encoder.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn processing_time_is_measured_and_charged_by_what_the_method_reads() {
+        let sim = Arc::new(SimConfig::default());
+        let run = |name: &str| {
+            let pilot: Pilot = name.parse().unwrap();
+            evaluate_pilot(&pilot, sim.clone(), Scenario::Benchmark(4), 2, 2, 1000, &Stop::new()).unwrap().unwrap().0
+        };
+        let straight = run("straight");
+        let p = straight.processing;
+        assert!(p.decisions > 20, "{p:?}");
+        assert!(p.encoder_ms > 0.0 && p.decide_ms > 0.0, "{p:?}");
+        assert_eq!(p.t_p_ms, p.decide_ms, "the blind flyer does not read the map");
+        let sensor = run("sensor").processing;
+        assert!((sensor.t_p_ms - (sensor.encoder_ms + sensor.decide_ms)).abs() < 1e-12, "{sensor:?}");
+        assert!(sensor.decide_ms > p.decide_ms, "planning costs more than flying straight: {sensor:?} vs {p:?}");
+        let json = serde_json::to_value(&straight).unwrap();
+        assert!(json["processing"]["t_p_ms"].as_f64().is_some(), "{json}");
+    }
 
     #[test]
     fn wilson_interval_by_hand() {

@@ -477,6 +477,7 @@ impl Learner {
                         ecfg.envs,
                         ecfg.seed,
                         &stop,
+                        None,
                     ) {
                         Ok(Some((r, _))) => results.push(r),
                         Ok(None) => return,

@@ -302,7 +302,7 @@ async fn direct(
     let client = PolicyClient::new(session, policy, Duration::from_secs(5)).map_err(SitlError::Client)?;
     let (h, sim) = (tokio::runtime::Handle::current(), Arc::new(cfg.sim.clone()));
     let (n, seed, scenario, stop) = (cfg.episodes, cfg.seed, cfg.scenario, stop.clone());
-    let r = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim, scenario, n, envs, seed, &stop))
+    let r = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim, scenario, n, envs, seed, &stop, None))
         .await
         .map_err(|_| SitlError::Panicked(u32::MAX))?
         .map_err(SitlError::Policy)?;

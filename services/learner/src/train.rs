@@ -151,6 +151,9 @@ pub enum TrainError {
     /// A policy client could not be created (the policy name cannot form a key).
     #[error("cannot create a client of the policy")]
     Client(#[from] dynav_policy::ClientError),
+    /// A policy model run in this process failed (the evaluation's timing inference).
+    #[error("the policy model failed")]
+    Model(#[from] dynav_policy::model::ModelError),
     /// An act request could not be built from a batch.
     #[error("cannot build an act request")]
     Request(#[source] dynav_proto::ProtoError),

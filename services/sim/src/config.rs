@@ -30,6 +30,8 @@ pub struct SimConfig {
     pub arena: ArenaConfig,
     /// The `mix` training scenario: the paper's arena mixed with benchmark-like wandering worlds.
     pub mix: MixConfig,
+    /// The benchmark scenarios' obstacle motion (Table III; Table IV varies the speed).
+    pub benchmark: BenchmarkConfig,
     /// Domain randomisation ranges (sampled per episode).
     pub randomization: RandomizationConfig,
 }
@@ -97,6 +99,13 @@ impl SimConfig {
         }
         if a.static_count[0] > a.static_count[1] {
             return bad("arena.static_count must be [min, max] with min <= max".into());
+        }
+        let b = &self.benchmark;
+        if !(b.dynamic_speed[0] <= b.dynamic_speed[1] && b.dynamic_speed[0] >= 0.0) {
+            return bad(format!(
+                "benchmark.dynamic_speed must be [min, max] with 0 <= min <= max, got {:?}",
+                b.dynamic_speed
+            ));
         }
         let m = &self.mix;
         if !(0.0..=1.0).contains(&m.arena_probability) {
@@ -298,6 +307,29 @@ pub struct MixConfig {
 impl Default for MixConfig {
     fn default() -> Self {
         Self { arena_probability: 0.25, dynamic_count: [0, 40], static_count: [0, 30], dynamic_speed: [0.0, 4.0] }
+    }
+}
+
+/// The benchmark scenarios' wandering obstacles. Their counts are Table III's and fixed; the
+/// speed range may be changed for the Table IV ablation (`dynav eval --obstacle-speed MEAN`
+/// sets `[0, 2 MEAN]`). The default keeps the benchmark's episodes as they are.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BenchmarkConfig {
+    /// Speed range of the wandering obstacles, uniform, m/s.
+    pub dynamic_speed: [f32; 2],
+}
+
+impl Default for BenchmarkConfig {
+    fn default() -> Self {
+        Self { dynamic_speed: [0.0, 4.0] }
+    }
+}
+
+impl BenchmarkConfig {
+    /// The speed range `[0, 2 mean]`, whose mean is `mean` (the default range has mean 2 m/s).
+    pub fn with_mean_speed(mean: f32) -> Self {
+        Self { dynamic_speed: [0.0, 2.0 * mean.max(0.0)] }
     }
 }
 

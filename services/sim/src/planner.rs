@@ -388,6 +388,12 @@ impl Pilot {
         }
     }
 
+    /// True if the pilot perceives through the obstacle map (so the encoder is part of its
+    /// processing time); false for pilots that read the true world or nothing.
+    pub fn reads_map(&self) -> bool {
+        matches!(self, Pilot::Sensor(_))
+    }
+
     /// The same pilot set up for `sim` (the planner's encoder geometry and decision rate).
     pub fn for_sim(self, sim: &SimConfig) -> Self {
         match self {

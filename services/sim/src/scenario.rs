@@ -188,7 +188,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
             }
             Scenario::Benchmark(k) => {
                 let (dy, st) = BENCHMARK_COUNTS[(k.clamp(1, 5) - 1) as usize];
-                (BENCHMARK_SIDE, st, dy, wander([0.0, 4.0]), BENCHMARK_MIN_GOAL_DISTANCE)
+                (BENCHMARK_SIDE, st, dy, wander(cfg.benchmark.dynamic_speed), BENCHMARK_MIN_GOAL_DISTANCE)
             }
         };
         let mut world = World::new(side);
@@ -320,6 +320,27 @@ mod tests {
                 assert!(s <= 4.0 && (0.05..=0.5).contains(&o.radius));
             }
         }
+    }
+
+    #[test]
+    fn the_benchmark_speed_override_changes_only_the_speeds() {
+        let cfg = SimConfig::default();
+        let slow = SimConfig { benchmark: crate::config::BenchmarkConfig::with_mean_speed(1.0), ..cfg.clone() };
+        assert_eq!(slow.benchmark.dynamic_speed, [0.0, 2.0]);
+        let draw = |c: &SimConfig| {
+            generate(Scenario::Benchmark(3), c, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4)).unwrap()
+        };
+        let (a, b) = (draw(&cfg), draw(&slow));
+        assert_eq!(a.start, b.start);
+        assert_eq!(a.goal, b.goal);
+        assert_eq!(a.world.statics.len(), b.world.statics.len());
+        let speed = |l: &Layout| {
+            l.world.dynamics.iter().map(|o| (o.vel[0].powi(2) + o.vel[1].powi(2)).sqrt()).sum::<f32>()
+                / l.world.dynamics.len() as f32
+        };
+        // Uniform speeds: the mean of 40 draws is near the range's middle.
+        assert!((speed(&a) - 2.0).abs() < 0.6 && (speed(&b) - 1.0).abs() < 0.3, "{} {}", speed(&a), speed(&b));
+        assert!(b.world.dynamics.iter().all(|o| (o.vel[0].powi(2) + o.vel[1].powi(2)).sqrt() <= 2.0 + 1e-5));
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! number of threads.
 
 use crate::config::SimConfig;
-use crate::env::{Env, EpisodeMetrics, COMMAND_LEN, STATE_LEN};
+use crate::env::{Env, EpisodeMetrics, Profile, COMMAND_LEN, STATE_LEN};
 use crate::scenario::Scenario;
 use crate::SimError;
 use rayon::prelude::*;
@@ -115,6 +115,27 @@ impl VecEnv {
     /// The env at `i`.
     pub fn env(&self, i: usize) -> &Env {
         &self.slots[i].env
+    }
+
+    /// Turns per-part timing on or off in every env (see [`Env::set_profiling`]).
+    pub fn set_profiling(&mut self, on: bool) {
+        for s in &mut self.slots {
+            s.env.set_profiling(on);
+        }
+    }
+
+    /// The per-part timing of every env, summed (zero while profiling is off).
+    pub fn profile(&self) -> Profile {
+        self.slots.iter().filter_map(|s| s.env.profile()).fold(Profile::default(), |a, p| Profile {
+            steps: a.steps + p.steps,
+            motion_ns: a.motion_ns + p.motion_ns,
+            dynamics_ns: a.dynamics_ns + p.dynamics_ns,
+            collision_ns: a.collision_ns + p.collision_ns,
+            lidar_ns: a.lidar_ns + p.lidar_ns,
+            encoder_ns: a.encoder_ns + p.encoder_ns,
+            reward_ns: a.reward_ns + p.reward_ns,
+            reset_ns: a.reset_ns + p.reset_ns,
+        })
     }
 
     /// The current batch (observations of the current step).
