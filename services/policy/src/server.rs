@@ -17,21 +17,32 @@
 //! A query for a policy this server does not serve gets a `STATUS_UNKNOWN_POLICY` reply from a
 //! catch-all queryable, which is declared incomplete so that Zenoh prefers any server that does
 //! serve the name.
+//!
+//! Each job is a submodule: `admission` (the act queryable: decode, check, queue or refuse),
+//! `batching` (the inference thread that forms and runs batches and swaps models between them,
+//! and the replier thread that answers them), `reload` (updates, the file watch, the swap checks
+//! and the status events) and `info` (the info queryable and the catch-alls). Each served policy
+//! has one `Served` state that its jobs share behind an `Arc`, and the server's `Shared`
+//! state holds them all. This module holds the shared state, the public API, [`start`], which
+//! builds the state and starts each job, and [`run`].
 
-use crate::model::{ModelError, ModelOptions, Outputs, PolicyModel};
-use crate::sampling;
-use dynav_proto::bus::{BusConfig, OpenError, ZenohContext, ZenohError};
+mod admission;
+mod batching;
+mod info;
+mod reload;
+
+use crate::model::{ModelError, ModelOptions, PolicyModel};
+use dynav_proto::bus::{BusConfig, OpenError, ZenohError};
 use dynav_proto::cdr;
-use dynav_proto::keys::{self, Key, KeyError, PolicyTopic};
-use dynav_proto::msg::dynav_msgs::{ActExchange, ActReply, ActRequest, PolicyInfo, PolicyStatus, PolicyUpdate};
+use dynav_proto::keys::{self, KeyError, PolicyTopic};
+use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, PolicyInfo, PolicyStatus};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
+use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime};
-use zenoh::Wait;
+use std::time::{Duration, Instant};
 
 /// Errors that stop the server from starting.
 #[derive(Debug, thiserror::Error)]
@@ -150,6 +161,7 @@ pub struct PolicyStats {
     pub refused: AtomicU64,
 }
 
+/// One admitted act query: decoded, checked, waiting for its batch.
 struct Job {
     query: zenoh::query::Query,
     request: ActRequest,
@@ -167,6 +179,10 @@ enum Work {
     Swap(Box<PolicyModel>),
 }
 
+/// The state of one served policy that its jobs share: admission queues into `jobs`, reload
+/// checks against `info` and `accepted` and queues swaps into `jobs`, the info queryable reads
+/// `info` and `stats`. The inference and replier threads hold their own handles to `stats` and
+/// `info`, never this struct: dropping the last `Served` drops `jobs`, which ends them.
 struct Served {
     name: String,
     jobs: SyncSender<Work>,
@@ -179,41 +195,48 @@ struct Served {
     path: PathBuf,
 }
 
+/// The state the server's jobs share.
+struct Shared {
+    /// Every served policy, by name.
+    policies: HashMap<String, Arc<Served>>,
+    /// Set by [`Server::shutdown`]; the file watchers end on it.
+    stop: AtomicBool,
+}
+
 /// A running server: its counters, and the means to stop it.
 pub struct Server {
-    served: Arc<HashMap<String, Arc<Served>>>,
-    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     threads: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl std::fmt::Debug for Server {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Server").field("policies", &self.served.keys().collect::<Vec<_>>()).finish()
+        f.debug_struct("Server").field("policies", &self.shared.policies.keys().collect::<Vec<_>>()).finish()
     }
 }
 
 impl Server {
     /// Counters of policy `name`.
     pub fn stats(&self, name: &str) -> Option<Arc<PolicyStats>> {
-        self.served.get(name).map(|s| s.stats.clone())
+        self.shared.policies.get(name).map(|s| s.stats.clone())
     }
 
     /// Version being served for `name`.
     pub fn version(&self, name: &str) -> Option<u64> {
-        self.served.get(name).and_then(|s| s.info.lock().ok().map(|i| i.version))
+        self.shared.policies.get(name).and_then(|s| s.info.lock().ok().map(|i| i.version))
     }
 
     /// Stops every task and thread and waits for them.
-    pub async fn shutdown(mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        for t in self.tasks.drain(..) {
+    pub async fn shutdown(self) {
+        let Server { shared, tasks, threads } = self;
+        shared.stop.store(true, Ordering::SeqCst);
+        for t in tasks {
             t.abort();
             let _ = t.await;
         }
         // Dropping the job senders ends the inference threads.
-        self.served = Arc::new(HashMap::new());
-        let threads = std::mem::take(&mut self.threads);
+        drop(shared);
         let _ = tokio::task::spawn_blocking(move || {
             for t in threads {
                 let _ = t.join();
@@ -233,70 +256,55 @@ fn error_reply(policy: &str, status: u8, message: String) -> Vec<u8> {
     encode(&ActReply::error(Header::new(now_ns(), ""), status, policy, message))
 }
 
-fn publish_status(s: &Served, event: u8, version: u64, detail: String) {
-    match event {
-        PolicyStatus::EVENT_REFUSED => tracing::warn!(policy = %s.name, version, "{detail}"),
-        _ => tracing::info!(policy = %s.name, version, "{detail}"),
+/// Loads the model of `src` at start-up (on a blocking thread); it must load and meet the
+/// contract.
+async fn load(src: &ModelSource, opts: &ModelOptions) -> Result<PolicyModel, ServerError> {
+    let opts = opts.clone();
+    let path = src.path.clone();
+    let model = tokio::task::spawn_blocking(move || PolicyModel::from_file(&path, &opts)).await?.map_err(|source| {
+        ServerError::Model { name: src.name.clone(), path: src.path.display().to_string(), source }
+    })?;
+    if model.meta().name != src.name {
+        tracing::info!(
+            "model {} was made as {:?} and is served as {:?}",
+            src.path.display(),
+            model.meta().name,
+            src.name
+        );
     }
-    let msg = PolicyStatus { header: Header::new(now_ns(), ""), policy: s.name.clone(), event, version, detail };
-    if let Err(e) = s.status.put(encode(&msg)).wait() {
-        tracing::warn!("cannot publish status: {e}");
-    }
+    Ok(model)
 }
 
-fn info_of(name: &str, m: &PolicyModel, max_batch: u32) -> PolicyInfo {
-    let meta = m.meta();
-    PolicyInfo {
-        header: Header::default(),
-        policy: name.to_string(),
-        version: meta.version,
-        preset: meta.preset.clone(),
-        a_max: meta.a_max,
-        obs_spec: meta.obs_spec.clone(),
-        obs_spec_hash: meta.obs_spec_hash.clone(),
-        onnx_sha256: m.sha256().to_string(),
-        input_names: m.input_names().to_vec(),
-        output_names: m.output_names().to_vec(),
-        max_batch,
-        served_requests: 0,
-        served_observations: 0,
+impl Served {
+    /// Loads the model of `src`, declares its status publisher, starts its inference and replier
+    /// threads (returned, to be joined) and announces it (`EVENT_SERVING`).
+    async fn open(
+        session: &zenoh::Session,
+        cfg: &ServerConfig,
+        src: &ModelSource,
+    ) -> Result<(Served, Vec<std::thread::JoinHandle<()>>), ServerError> {
+        let model = load(src, &cfg.options).await?;
+        let info = Arc::new(Mutex::new(info::info_of(&src.name, &model, cfg.max_request_batch)));
+        let accepted = Mutex::new(model.meta().version);
+        let status = reload::declare_status(session, &src.name).await?;
+        let stats = Arc::new(PolicyStats::default());
+        let policy = batching::Policy { name: src.name.clone(), model, stats: stats.clone(), info: info.clone() };
+        let (jobs, threads) = batching::spawn(session, cfg, policy).await?;
+        let s = Served {
+            name: src.name.clone(),
+            jobs,
+            accepted,
+            max_version_step: cfg.max_version_step,
+            stats,
+            info,
+            status,
+            path: src.path.clone(),
+        };
+        let version = s.info.lock().map(|i| i.version).unwrap_or(0);
+        let detail = format!("serving {} version {version}", src.path.display());
+        reload::publish_status(&s, PolicyStatus::EVENT_SERVING, version, detail);
+        Ok((s, threads))
     }
-}
-
-/// Checks that `new` may replace the model described by `current` (and, for updates, that it is
-/// the version the update claims).
-fn check_swap(
-    current: &PolicyInfo,
-    accepted: u64,
-    max_step: u64,
-    new: &PolicyModel,
-    claimed: Option<u64>,
-) -> Result<(), String> {
-    let meta = new.meta();
-    if meta.obs_spec_hash != current.obs_spec_hash {
-        return Err(format!(
-            "observation spec hash {} differs from the served model's {} ({} vs {})",
-            meta.obs_spec_hash, current.obs_spec_hash, meta.obs_spec, current.obs_spec
-        ));
-    }
-    if let Some(v) = claimed {
-        if v != meta.version {
-            return Err(format!("the update says version {v} but the model's metadata says {}", meta.version));
-        }
-    }
-    if meta.version <= accepted {
-        return Err(format!("version {} is not newer than the served version {accepted}", meta.version));
-    }
-    if meta.version - accepted > max_step {
-        return Err(format!(
-            "version {} jumps more than {max_step} versions past the served version {accepted}",
-            meta.version
-        ));
-    }
-    if (meta.a_max - current.a_max).abs() > 1e-6 {
-        return Err(format!("a_max {} differs from the served model's {}", meta.a_max, current.a_max));
-    }
-    Ok(())
 }
 
 /// Starts serving on `session`. Every model given must load and meet the contract.
@@ -307,540 +315,35 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
     if cfg.max_batch == 0 || cfg.queue_capacity == 0 || cfg.max_request_batch == 0 {
         return Err(ServerError::Config("max_batch, queue_capacity and max_request_batch must be >= 1".into()));
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let mut served = HashMap::new();
+    let mut policies = HashMap::new();
     let mut threads = Vec::new();
-    let mut exact_queryables = Vec::new();
     for src in &cfg.models {
-        if served.contains_key(&src.name) {
+        if policies.contains_key(&src.name) {
             return Err(ServerError::Config(format!("policy name {:?} given twice", src.name)));
         }
         keys::validate_chunk("policy name", &src.name)
             .map_err(|source| ServerError::PolicyName { name: src.name.clone(), source })?;
-        let opts = cfg.options.clone();
-        let path = src.path.clone();
-        let model =
-            tokio::task::spawn_blocking(move || PolicyModel::from_file(&path, &opts)).await?.map_err(|source| {
-                ServerError::Model { name: src.name.clone(), path: src.path.display().to_string(), source }
-            })?;
-        if model.meta().name != src.name {
-            tracing::info!(
-                "model {} was made as {:?} and is served as {:?}",
-                src.path.display(),
-                model.meta().name,
-                src.name
-            );
-        }
-        let info = Arc::new(Mutex::new(info_of(&src.name, &model, cfg.max_request_batch)));
-        let model_version = model.meta().version;
-        let key = |t| keys::policy(&src.name, t);
-        // Status events are rare and an operator (or a test) must see every one: block rather
-        // than drop them when the act traffic fills the transmit queue (a put drops by default).
-        let status_key = key(PolicyTopic::Status)?;
-        let status = session
-            .declare_publisher(status_key.clone())
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .zenoh(|| format!("declare a publisher on {status_key}"))?;
-        let exchange_key = key(PolicyTopic::Exchange)?;
-        let exchange = session
-            .declare_publisher(exchange_key.clone())
-            .await
-            .zenoh(|| format!("declare a publisher on {exchange_key}"))?;
-        let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
-        let stats = Arc::new(PolicyStats::default());
-        let (done_tx, done_rx) = mpsc::channel();
-        let worker = Worker {
-            name: src.name.clone(),
-            model,
-            jobs: jobs_rx,
-            stats: stats.clone(),
-            info: info.clone(),
-            done: done_tx,
-            max_batch: cfg.max_batch,
-            max_wait: cfg.max_wait,
-        };
-        let spawn_error = |thread: &str| {
-            let what = format!("cannot start the {thread} thread of policy {:?}", src.name);
-            move |source: std::io::Error| ServerError::Io { what, source }
-        };
-        let replier = Replier { name: src.name.clone(), done: done_rx, stats: stats.clone(), exchange };
-        threads.push(
-            std::thread::Builder::new()
-                .name(format!("dynav-reply-{}", src.name))
-                .spawn(move || replier.run())
-                .map_err(spawn_error("reply"))?,
-        );
-        threads.push(
-            std::thread::Builder::new()
-                .name(format!("dynav-infer-{}", src.name))
-                .spawn(move || worker.run())
-                .map_err(spawn_error("inference"))?,
-        );
-        exact_queryables.push((src.name.clone(), key(PolicyTopic::Act)?, key(PolicyTopic::Info)?));
-        let accepted = Mutex::new(model_version);
-        let s = Served {
-            name: src.name.clone(),
-            jobs: jobs_tx,
-            accepted,
-            max_version_step: cfg.max_version_step,
-            stats,
-            info,
-            status,
-            path: src.path.clone(),
-        };
-        let version = s.info.lock().map(|i| i.version).unwrap_or(0);
-        publish_status(
-            &s,
-            PolicyStatus::EVENT_SERVING,
-            version,
-            format!("serving {} version {version}", src.path.display()),
-        );
-        served.insert(src.name.clone(), Arc::new(s));
+        let (served, started) = Served::open(session, &cfg, src).await?;
+        threads.extend(started);
+        policies.insert(src.name.clone(), Arc::new(served));
     }
-    let served = Arc::new(served);
+    let shared = Arc::new(Shared { policies, stop: AtomicBool::new(false) });
     let mut tasks = Vec::new();
-    let limit = cfg.max_request_batch;
-
-    for (name, act_key, info_key) in exact_queryables {
-        let q = session
-            .declare_queryable(act_key.clone())
-            .complete(true)
-            .await
-            .zenoh(|| format!("declare a queryable on {act_key}"))?;
-        let s = served.get(&name).cloned().ok_or_else(|| ServerError::Config("internal: policy vanished".into()))?;
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                admit(&s, query, limit).await;
-            }
-        }));
-        let q = session
-            .declare_queryable(info_key.clone())
-            .complete(true)
-            .await
-            .zenoh(|| format!("declare a queryable on {info_key}"))?;
-        let s = served.get(&name).cloned().ok_or_else(|| ServerError::Config("internal: policy vanished".into()))?;
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                let mut info = s.info.lock().map(|i| i.clone()).unwrap_or_default();
-                info.header = Header::new(now_ns(), "");
-                info.served_requests = s.stats.requests.load(Ordering::Relaxed);
-                info.served_observations = s.stats.observations.load(Ordering::Relaxed);
-                let _ = query.reply(query.key_expr().clone(), encode(&info)).await;
-            }
-        }));
+    for src in &cfg.models {
+        let s =
+            shared.policies.get(&src.name).ok_or_else(|| ServerError::Config("internal: policy vanished".into()))?;
+        tasks.push(admission::spawn(session, s, cfg.max_request_batch).await?);
+        tasks.push(info::spawn(session, s).await?);
     }
-
     // Catch-alls for names this server does not serve (incomplete: real servers win): an answer
     // naming what is served, not silence until the client's timeout.
-    tasks.push(catch_all(session, &served, PolicyTopic::Act).await?);
-    tasks.push(catch_all(session, &served, PolicyTopic::Info).await?);
-
-    // Updates published by the learner.
-    let update_keys = keys::every_policy(PolicyTopic::Update);
-    let updates =
-        session.declare_subscriber(update_keys.clone()).await.zenoh(|| format!("subscribe to {update_keys}"))?;
-    let s3 = served.clone();
-    let opts = cfg.options.clone();
-    tasks.push(tokio::spawn(async move {
-        while let Ok(sample) = updates.recv_async().await {
-            let Ok(Key::Policy { name, .. }) = Key::parse(sample.key_expr().as_str()) else { continue };
-            let Some(s) = s3.get(&name).cloned() else { continue };
-            let bytes = sample.payload().to_bytes().into_owned();
-            let opts = opts.clone();
-            let _ = tokio::task::spawn_blocking(move || apply_update(&s, &bytes, &opts)).await;
-        }
-    }));
-
-    // File watchers.
+    tasks.push(info::catch_all(session, &shared, PolicyTopic::Act).await?);
+    tasks.push(info::catch_all(session, &shared, PolicyTopic::Info).await?);
+    tasks.push(reload::spawn_updates(session, &shared, &cfg.options).await?);
     if let Some(every) = cfg.watch {
-        for s in served.values().cloned() {
-            let opts = cfg.options.clone();
-            let stop = stop.clone();
-            tasks.push(tokio::spawn(async move {
-                let stamp = |p: &PathBuf| std::fs::metadata(p).ok().map(|m| (m.modified().ok(), m.len()));
-                let mut seen = stamp(&s.path);
-                let mut pending: Option<(Option<SystemTime>, u64)> = None;
-                while !stop.load(Ordering::SeqCst) {
-                    tokio::time::sleep(every).await;
-                    let now = stamp(&s.path);
-                    if now == seen || now.is_none() {
-                        pending = None;
-                        continue;
-                    }
-                    // Load only once the file stopped changing for one interval (writers finish).
-                    if pending != now {
-                        pending = now;
-                        continue;
-                    }
-                    seen = now;
-                    pending = None;
-                    let s = s.clone();
-                    let opts = opts.clone();
-                    let _ = tokio::task::spawn_blocking(move || apply_file(&s, &opts)).await;
-                }
-            }));
-        }
+        tasks.extend(reload::spawn_watchers(&shared, every, &cfg.options));
     }
-    Ok(Server { served, stop, tasks, threads })
-}
-
-/// Answers `dynav/policy/*/{topic}` queries for names this server does not serve: `act` with an
-/// `ActReply` of status `STATUS_UNKNOWN_POLICY`, anything else with a Zenoh error reply.
-async fn catch_all(
-    session: &zenoh::Session,
-    served: &Arc<HashMap<String, Arc<Served>>>,
-    topic: PolicyTopic,
-) -> Result<tokio::task::JoinHandle<()>, ServerError> {
-    let key = keys::every_policy(topic);
-    let q = session
-        .declare_queryable(key.clone())
-        .complete(false)
-        .await
-        .zenoh(|| format!("declare the catch-all queryable on {key}"))?;
-    let served = served.clone();
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = q.recv_async().await {
-            let name = match Key::parse(query.key_expr().as_str()) {
-                Ok(Key::Policy { name, .. }) => name,
-                _ => continue,
-            };
-            if served.contains_key(&name) {
-                continue; // its own queryable answers
-            }
-            let mut have: Vec<&String> = served.keys().collect();
-            have.sort();
-            let msg = format!("no policy named {name:?} is served here (this server serves {have:?})");
-            let _ = if topic == PolicyTopic::Act {
-                query.reply(query.key_expr().clone(), error_reply(&name, ActReply::STATUS_UNKNOWN_POLICY, msg)).await
-            } else {
-                query.reply_err(msg.into_bytes()).await
-            };
-        }
-    }))
-}
-
-fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: Option<u64>, what: &str) {
-    let current = match s.info.lock() {
-        Ok(i) => i.clone(),
-        Err(_) => return,
-    };
-    let model = match model {
-        Ok(m) => m,
-        Err(e) => {
-            s.stats.refused.fetch_add(1, Ordering::Relaxed);
-            publish_status(
-                s,
-                PolicyStatus::EVENT_REFUSED,
-                claimed.unwrap_or(0),
-                format!("refused {what}: {e}; still serving version {}", current.version),
-            );
-            return;
-        }
-    };
-    // Checked and queued under one lock, so two candidates cannot both pass against the same
-    // version and swap in out of order.
-    let Ok(mut accepted) = s.accepted.lock() else { return };
-    if let Err(e) = check_swap(&current, *accepted, s.max_version_step, &model, claimed) {
-        s.stats.refused.fetch_add(1, Ordering::Relaxed);
-        publish_status(
-            s,
-            PolicyStatus::EVENT_REFUSED,
-            model.meta().version,
-            format!("refused {what}: {e}; still serving version {}", current.version),
-        );
-        return;
-    }
-    let version = model.meta().version;
-    if s.jobs.send(Work::Swap(Box::new(model))).is_err() {
-        return; // shutting down
-    }
-    *accepted = version;
-    drop(accepted);
-    publish_status(s, PolicyStatus::EVENT_LOADED, version, format!("loaded {what}: version {version}"));
-}
-
-fn apply_update(s: &Served, payload: &[u8], opts: &ModelOptions) {
-    let update: PolicyUpdate = match cdr::decode(payload) {
-        Ok(u) => u,
-        Err(e) => {
-            s.stats.refused.fetch_add(1, Ordering::Relaxed);
-            publish_status(s, PolicyStatus::EVENT_REFUSED, 0, format!("refused an update: not a PolicyUpdate: {e}"));
-            return;
-        }
-    };
-    let what = format!("update version {}", update.version);
-    let digest = crate::runtime::sha256_bytes(&update.onnx);
-    if !update.sha256.is_empty() && !update.sha256.eq_ignore_ascii_case(&digest) {
-        s.stats.refused.fetch_add(1, Ordering::Relaxed);
-        publish_status(
-            s,
-            PolicyStatus::EVENT_REFUSED,
-            update.version,
-            format!("refused {what}: SHA-256 {digest} of the ONNX bytes does not match the update's {}", update.sha256),
-        );
-        return;
-    }
-    apply_candidate(s, PolicyModel::from_bytes(&update.onnx, opts), Some(update.version), &what);
-}
-
-fn apply_file(s: &Served, opts: &ModelOptions) {
-    let what = format!("changed file {}", s.path.display());
-    apply_candidate(s, PolicyModel::from_file(&s.path, opts), None, &what);
-}
-
-/// Decodes and checks one act query; queues it or answers the error.
-async fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
-    let received = Instant::now();
-    let refuse = |status: u8, msg: String| {
-        s.stats.errors.fetch_add(1, Ordering::Relaxed);
-        error_reply(&s.name, status, msg)
-    };
-    let bytes = match query.payload() {
-        Some(p) => p.to_bytes(),
-        None => {
-            let r = refuse(ActReply::STATUS_BAD_REQUEST, "empty query: the payload must be a CDR ActRequest".into());
-            let _ = query.reply(query.key_expr().clone(), r).await;
-            return;
-        }
-    };
-    let checked = cdr::decode::<ActRequest>(&bytes)
-        .map_err(|e| format!("malformed ActRequest: {e}"))
-        .and_then(|r| r.validate().map(|_| r).map_err(|e| e.to_string()))
-        .and_then(|r| {
-            if r.batch > limit {
-                Err(format!("batch {} exceeds this server's limit of {limit} observations per request", r.batch))
-            } else if !r.policy.is_empty() && r.policy != s.name {
-                Err(format!("request names policy {:?} but was sent to {:?}", r.policy, s.name))
-            } else {
-                Ok(r)
-            }
-        });
-    let request = match checked {
-        Ok(r) => r,
-        Err(msg) => {
-            let r = refuse(ActReply::STATUS_BAD_REQUEST, msg);
-            let _ = query.reply(query.key_expr().clone(), r).await;
-            return;
-        }
-    };
-    let (status, msg, work) = match s.jobs.try_send(Work::Job(Job { query, request, received })) {
-        Ok(()) => return,
-        Err(TrySendError::Full(w)) => (ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later", w),
-        Err(TrySendError::Disconnected(w)) => (ActReply::STATUS_INTERNAL, "the server is shutting down", w),
-    };
-    if let Work::Job(job) = work {
-        let r = refuse(status, msg.into());
-        let _ = job.query.reply(job.query.key_expr().clone(), r).await;
-    }
-}
-
-struct Worker {
-    name: String,
-    model: PolicyModel,
-    jobs: Receiver<Work>,
-    stats: Arc<PolicyStats>,
-    info: Arc<Mutex<PolicyInfo>>,
-    done: mpsc::Sender<Done>,
-    max_batch: usize,
-    max_wait: Duration,
-}
-
-/// One finished batch, handed from the inference thread to the replier thread so that the next
-/// batch's inference overlaps with encoding and sending this one's replies.
-struct Done {
-    jobs: Vec<Job>,
-    result: Result<Outputs, String>,
-    version: u64,
-    a_max: f32,
-    started: Instant,
-    inference_ns: u64,
-}
-
-struct Replier {
-    name: String,
-    done: Receiver<Done>,
-    stats: Arc<PolicyStats>,
-    exchange: zenoh::pubsub::Publisher<'static>,
-}
-
-impl Replier {
-    fn run(self) {
-        let mut exchange_check = Instant::now() - Duration::from_secs(1);
-        let mut recording = false;
-        while let Ok(d) = self.done.recv() {
-            if exchange_check.elapsed() > Duration::from_millis(200) {
-                recording = self.exchange.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
-                exchange_check = Instant::now();
-            }
-            let mut offset = 0usize;
-            for job in d.jobs {
-                let k = job.request.batch as usize;
-                let reply = match &d.result {
-                    Ok(out) => {
-                        self.stats.requests.fetch_add(1, Ordering::Relaxed);
-                        self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
-                        let r = reply_for(&self.name, d.version, d.a_max, &job, out, offset, d.started, d.inference_ns);
-                        offset += k;
-                        r
-                    }
-                    Err(e) => {
-                        self.stats.errors.fetch_add(1, Ordering::Relaxed);
-                        ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.clone())
-                    }
-                };
-                if let Err(e) = job.query.reply(job.query.key_expr().clone(), encode(&reply)).wait() {
-                    tracing::debug!("reply failed (client gone?): {e}");
-                }
-                if recording {
-                    let ex = ActExchange { request: job.request, reply };
-                    let _ = self.exchange.put(encode(&ex)).wait();
-                }
-            }
-        }
-    }
-}
-
-impl Worker {
-    fn run(mut self) {
-        let mut carry: Option<Job> = None;
-        let (mut maps, mut states, mut commands) = (Vec::new(), Vec::new(), Vec::new());
-        loop {
-            let first = match carry.take() {
-                Some(j) => j,
-                None => match self.jobs.recv() {
-                    Ok(Work::Job(j)) => j,
-                    Ok(Work::Swap(m)) => {
-                        self.swap(*m);
-                        continue;
-                    }
-                    Err(_) => return,
-                },
-            };
-            let mut batch = vec![first];
-            let mut n: usize = batch[0].request.batch as usize;
-            let deadline = batch[0].received + self.max_wait;
-            let mut swap = None;
-            while n < self.max_batch {
-                let next = match self.jobs.try_recv() {
-                    Ok(w) => Some(w),
-                    Err(TryRecvError::Disconnected) => None,
-                    Err(TryRecvError::Empty) => {
-                        let left = deadline.saturating_duration_since(Instant::now());
-                        if left.is_zero() {
-                            None
-                        } else {
-                            self.jobs.recv_timeout(left).ok()
-                        }
-                    }
-                };
-                let j = match next {
-                    Some(Work::Job(j)) => j,
-                    // The batch so far was asked of the model served until now.
-                    Some(Work::Swap(m)) => {
-                        swap = Some(m);
-                        break;
-                    }
-                    None => break,
-                };
-                if n + j.request.batch as usize > self.max_batch {
-                    carry = Some(j);
-                    break;
-                }
-                n += j.request.batch as usize;
-                batch.push(j);
-            }
-            self.serve(batch, n, &mut maps, &mut states, &mut commands);
-            if let Some(m) = swap {
-                self.swap(*m);
-            }
-        }
-    }
-
-    /// Serves `m` from now on; `info` reports it at once.
-    fn swap(&mut self, m: PolicyModel) {
-        let version = m.meta().version;
-        if let Ok(mut info) = self.info.lock() {
-            let max_batch = info.max_batch;
-            *info = info_of(&self.name, &m, max_batch);
-        }
-        self.model = m;
-        self.stats.swaps.fetch_add(1, Ordering::Relaxed);
-        tracing::debug!(policy = %self.name, version, "swapped in");
-    }
-
-    fn serve(
-        &mut self,
-        batch: Vec<Job>,
-        n: usize,
-        maps: &mut Vec<f32>,
-        states: &mut Vec<f32>,
-        commands: &mut Vec<f32>,
-    ) {
-        maps.clear();
-        states.clear();
-        commands.clear();
-        for j in &batch {
-            maps.extend_from_slice(&j.request.obstacle_map);
-            states.extend_from_slice(&j.request.state);
-            commands.extend_from_slice(&j.request.command);
-        }
-        let started = Instant::now();
-        let result = self.model.run(n, maps, states, commands).map_err(|e| e.to_string());
-        let inference_ns = started.elapsed().as_nanos() as u64;
-        let meta = self.model.meta();
-        self.stats.batches.fetch_add(1, Ordering::Relaxed);
-        let _ = self.done.send(Done {
-            jobs: batch,
-            result,
-            version: meta.version,
-            a_max: meta.a_max,
-            started,
-            inference_ns,
-        });
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn reply_for(
-    name: &str,
-    version: u64,
-    a_max: f32,
-    job: &Job,
-    out: &Outputs,
-    offset: usize,
-    started: Instant,
-    inference_ns: u64,
-) -> ActReply {
-    let k = job.request.batch as usize;
-    let stochastic = job.request.mode == ActRequest::MODE_STOCHASTIC;
-    let mut accel = Vec::with_capacity(2 * k);
-    let mut log_prob = Vec::with_capacity(k);
-    for i in 0..k {
-        let o = offset + i;
-        let mean = [out.accel_mean[2 * o], out.accel_mean[2 * o + 1]];
-        let (a, lp) = if stochastic {
-            sampling::sample(mean, out.log_std, &mut sampling::observation_rng(job.request.seed, i as u64))
-        } else {
-            (mean, sampling::log_prob(mean, mean, out.log_std))
-        };
-        accel.extend_from_slice(&[a[0] * a_max, a[1] * a_max]);
-        log_prob.push(lp);
-    }
-    ActReply {
-        header: Header::new(now_ns(), job.request.header.frame_id.clone()),
-        status: ActReply::STATUS_OK,
-        error: String::new(),
-        policy: name.to_string(),
-        policy_version: version,
-        batch: job.request.batch,
-        agent_ids: job.request.agent_ids.clone(),
-        accel,
-        log_prob,
-        value: out.value[offset..offset + k].to_vec(),
-        queue_ns: started.saturating_duration_since(job.received).as_nanos() as u64,
-        inference_ns,
-    }
+    Ok(Server { shared, tasks, threads })
 }
 
 /// Opens a session and serves until `stop` is asked for (awaits [`dynav_proto::stop::Stop::wait_async`]).
@@ -851,9 +354,9 @@ pub async fn run(cfg: ServerConfig, stop: dynav_proto::stop::Stop) -> Result<(),
     tracing::info!(policies = ?names, "dynav serve ready");
     stop.wait_async().await;
     for name in &names {
-        if let Some(s) = server.served.get(name) {
+        if let Some(s) = server.shared.policies.get(name) {
             let version = s.info.lock().map(|i| i.version).unwrap_or(0);
-            publish_status(s, PolicyStatus::EVENT_STOPPED, version, "server stopping".into());
+            reload::publish_status(s, PolicyStatus::EVENT_STOPPED, version, "server stopping".into());
         }
     }
     server.shutdown().await;
