@@ -2,40 +2,20 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use dynav_cli::bridge_cmd;
+use dynav_cli::signals;
+use dynav_cli::{runtime, ZenohArgs};
 use dynav_sim::config::SimConfig;
 use std::path::PathBuf;
 
-/// `print!` for the CLI's output: a closed pipe (`dynav inspect FILE | head`) ends the process
-/// quietly with status 0 instead of panicking as `print!` does.
-macro_rules! out {
-    ($($t:tt)*) => { $crate::write_stdout(format_args!($($t)*)) };
-}
-
-/// `println!` for the CLI's output; see [`out!`].
-macro_rules! outln {
-    () => { $crate::write_stdout(format_args!("\n")) };
-    ($($t:tt)*) => { $crate::write_stdout(format_args!("{}\n", format_args!($($t)*))) };
-}
-
-/// Writes to stdout; on a closed pipe exits 0 (the reader has what it wanted), on any other
-/// write error exits 1 with a message.
-pub(crate) fn write_stdout(args: std::fmt::Arguments<'_>) {
-    use std::io::Write;
-    let mut o = std::io::stdout().lock();
-    if let Err(e) = o.write_fmt(args).and_then(|()| o.flush()) {
-        if e.kind() == std::io::ErrorKind::BrokenPipe {
-            std::process::exit(0);
-        }
-        eprintln!("dynav: cannot write to stdout: {e}");
-        std::process::exit(1);
-    }
-}
+// `out!` and `outln!` (stdout that a closed pipe ends quietly), shared with `dynav-bridge`.
+#[macro_use]
+extern crate dynav_cli;
 
 mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
 mod serve_cmd;
-mod signals;
 mod sitl_cmd;
 mod train_cmd;
 
@@ -65,7 +45,7 @@ enum Command {
     /// Evaluate an ONNX policy on the benchmark scenarios (Table III).
     Eval(train_cmd::EvalArgs),
     /// The drone bridge: ROS 2 lidar and odometry in, policy queries, PX4 setpoints out (MAVLink).
-    Bridge(sitl_cmd::BridgeArgs),
+    Bridge(bridge_cmd::BridgeArgs),
     /// Virtual drones + bridges + a policy server: a benchmark scenario through the flight stack.
     Sitl(sitl_cmd::SitlArgs),
     /// Record every sample on the bus to MCAP (ros2 profile) until Ctrl-C or SIGTERM.
@@ -147,33 +127,6 @@ enum BenchWhat {
     },
 }
 
-#[derive(Args, Debug, Clone)]
-pub(crate) struct ZenohArgs {
-    /// Zenoh endpoints to listen on (default: a free loopback port).
-    #[arg(long = "listen", value_name = "ENDPOINT")]
-    listen: Vec<String>,
-    /// Zenoh endpoints to connect to (peers or a zenohd router).
-    #[arg(long = "connect", value_name = "ENDPOINT")]
-    connect: Vec<String>,
-    /// Zenoh session mode.
-    #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
-    mode: String,
-}
-
-impl ZenohArgs {
-    pub(crate) fn to_bus(&self) -> dynav_proto::bus::BusConfig {
-        dynav_proto::bus::BusConfig {
-            mode: self.mode.clone(),
-            listen: if self.listen.is_empty() && self.mode == "peer" {
-                vec!["tcp/127.0.0.1:0".into()]
-            } else {
-                self.listen.clone()
-            },
-            connect: self.connect.clone(),
-        }
-    }
-}
-
 #[derive(Args, Debug)]
 struct SimArgs {
     /// Number of simulated agents.
@@ -224,15 +177,9 @@ pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
     }
 }
 
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
-}
-
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    init_tracing();
+    dynav_cli::init_tracing();
     match cli.command {
         Command::Bench { what: BenchWhat::Sim { steps, fidelity_frames, config } } => {
             let cfg = load_config(&config)?;
@@ -270,21 +217,13 @@ fn main() -> Result<()> {
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),
         Command::Eval(args) => train_cmd::eval(args, runtime()?),
-        Command::Bridge(args) => sitl_cmd::run_bridge(args, runtime()?),
+        Command::Bridge(args) => bridge_cmd::run_bridge(args, runtime()?),
         Command::Sitl(args) => sitl_cmd::run_sitl(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
         Command::Replay(args) => record_cmd::replay(args),
         Command::Inspect(args) => record_cmd::inspect(args),
         Command::Bench { what: BenchWhat::Record(args) } => record_cmd::bench(args),
     }
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")
 }
 
 fn run_sim(args: SimArgs) -> Result<()> {
@@ -333,25 +272,20 @@ fn run_sim(args: SimArgs) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn bridge_args(args: &[&str]) -> Result<sitl_cmd::BridgeArgs, clap::Error> {
-        let argv: Vec<&str> = ["dynav", "bridge"].iter().chain(args).copied().collect();
-        match Cli::try_parse_from(argv)?.command {
-            Command::Bridge(b) => Ok(b),
+    /// `dynav bridge` takes the shared bridge flags (their parsing is tested in dynav-cli).
+    #[test]
+    fn bridge_is_the_shared_bridge_command() {
+        match Cli::try_parse_from(["dynav", "bridge", "--goal", "-3.5,12", "--auto-engage", "--mode", "client"])
+            .unwrap()
+            .command
+        {
+            Command::Bridge(b) => {
+                assert_eq!(b.goal, Some([-3.5, 12.0]));
+                assert!(b.auto_engage);
+                assert_eq!(b.zenoh.to_bus().mode, "client");
+            }
             other => panic!("parsed as {other:?}"),
         }
-    }
-
-    #[test]
-    fn bridge_goal_is_given_as_x_comma_y() {
-        assert_eq!(bridge_args(&["--goal", "8,0"]).unwrap().goal, Some([8.0, 0.0]));
-        assert_eq!(bridge_args(&["--goal=-3.5,12"]).unwrap().goal, Some([-3.5, 12.0]));
-        assert_eq!(bridge_args(&["--goal", "-3.5, 12"]).unwrap().goal, Some([-3.5, 12.0]));
-        assert_eq!(bridge_args(&[]).unwrap().goal, None);
-        for bad in ["8", "8,0,1", "a,0", "nan,0", "8;0"] {
-            let e = bridge_args(&["--goal", bad]).unwrap_err().to_string();
-            assert!(e.contains("--goal"), "{bad}: {e}");
-        }
-        assert!(!bridge_args(&[]).unwrap().auto_engage);
-        assert!(bridge_args(&["--auto-engage"]).unwrap().auto_engage);
+        assert!(Cli::try_parse_from(["dynav", "bridge", "--goal", "8"]).is_err());
     }
 }

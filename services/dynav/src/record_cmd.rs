@@ -2,9 +2,9 @@
 //! of the recorder (crate `dynav-recorder`); this module only parses arguments and wires them
 //! to the library.
 
-use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use dynav_cli::signals::{stop_on_signals, Repeat};
 use dynav_recorder::record::RecordConfig;
 use dynav_recorder::replay::ReplayConfig;
 use dynav_recorder::{Compression, Split, Stop, WriterOptions};
@@ -56,7 +56,7 @@ pub struct RecordArgs {
     #[arg(long, value_name = "FILE")]
     recover: Option<PathBuf>,
     #[command(flatten)]
-    zenoh: crate::ZenohArgs,
+    zenoh: dynav_cli::ZenohArgs,
 }
 
 /// `dynav replay`.
@@ -106,7 +106,7 @@ pub struct ReplayArgs {
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
     #[command(flatten)]
-    zenoh: crate::ZenohArgs,
+    zenoh: dynav_cli::ZenohArgs,
 }
 
 /// `dynav inspect`.

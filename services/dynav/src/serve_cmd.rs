@@ -45,7 +45,7 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 1_000_000)]
     pub max_version_step: u64,
     #[command(flatten)]
-    pub zenoh: crate::ZenohArgs,
+    pub zenoh: dynav_cli::ZenohArgs,
 }
 
 fn device(s: &str) -> Result<Device> {
@@ -80,7 +80,7 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.options = opts;
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
     cfg.max_version_step = args.max_version_step;
-    let stop = crate::signals::stop_on_signals("stopping", crate::signals::Repeat::Ignore);
+    let stop = dynav_cli::signals::stop_on_signals("stopping", dynav_cli::signals::Repeat::Ignore);
     rt.block_on(server::run(cfg, stop))?;
     Ok(())
 }

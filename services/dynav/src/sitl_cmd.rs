@@ -1,19 +1,18 @@
 //! `dynav sitl` (virtual drones + bridges + a policy server, flying a benchmark scenario through
-//! the whole flight stack), `dynav bridge` (the bridge alone, for a real drone) and the virtual
-//! drone of `dynav sim --virtual-drone`. Wiring only.
+//! the whole flight stack) and the virtual drone of `dynav sim --virtual-drone`. Wiring only.
+//! `dynav bridge` (the bridge alone, for a real drone) is `dynav_cli::bridge_cmd`, shared with
+//! the thin `dynav-bridge` binary.
 
-use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use dynav_bridge::bridge;
-use dynav_bridge::config::BridgeConfig;
+use dynav_cli::bridge_cmd::bridge_base;
+use dynav_cli::signals::{stop_on_signals, Repeat};
 use dynav_learner::sitl::{self, PolicySource, SitlConfig};
 use dynav_proto::bus::{self, BusConfig};
 use dynav_sim::scenario::Scenario;
 use dynav_sim::service::format_episodes;
 use dynav_sim::virtual_drone::{self, VirtualDroneConfig};
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 
 /// Fly a benchmark scenario through the whole flight stack: virtual drones (sim + MAVLink
 /// autopilot + ROS 2 sensor topics), bridges, and a policy server.
@@ -50,80 +49,6 @@ pub struct SitlArgs {
     /// Simulator config (TOML); default: the embedded one.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
-}
-
-/// Run the bridge for a real (or virtual) drone.
-#[derive(Args, Debug)]
-pub struct BridgeArgs {
-    /// Bridge config (TOML); default: the embedded services/bridge/config/default.toml.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Goal `x,y` in the world frame, e.g. `--goal 8,0` (else it waits for dynav/agent/{id}/goal).
-    #[arg(long, value_name = "X,Y", value_parser = parse_xy, allow_hyphen_values = true)]
-    pub goal: Option<[f32; 2]>,
-    /// Request OFFBOARD and arming by itself once every input is fresh (overrides the config's
-    /// `offboard.auto_engage`; off by default: an operator engages).
-    #[arg(long)]
-    pub auto_engage: bool,
-    #[command(flatten)]
-    pub zenoh: crate::ZenohArgs,
-}
-
-/// Parses `x,y` (two finite numbers, comma-separated) into a point.
-///
-/// # Errors
-/// A message naming what is wrong.
-pub fn parse_xy(text: &str) -> Result<[f32; 2], String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let [x, y] = parts[..] else {
-        return Err(format!("expected two numbers x,y (e.g. 8,0), got {text:?}"));
-    };
-    let num = |v: &str| match v.parse::<f32>() {
-        Ok(n) if n.is_finite() => Ok(n),
-        _ => Err(format!("{v:?} is not a finite number")),
-    };
-    Ok([num(x)?, num(y)?])
-}
-
-fn bridge_base(path: &Option<PathBuf>) -> Result<BridgeConfig> {
-    Ok(match path {
-        Some(p) => {
-            BridgeConfig::from_toml(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
-                .with_context(|| format!("loading {}", p.display()))?
-        }
-        None => BridgeConfig::from_toml(dynav_bridge::config::DEFAULT_TOML)?,
-    })
-}
-
-/// `dynav bridge`.
-pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
-    let mut cfg = bridge_base(&args.config)?;
-    if let Some(g) = args.goal {
-        cfg.goal = Some(g);
-    }
-    if args.auto_engage {
-        cfg.offboard.auto_engage = true;
-    }
-    cfg.validate()?;
-    let stop = stop_on_signals("stopping", Repeat::Ignore);
-    rt.block_on(async {
-        let session = bus::open(&args.zenoh.to_bus()).await?;
-        let b = bridge::start(&session, cfg).await?;
-        eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)");
-        stop.wait_async().await;
-        let s = b.stats().clone();
-        b.shutdown().await;
-        let _ = session.close().await;
-        outln!(
-            "setpoints {}, policy answers {} ok / {} missed, failsafe engagements {}, scans {}",
-            s.setpoints.load(Ordering::Relaxed),
-            s.policy_ok.load(Ordering::Relaxed),
-            s.policy_missed.load(Ordering::Relaxed),
-            s.engagements.load(Ordering::Relaxed),
-            s.scans.load(Ordering::Relaxed)
-        );
-        anyhow::Ok(())
-    })
 }
 
 /// `dynav sitl`.

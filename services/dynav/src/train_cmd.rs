@@ -2,12 +2,13 @@
 //! loopback), `dynav train learner|worker` (the same parts as separate processes or hosts),
 //! `dynav train plot`, and `dynav eval`. Wiring only: the logic is dynav-learner's.
 
-use crate::signals::{stop_on_signals, Repeat};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use dynav_learner::eval::{evaluate, evaluate_pilot, ScenarioResult};
+use dynav_cli::signals::{stop_on_signals, Repeat};
+use dynav_learner::eval::{evaluate, evaluate_pilot, EvalSet, Evaluation, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
 use dynav_learner::local::{run_local, start_server};
+use dynav_learner::plot::Trace;
 use dynav_learner::train::TrainConfig;
 use dynav_learner::worker::{run_worker, WorkerSpec};
 use dynav_policy::PolicyClient;
@@ -93,7 +94,7 @@ pub struct LearnerArgs {
     #[arg(long)]
     pub no_serve: bool,
     #[command(flatten)]
-    pub zenoh: crate::ZenohArgs,
+    pub zenoh: dynav_cli::ZenohArgs,
 }
 
 /// `dynav train worker`.
@@ -134,7 +135,7 @@ pub struct WorkerArgs {
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
     #[command(flatten)]
-    pub zenoh: crate::ZenohArgs,
+    pub zenoh: dynav_cli::ZenohArgs,
 }
 
 /// Evaluate a model on the benchmark scenarios (Table III).
@@ -170,6 +171,38 @@ pub struct EvalArgs {
     /// Also write the results as JSON.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Write pictures into this directory: top-down trajectory plots of a few episodes per
+    /// scenario and the success-vs-obstacle-density chart beside the paper's.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
+    /// Episodes per scenario drawn with --plots.
+    #[arg(long, default_value_t = 3)]
+    pub traces: usize,
+}
+
+/// Writes each trace as `DIR/{scenario}-{seed}.svg` and the success-vs-density chart of
+/// `results` beside the paper's as `DIR/density.svg`.
+fn write_plots(dir: &std::path::Path, what: &str, results: &[ScenarioResult], traces: &[Trace]) -> Result<()> {
+    use dynav_learner::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let write = |name: String, text: String| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
+    };
+    for t in traces {
+        write(format!("{}-{}.svg", t.scenario, t.seed), trajectory_svg(t))?;
+    }
+    let ours = Series {
+        name: what.to_string(),
+        points: results
+            .iter()
+            .filter_map(|r| Some((r.scenario.trim_start_matches('s').parse().ok()?, r.summary.success_rate)))
+            .collect(),
+        dashed: false,
+    };
+    let paper =
+        Series { name: "paper (Table III, ours)".into(), points: (1..=5).zip(PAPER_SUCCESS).collect(), dashed: true };
+    write("density.svg".into(), density_svg(&[ours, paper], "success against obstacle density"))
 }
 
 fn load_sim(path: &Option<PathBuf>) -> Result<SimConfig> {
@@ -372,27 +405,30 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         sim.benchmark = dynav_sim::config::BenchmarkConfig::with_mean_speed(mean);
     }
     let sim = Arc::new(sim);
+    let traces = if args.plots.is_some() { args.traces } else { 0 };
+    let set_of =
+        |sc: Scenario| EvalSet { traces, ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed) };
+    let mut plots = Vec::new();
     if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
         bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
     }
     let stop = Stop::new();
-    let run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<ScenarioResult>>| -> Result<Vec<ScenarioResult>> {
+    let mut run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<Evaluation>>| -> Result<Vec<ScenarioResult>> {
         let mut results = Vec::new();
         for &s in &args.scenarios {
             eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
             let started = std::time::Instant::now();
-            let Some(r) = f(Scenario::Benchmark(s))? else { break };
-            let rate = r.summary.success_rate * 100.0;
+            let Some(e) = f(Scenario::Benchmark(s))? else { break };
+            let rate = e.result.summary.success_rate * 100.0;
             eprintln!("eval: s{s}: success {rate:.1}% ({:.1} s)", started.elapsed().as_secs_f64());
-            results.push(r);
+            plots.extend(e.traces);
+            results.push(e.result);
         }
         Ok(results)
     };
     let (what, results, json_name) = if let Some(name) = &args.planner {
         let pilot: Pilot = name.parse()?;
-        let results = run_all(&mut |sc| {
-            Ok(evaluate_pilot(&pilot, sim.clone(), sc, args.episodes, args.envs, args.seed, &stop)?.map(|r| r.0))
-        })?;
+        let results = run_all(&mut |sc| Ok(evaluate_pilot(&pilot, &set_of(sc), &stop)?))?;
         (format!("planner {name}"), results, serde_json::json!({ "planner": name }))
     } else {
         let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
@@ -409,11 +445,7 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         })?;
         let srv = rt.block_on(start_server(&a, &name, model_path))?;
         let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
-        let results = run_all(&mut |sc| {
-            let timing = Some(&mut model);
-            Ok(evaluate(&client, rt.handle(), sim.clone(), sc, args.episodes, args.envs, args.seed, &stop, timing)?
-                .map(|r| r.0))
-        });
+        let results = run_all(&mut |sc| Ok(evaluate(&client, rt.handle(), &set_of(sc), &stop, Some(&mut model))?));
         rt.block_on(async {
             srv.shutdown().await;
             let _ = b.close().await;
@@ -437,6 +469,10 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             p.encoder_ms,
             p.decide_ms
         );
+    }
+    if let Some(dir) = &args.plots {
+        write_plots(dir, &what, &results, &plots)?;
+        outln!("plots: {} trajectories and density.svg in {}", plots.len(), dir.display());
     }
     if let Some(p) = &args.json {
         let mut v = json_name;

@@ -3,6 +3,7 @@
 //! `episode_seed(seed, i, k)`), mean actions, the same metrics as `dynav sim`, and the measured
 //! per-decision processing time `t_p` of Table III.
 
+use crate::plot::Trace;
 use crate::train::TrainError;
 use crate::worker::{act_retrying, request_for};
 use dynav_policy::model::PolicyModel;
@@ -79,32 +80,63 @@ pub fn wilson_interval(successes: u64, n: u64, z: f64) -> (f64, f64) {
     ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
-/// Runs `episodes` deterministic episodes of `scenario` on `envs` envs (the first
-/// `ceil(episodes / envs)`-or-fewer episodes of each env, so the seed set does not depend on
-/// timing). Returns the result and the episodes, or `None` if stopped.
-///
-/// # Errors
-/// [`TrainError::Sim`] if the envs cannot be built.
+/// Which episodes an evaluation flies: `episodes` deterministic episodes of `scenario` on `envs`
+/// envs (the first `ceil(episodes / envs)`-or-fewer episodes of each env, so the seed set does
+/// not depend on timing), seeded from `seed`.
+#[derive(Debug, Clone)]
+pub struct EvalSet {
+    /// The simulator.
+    pub sim: Arc<SimConfig>,
+    /// A benchmark scenario.
+    pub scenario: Scenario,
+    /// Episodes in all.
+    pub episodes: usize,
+    /// Envs stepped together (one batch per step).
+    pub envs: usize,
+    /// Base of the seed set.
+    pub seed: u64,
+    /// Record the first episode of each of the first `traces` envs, for trajectory plots.
+    pub traces: usize,
+}
+
+impl EvalSet {
+    /// `episodes` of `scenario` on `envs` envs from `seed`, without traces.
+    pub fn new(sim: Arc<SimConfig>, scenario: Scenario, episodes: usize, envs: usize, seed: u64) -> Self {
+        Self { sim, scenario, episodes, envs, seed, traces: 0 }
+    }
+}
+
+/// What an evaluation measured.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// The aggregate, processing time and versions.
+    pub result: ScenarioResult,
+    /// Every episode.
+    pub episodes: Vec<EpisodeMetrics>,
+    /// The recorded episodes (see [`EvalSet::traces`]), in env order.
+    pub traces: Vec<Trace>,
+}
+
+/// Flies `set` with the served policy (deterministic: its mean actions). `None` if stopped.
 ///
 /// With `timing`, the same model runs in this process on one observation (batch 1) at every
 /// [`TIMING_EVERY`]-th step, for `t_p`; its actions are not used.
-#[allow(clippy::too_many_arguments)]
+///
+/// # Errors
+/// [`TrainError::Sim`] if the envs cannot be built, [`TrainError::Model`] if the timing model
+/// fails.
 pub fn evaluate(
     client: &PolicyClient,
     rt: &tokio::runtime::Handle,
-    sim: Arc<SimConfig>,
-    scenario: Scenario,
-    episodes: usize,
-    envs: usize,
-    seed: u64,
+    set: &EvalSet,
     stop: &Stop,
     mut timing: Option<&mut PolicyModel>,
-) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
-    let a_max = sim.drone.a_max;
+) -> Result<Option<Evaluation>, TrainError> {
+    let a_max = set.sim.drone.a_max;
     let mut versions = [u64::MAX, 0];
     let mut retries = 0;
     let (mut step, mut inferred, mut infer_time) = (0u64, 0u64, Duration::ZERO);
-    let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
+    let run = run_episodes(set, |venv| {
         if let (Some(model), true) = (timing.as_deref_mut(), step % TIMING_EVERY == 0) {
             let (b, m) = (venv.batch(), venv.batch().maps.len() / venv.len());
             let t = Instant::now();
@@ -123,7 +155,7 @@ pub fn evaluate(
     Ok(run.map(|r| {
         let decide_ms = if inferred > 0 { ms(infer_time) / inferred as f64 } else { 0.0 };
         let processing = r.processing(decide_ms, inferred, true);
-        (ScenarioResult::new(scenario, r.summary, versions, processing), r.episodes)
+        r.into_evaluation(set.scenario, versions, processing)
     }))
 }
 
@@ -138,18 +170,10 @@ fn ms(d: Duration) -> f64 {
 ///
 /// # Errors
 /// [`TrainError::Sim`] if the envs cannot be built.
-pub fn evaluate_pilot(
-    pilot: &Pilot,
-    sim: Arc<SimConfig>,
-    scenario: Scenario,
-    episodes: usize,
-    envs: usize,
-    seed: u64,
-    stop: &Stop,
-) -> Result<Option<(ScenarioResult, Vec<EpisodeMetrics>)>, TrainError> {
-    let pilot = pilot.clone().for_sim(&sim);
+pub fn evaluate_pilot(pilot: &Pilot, set: &EvalSet, stop: &Stop) -> Result<Option<Evaluation>, TrainError> {
+    let pilot = pilot.clone().for_sim(&set.sim);
     let (mut decisions, mut spent) = (0u64, Duration::ZERO);
-    let run = run_episodes(sim, scenario, episodes, envs, seed, |venv| {
+    let run = run_episodes(set, |venv| {
         if stop.is_stopped() {
             return Ok(None);
         }
@@ -162,7 +186,7 @@ pub fn evaluate_pilot(
     Ok(run.map(|r| {
         let decide_ms = if decisions > 0 { ms(spent) / decisions as f64 } else { 0.0 };
         let processing = r.processing(decide_ms, decisions, pilot.reads_map());
-        (ScenarioResult::new(scenario, r.summary, [0, 0], processing), r.episodes)
+        r.into_evaluation(set.scenario, [0, 0], processing)
     }))
 }
 
@@ -172,6 +196,7 @@ struct Run {
     episodes: Vec<EpisodeMetrics>,
     /// The envs' encoder time and decisions.
     profile: Profile,
+    traces: Vec<Trace>,
 }
 
 impl Run {
@@ -181,36 +206,62 @@ impl Run {
         let t_p_ms = if reads_map { encoder_ms + decide_ms } else { decide_ms };
         Processing { encoder_ms, decide_ms, decisions, t_p_ms }
     }
+
+    fn into_evaluation(self, scenario: Scenario, versions: [u64; 2], processing: Processing) -> Evaluation {
+        Evaluation {
+            result: ScenarioResult::new(scenario, self.summary, versions, processing),
+            episodes: self.episodes,
+            traces: self.traces,
+        }
+    }
 }
 
 /// The episode loop shared by policies and pilots: `act` maps the envs (their batch of
 /// observations, or for a privileged pilot the envs themselves) to one action per env (in
 /// [-1, 1]^2), or `None` to stop.
 fn run_episodes(
-    sim: Arc<SimConfig>,
-    scenario: Scenario,
-    episodes: usize,
-    envs: usize,
-    seed: u64,
+    set: &EvalSet,
     mut act: impl FnMut(&VecEnv) -> Result<Option<Vec<[f32; 2]>>, TrainError>,
 ) -> Result<Option<Run>, TrainError> {
-    let envs = envs.clamp(1, episodes.max(1));
+    let envs = set.envs.clamp(1, set.episodes.max(1));
+    let episodes = set.episodes;
     // Env i runs quota[i] episodes: the first `episodes % envs` envs one more.
     let quota: Vec<usize> = (0..envs).map(|i| episodes / envs + usize::from(i < episodes % envs)).collect();
-    let mut venv = VecEnv::new(sim, scenario, envs, seed, 1)?;
+    let mut venv = VecEnv::new(set.sim.clone(), set.scenario, envs, set.seed, 1)?;
     venv.set_profiling(true);
+    // A recorded episode ends with the state before its last step: the env is reset within
+    // the step that ends it.
+    let mut live: Vec<Option<Trace>> =
+        (0..envs).map(|i| (i < set.traces && quota[i] > 0).then(|| Trace::begin(venv.env(i)))).collect();
+    let mut traces: Vec<(usize, Trace)> = Vec::new();
     let mut done = vec![Vec::new(); envs];
     while done.iter().zip(&quota).any(|(d, q)| d.len() < *q) {
         let Some(actions) = act(&venv)? else { return Ok(None) };
         let b = venv.step(&actions)?;
         for (i, m) in &b.finished {
+            if let Some(mut t) = live[*i].take() {
+                t.outcome = Some(m.outcome);
+                t.hit = m.hit;
+                traces.push((*i, t));
+            }
             if done[*i].len() < quota[*i] {
                 done[*i].push(m.clone());
             }
         }
+        for (i, t) in live.iter_mut().enumerate() {
+            if let Some(t) = t {
+                t.record(venv.env(i));
+            }
+        }
     }
+    traces.sort_by_key(|(i, _)| *i);
     let episodes: Vec<EpisodeMetrics> = done.into_iter().flatten().collect();
-    Ok(Some(Run { summary: aggregate(episodes.iter()), episodes, profile: venv.profile() }))
+    Ok(Some(Run {
+        summary: aggregate(episodes.iter()),
+        episodes,
+        profile: venv.profile(),
+        traces: traces.into_iter().map(|(_, t)| t).collect(),
+    }))
 }
 
 #[cfg(test)]
@@ -225,7 +276,8 @@ mod tests {
         let sim = Arc::new(SimConfig::default());
         let run = |name: &str| {
             let pilot: Pilot = name.parse().unwrap();
-            evaluate_pilot(&pilot, sim.clone(), Scenario::Benchmark(4), 2, 2, 1000, &Stop::new()).unwrap().unwrap().0
+            let set = EvalSet::new(sim.clone(), Scenario::Benchmark(4), 2, 2, 1000);
+            evaluate_pilot(&pilot, &set, &Stop::new()).unwrap().unwrap().result
         };
         let straight = run("straight");
         let p = straight.processing;

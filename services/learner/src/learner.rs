@@ -13,7 +13,7 @@
 //! JSON object per update and per evaluation) and `curve.svg` (the learning curve).
 
 use crate::checkpoint::{Checkpoint, CheckpointMeta, RunCounters};
-use crate::eval::{evaluate, ScenarioResult};
+use crate::eval::{evaluate, EvalSet, ScenarioResult};
 use crate::net::PolicyNet;
 use crate::ppo::{explained_variance, gae, RolloutBuffer, Trainer, UpdateStats, ValueNorm};
 use crate::train::{TrainConfig, TrainError};
@@ -468,18 +468,9 @@ impl Learner {
             .spawn(move || {
                 let mut results = Vec::new();
                 for &s in &ecfg.scenarios {
-                    match evaluate(
-                        &client,
-                        &rt,
-                        sim.clone(),
-                        Scenario::Benchmark(s),
-                        ecfg.episodes,
-                        ecfg.envs,
-                        ecfg.seed,
-                        &stop,
-                        None,
-                    ) {
-                        Ok(Some((r, _))) => results.push(r),
+                    let set = EvalSet::new(sim.clone(), Scenario::Benchmark(s), ecfg.episodes, ecfg.envs, ecfg.seed);
+                    match evaluate(&client, &rt, &set, &stop, None) {
+                        Ok(Some(e)) => results.push(e.result),
                         Ok(None) => return,
                         Err(e) => {
                             tracing::warn!(error = &e as &dyn std::error::Error, "evaluation failed");

@@ -40,6 +40,7 @@ pub mod export;
 pub mod learner;
 pub mod local;
 pub mod net;
+pub mod plot;
 pub mod ppo;
 pub mod probe;
 pub mod sitl;

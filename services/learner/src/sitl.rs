@@ -8,7 +8,7 @@
 //! virtual drones' session listens on a drone port and reaches the ground; the bridges' session
 //! reaches both (Zenoh peers do not route for each other).
 
-use crate::eval::evaluate;
+use crate::eval::{evaluate, EvalSet};
 use crate::local::start_server;
 use crate::train::TrainError;
 use dynav_bridge::bridge::{self, BridgeError};
@@ -301,10 +301,11 @@ async fn direct(
 ) -> Result<Option<Direct>, SitlError> {
     let client = PolicyClient::new(session, policy, Duration::from_secs(5)).map_err(SitlError::Client)?;
     let (h, sim) = (tokio::runtime::Handle::current(), Arc::new(cfg.sim.clone()));
-    let (n, seed, scenario, stop) = (cfg.episodes, cfg.seed, cfg.scenario, stop.clone());
-    let r = tokio::task::spawn_blocking(move || evaluate(&client, &h, sim, scenario, n, envs, seed, &stop, None))
+    let set = EvalSet::new(sim, cfg.scenario, cfg.episodes, envs, cfg.seed);
+    let stop = stop.clone();
+    let r = tokio::task::spawn_blocking(move || evaluate(&client, &h, &set, &stop, None))
         .await
         .map_err(|_| SitlError::Panicked(u32::MAX))?
         .map_err(SitlError::Policy)?;
-    Ok(r.map(|(r, episodes)| Direct { summary: r.summary, episodes }))
+    Ok(r.map(|e| Direct { summary: e.result.summary, episodes: e.episodes }))
 }

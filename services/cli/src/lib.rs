@@ -1,0 +1,129 @@
+//! dynav-cli: the command-line pieces that both dynav binaries share — the full `dynav` CLI
+//! (services/dynav) and the thin drone binary `dynav-bridge` (this crate's `src/bin`).
+//!
+//! * [`ZenohArgs`]: the `--listen`, `--connect` and `--mode` flags of every service command.
+//! * [`signals`]: SIGINT and SIGTERM turned into a [`dynav_proto::stop::Stop`].
+//! * [`out!`] and [`outln!`] (with [`write_stdout`]): stdout that a closed pipe ends quietly.
+//! * [`init_tracing`] and [`runtime`]: logging to stderr and the commands' tokio runtime.
+//! * [`bridge_cmd`]: the bridge command (`dynav bridge` and `dynav-bridge`, one implementation).
+//!
+//! This crate must stay light: it depends on the proto crate, the bridge (with the policy
+//! *client* only) and the CLI plumbing, never on the simulator, the learner, burn, rapier or ONNX
+//! Runtime (`tests/thin_closure.rs` holds that).
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+pub mod bridge_cmd;
+pub mod signals;
+
+/// `print!` for the CLI's output: a closed pipe (`dynav inspect FILE | head`) ends the process
+/// quietly with status 0 instead of panicking as `print!` does.
+#[macro_export]
+macro_rules! out {
+    ($($t:tt)*) => { $crate::write_stdout(format_args!($($t)*)) };
+}
+
+/// `println!` for the CLI's output; see [`out!`].
+#[macro_export]
+macro_rules! outln {
+    () => { $crate::write_stdout(format_args!("\n")) };
+    ($($t:tt)*) => { $crate::write_stdout(format_args!("{}\n", format_args!($($t)*))) };
+}
+
+/// Writes to stdout; on a closed pipe exits 0 (the reader has what it wanted), on any other
+/// write error exits 1 with a message. Use it through [`out!`] and [`outln!`].
+pub fn write_stdout(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut o = std::io::stdout().lock();
+    if let Err(e) = o.write_fmt(args).and_then(|()| o.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("{}: cannot write to stdout: {e}", program_name());
+        std::process::exit(1);
+    }
+}
+
+/// The name this process was started as (`dynav`, `dynav-bridge`), for messages.
+fn program_name() -> String {
+    std::env::args_os()
+        .next()
+        .and_then(|a| std::path::Path::new(&a).file_name().map(|n| n.to_string_lossy().into_owned()))
+        .unwrap_or_else(|| "dynav".into())
+}
+
+/// The Zenoh session flags of every command that joins the bus.
+#[derive(Args, Debug, Clone)]
+pub struct ZenohArgs {
+    /// Zenoh endpoints to listen on (default: a free loopback port).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to (peers or a zenohd router).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Zenoh session mode.
+    #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
+    mode: String,
+}
+
+impl ZenohArgs {
+    /// The bus settings of these flags: a peer with no `--listen` listens on a free loopback port.
+    #[must_use]
+    pub fn to_bus(&self) -> dynav_proto::bus::BusConfig {
+        dynav_proto::bus::BusConfig {
+            mode: self.mode.clone(),
+            listen: if self.listen.is_empty() && self.mode == "peer" {
+                vec!["tcp/127.0.0.1:0".into()]
+            } else {
+                self.listen.clone()
+            },
+            connect: self.connect.clone(),
+        }
+    }
+}
+
+/// Logs to stderr: `RUST_LOG` if set, else `info,zenoh=warn`. Call it once, at start.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}
+
+/// The tokio runtime the commands run on (two worker threads).
+///
+/// # Errors
+/// If the runtime cannot be started.
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser, Debug)]
+    struct Cli {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    }
+
+    #[test]
+    fn a_peer_without_listen_gets_a_free_loopback_port() {
+        let bus = Cli::try_parse_from(["x"]).unwrap().zenoh.to_bus();
+        assert_eq!((bus.mode.as_str(), bus.listen, bus.connect), ("peer", vec!["tcp/127.0.0.1:0".to_string()], vec![]));
+        let bus =
+            Cli::try_parse_from(["x", "--mode", "client", "--connect", "tcp/10.0.0.1:7447"]).unwrap().zenoh.to_bus();
+        assert_eq!(
+            (bus.mode.as_str(), bus.listen, bus.connect),
+            ("client", vec![], vec!["tcp/10.0.0.1:7447".to_string()])
+        );
+        assert!(Cli::try_parse_from(["x", "--mode", "router"]).is_err());
+    }
+}
