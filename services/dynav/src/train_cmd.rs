@@ -145,8 +145,9 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE", required_unless_present = "planner", conflicts_with = "planner")]
     pub model: Option<PathBuf>,
     /// A hand-written pilot instead of a model, on the same episodes: hover, straight (blind,
-    /// 4 m/s), sensor (velocity-obstacle planner on the policy's own observation) or privileged
-    /// (sampling planner on the simulator's ground truth: the ceiling).
+    /// 4 m/s), sensor (velocity-obstacle planner on the policy's own observation), privileged
+    /// (sampling planner on the simulator's ground truth: the ceiling) or fapp (the same sampling on
+    /// obstacles estimated from the point cloud: clusters tracked by Kalman filters).
     #[arg(long, value_name = "NAME")]
     pub planner: Option<String>,
     /// Episodes per scenario.

@@ -172,20 +172,23 @@ fn ms(d: Duration) -> f64 {
 /// [`TrainError::Sim`] if the envs cannot be built.
 pub fn evaluate_pilot(pilot: &Pilot, set: &EvalSet, stop: &Stop) -> Result<Option<Evaluation>, TrainError> {
     let pilot = pilot.clone().for_sim(&set.sim);
+    let reads_map = pilot.reads_map();
+    // One pilot per env: the FAPP-like one keeps tracks between decisions.
+    let mut pilots = vec![pilot; set.envs.clamp(1, set.episodes.max(1))];
     let (mut decisions, mut spent) = (0u64, Duration::ZERO);
     let run = run_episodes(set, |venv| {
         if stop.is_stopped() {
             return Ok(None);
         }
         let t = Instant::now();
-        let actions = (0..venv.len()).map(|i| pilot.act(venv.env(i))).collect();
+        let actions = pilots.iter_mut().enumerate().map(|(i, p)| p.act(venv.env(i))).collect();
         spent += t.elapsed();
         decisions += venv.len() as u64;
         Ok(Some(actions))
     })?;
     Ok(run.map(|r| {
         let decide_ms = if decisions > 0 { ms(spent) / decisions as f64 } else { 0.0 };
-        let processing = r.processing(decide_ms, decisions, pilot.reads_map());
+        let processing = r.processing(decide_ms, decisions, reads_map);
         r.into_evaluation(set.scenario, [0, 0], processing)
     }))
 }

@@ -78,5 +78,6 @@ pub mod lidar;
 pub mod planner;
 pub mod scenario;
 pub mod service;
+pub mod tracker;
 pub mod vec_env;
 pub mod virtual_drone;

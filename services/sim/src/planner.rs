@@ -6,14 +6,18 @@
 //!   learned policy gets (the map, the state and the command, in frame H), nothing else.
 //! * [`Pilot::Privileged`]: a [`PrivilegedPlanner`], a sampling planner on the simulator's true
 //!   world (every obstacle's shape, position, velocity and turn rate): the ceiling.
+//! * [`Pilot::Fapp`]: a [`FappPlanner`], the same sampling on obstacles estimated from the lidar
+//!   point cloud (clusters tracked by Kalman filters), like FAPP.
 //!
-//! Every pilot is a pure function of the current state (the observation, or for the privileged
-//! one the world), so it can label any state (DAgger) and its evaluation is as reproducible as
-//! the simulator.
+//! Every pilot but the FAPP-like one is a pure function of the current state (the observation,
+//! or for the privileged one the world), so it can label any state (DAgger); the FAPP-like one
+//! carries its tracks from decision to decision. Every evaluation is as reproducible as the
+//! simulator.
 
 use crate::config::SimConfig;
 use crate::controller::{track_velocity, GoalSeeker};
 use crate::env::Env;
+use crate::tracker::{cluster_labels, Track, Tracker};
 use std::fmt;
 use std::str::FromStr;
 
@@ -260,8 +264,7 @@ impl PrivilegedPlanner {
         let (p0, v0, z) = ([d.pos[0], d.pos[1]], [d.vel[0], d.vel[1]], d.pos[2]);
         let world = env.world();
         let cfg = env.config();
-        let (radius, a_max) = (cfg.drone.radius, cfg.drone.a_max);
-        let steps = (self.horizon_s / self.step_s).round().max(1.0) as usize;
+        let steps = self.steps();
         // The dynamic obstacles' predicted centres, step by step.
         let mut tracks: Vec<Vec<[f32; 2]>> = Vec::with_capacity(world.dynamics.len());
         for o in &world.dynamics {
@@ -278,7 +281,38 @@ impl PrivilegedPlanner {
             );
         }
         let target = env.goal();
-        let goal = GoalTerms::new([target[0] - p0[0], target[1] - p0[1]], self.braking);
+        let clearance = |p: [f32; 2], k: usize| {
+            let mut clear = world.static_distance(p);
+            for (o, track) in world.dynamics.iter().zip(&tracks) {
+                let q = track[k];
+                let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], z - o.z);
+                clear = clear.min((dx * dx + dy * dy + dz * dz).sqrt() - o.radius);
+            }
+            clear
+        };
+        let goal = [target[0] - p0[0], target[1] - p0[1]];
+        self.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, clearance)
+    }
+
+    /// Rollout steps over the horizon.
+    fn steps(&self) -> usize {
+        (self.horizon_s / self.step_s).round().max(1.0) as usize
+    }
+
+    /// The sampling itself, on any obstacle model: `clearance(p, k)` is the distance from `p`
+    /// to the nearest obstacle surface at rollout step `k` (0-based, time `(k + 1) step_s`).
+    /// `goal` is relative to `p0`.
+    fn sample(
+        &self,
+        p0: [f32; 2],
+        v0: [f32; 2],
+        goal: [f32; 2],
+        radius: f32,
+        a_max: f32,
+        clearance: impl Fn([f32; 2], usize) -> f32,
+    ) -> [f32; 2] {
+        let steps = self.steps();
+        let goal = GoalTerms::new(goal, self.braking);
         let rollout = |u: [f32; 2]| -> f32 {
             let (mut p, mut v) = (p0, v0);
             let mut cost = 0.0;
@@ -286,13 +320,7 @@ impl PrivilegedPlanner {
                 let a = track_velocity(u, v, self.gain, a_max);
                 v = [v[0] + a[0] * self.step_s, v[1] + a[1] * self.step_s];
                 p = [p[0] + v[0] * self.step_s, p[1] + v[1] * self.step_s];
-                let mut clear = world.static_distance(p);
-                for (o, track) in world.dynamics.iter().zip(&tracks) {
-                    let q = track[k - 1];
-                    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], z - o.z);
-                    clear = clear.min((dx * dx + dy * dy + dz * dz).sqrt() - o.radius);
-                }
-                let clear = clear - radius;
+                let clear = clearance(p, k - 1) - radius;
                 if clear <= self.margin_m {
                     return cost + self.w_collision * (1.0 + (self.horizon_s - t) / self.horizon_s);
                 }
@@ -321,6 +349,173 @@ impl PrivilegedPlanner {
         let d = env.drone();
         let a_max = env.config().drone.a_max;
         let a = track_velocity(u, [d.vel[0], d.vel[1]], self.gain, a_max);
+        [a[0] / a_max, a[1] / a_max]
+    }
+}
+
+/// A FAPP-like sensor-only planner (issue 12's baseline): perception from the lidar point cloud,
+/// then the [`PrivilegedPlanner`]'s sampling on the estimated obstacles instead of the true ones.
+///
+/// Each decision it takes the newest sub-scan's points within `band_m` of the drone's altitude
+/// (in H), clusters them (`eps_m`, single linkage) and tracks the clusters with constant-velocity
+/// Kalman filters ([`crate::tracker`]). A track with at least `min_hits` updates and a speed over
+/// `moving_mps` is a dynamic obstacle, predicted along its estimated velocity; every other point
+/// goes into a static occupancy grid of `cell_m` cells that forgets a cell not seen for
+/// `memory` decisions. The grid and the tracks are the sampling planner's world. Unlike the other
+/// pilots it keeps state between decisions, and it starts afresh when the env begins a new
+/// episode. Its processing time is that of all of this, measured by the harness.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FappPlanner {
+    /// The sampling planner and its weights.
+    pub sampler: PrivilegedPlanner,
+    /// The cluster tracker.
+    pub tracker: Tracker,
+    /// Clustering distance, m.
+    pub eps_m: f32,
+    /// Half-height of the band of points used around the drone's altitude, m.
+    pub band_m: f32,
+    /// Speed above which a track is a dynamic obstacle, m/s.
+    pub moving_mps: f32,
+    /// Updates before a track may count as dynamic.
+    pub min_hits: u32,
+    /// Margin added to a dynamic track's cluster radius, m.
+    pub track_margin_m: f32,
+    /// Static grid cell, m.
+    pub cell_m: f32,
+    /// Decisions a static cell is remembered without being seen again.
+    pub memory: u32,
+    grid: std::collections::HashMap<(i32, i32), u32>,
+    transient: Vec<[f32; 2]>,
+    frame: u32,
+    last: Option<(u64, u32)>,
+}
+
+impl Default for FappPlanner {
+    fn default() -> Self {
+        Self {
+            sampler: PrivilegedPlanner::default(),
+            tracker: Tracker::default(),
+            eps_m: 0.5,
+            band_m: 0.4,
+            moving_mps: 0.6,
+            min_hits: 3,
+            track_margin_m: 0.1,
+            cell_m: 0.2,
+            memory: 100,
+            grid: std::collections::HashMap::new(),
+            transient: Vec::new(),
+            frame: 0,
+            last: None,
+        }
+    }
+}
+
+/// Returns this close to the arena's walls are taken as the walls, m.
+const WALL_BAND_M: f32 = 0.3;
+
+impl FappPlanner {
+    /// The dynamic tracks it currently believes in: (position, velocity, radius).
+    pub fn dynamic_tracks(&self) -> impl Iterator<Item = ([f32; 2], [f32; 2], f32)> + '_ {
+        self.tracker
+            .tracks
+            .iter()
+            .filter(|t| t.misses == 0 && t.hits >= self.min_hits && self.is_moving(t))
+            .map(|t| (t.filter.pos, t.filter.vel, t.radius + self.track_margin_m))
+    }
+
+    fn is_moving(&self, t: &Track) -> bool {
+        (t.filter.vel[0].powi(2) + t.filter.vel[1].powi(2)).sqrt() > self.moving_mps
+    }
+
+    /// Static cells currently remembered.
+    pub fn static_cells(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// Takes in `env`'s newest sub-scan: clusters, tracks, and the static grid.
+    fn perceive(&mut self, env: &Env) {
+        let new_episode = self.last.is_none_or(|(seed, steps)| seed != env.seed() || env.steps() <= steps);
+        if new_episode {
+            self.tracker.clear();
+            self.grid.clear();
+            self.frame = 0;
+        }
+        self.last = Some((env.seed(), env.steps()));
+        self.frame += 1;
+        let d = env.drone();
+        let att = d.attitude();
+        let pos = nalgebra::Vector3::new(d.pos[0], d.pos[1], d.pos[2]);
+        let half = env.world().half;
+        let pts: Vec<[f32; 2]> = env
+            .points()
+            .iter()
+            .map(|p| att * nalgebra::Vector3::new(p[0], p[1], p[2]) + pos)
+            .filter(|w| (w.z - pos.z).abs() <= self.band_m)
+            // The arena's walls are known: their returns are neither tracked nor mapped.
+            .filter(|w| w.x.abs().max(w.y.abs()) < half - WALL_BAND_M)
+            .map(|w| [w.x, w.y])
+            .collect();
+        let (clusters, labels) = cluster_labels(&pts, self.eps_m);
+        let ids = self.tracker.step(&clusters, 1.0 / env.config().timing.control_hz);
+        // A point of a confirmed still track goes into the grid; a point of a track too young
+        // to judge is an obstacle for this decision only; a mover's points are its track.
+        self.transient.clear();
+        for (p, l) in pts.iter().zip(labels) {
+            let Some(t) = self.tracker.tracks.iter().find(|t| t.id == ids[l]) else { continue };
+            if t.hits < self.min_hits {
+                self.transient.push(*p);
+            } else if !self.is_moving(t) {
+                let cell = ((p[0] / self.cell_m).floor() as i32, (p[1] / self.cell_m).floor() as i32);
+                self.grid.insert(cell, self.frame);
+            }
+        }
+        let (frame, memory) = (self.frame, self.memory);
+        self.grid.retain(|_, seen| frame - *seen < memory);
+    }
+
+    /// The velocity it chooses for `env`'s drone, m/s in H (perceiving first).
+    pub fn choose(&mut self, env: &Env) -> [f32; 2] {
+        self.perceive(env);
+        let d = env.drone();
+        let (p0, v0) = ([d.pos[0], d.pos[1]], [d.vel[0], d.vel[1]]);
+        let cfg = env.config();
+        let half = env.world().half;
+        let step = self.sampler.step_s;
+        let cell = self.cell_m;
+        // Cell centres within reach of the horizon; a cell is a point obstacle of half a cell.
+        let reach = self.sampler.speeds.iter().fold(0.0f32, |a, s| a.max(*s)) * self.sampler.horizon_s + 1.0;
+        let cells: Vec<[f32; 2]> = self
+            .grid
+            .keys()
+            .map(|&(i, j)| [(i as f32 + 0.5) * cell, (j as f32 + 0.5) * cell])
+            .chain(self.transient.iter().copied())
+            .filter(|c| (c[0] - p0[0]).abs() <= reach && (c[1] - p0[1]).abs() <= reach)
+            .collect();
+        let movers: Vec<([f32; 2], [f32; 2], f32)> = self.dynamic_tracks().collect();
+        let clearance = |p: [f32; 2], k: usize| {
+            // The arena's walls are known (the goal and the arena are given to every method).
+            let mut clear = (half - p[0].abs()).min(half - p[1].abs());
+            for c in &cells {
+                clear = clear.min(((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt() - 0.5 * cell);
+            }
+            let t = (k + 1) as f32 * step;
+            for (q, v, r) in &movers {
+                let (x, y) = (q[0] + v[0] * t, q[1] + v[1] * t);
+                clear = clear.min(((p[0] - x).powi(2) + (p[1] - y).powi(2)).sqrt() - r);
+            }
+            clear
+        };
+        let target = env.goal();
+        let goal = [target[0] - p0[0], target[1] - p0[1]];
+        self.sampler.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, clearance)
+    }
+
+    /// Action in [-1, 1]^2 for `env`'s drone.
+    pub fn act(&mut self, env: &Env) -> [f32; 2] {
+        let u = self.choose(env);
+        let d = env.drone();
+        let a_max = env.config().drone.a_max;
+        let a = track_velocity(u, [d.vel[0], d.vel[1]], self.sampler.gain, a_max);
         [a[0] / a_max, a[1] / a_max]
     }
 }
@@ -372,11 +567,13 @@ pub enum Pilot {
     Sensor(SensorPlanner),
     /// The ground-truth planner.
     Privileged(PrivilegedPlanner),
+    /// The FAPP-like planner on the point cloud (clusters, Kalman tracks, sampling).
+    Fapp(Box<FappPlanner>),
 }
 
 impl Pilot {
     /// Every pilot name, as [`FromStr`] takes it.
-    pub const NAMES: [&'static str; 4] = ["hover", "straight", "sensor", "privileged"];
+    pub const NAMES: [&'static str; 5] = ["hover", "straight", "sensor", "privileged", "fapp"];
 
     /// The pilot's name.
     pub fn name(&self) -> &'static str {
@@ -385,6 +582,7 @@ impl Pilot {
             Pilot::Straight(_) => "straight",
             Pilot::Sensor(_) => "sensor",
             Pilot::Privileged(_) => "privileged",
+            Pilot::Fapp(_) => "fapp",
         }
     }
 
@@ -402,25 +600,28 @@ impl Pilot {
         }
     }
 
-    /// Action in [-1, 1]^2 for `env`'s drone. Every pilot but the privileged one reads only
-    /// the observation.
-    pub fn act(&self, env: &Env) -> [f32; 2] {
-        if let Pilot::Privileged(p) = self {
-            return p.act(env);
+    /// Action in [-1, 1]^2 for `env`'s drone. The privileged pilot reads the world, the FAPP-like
+    /// one the point cloud (and keeps its tracks: give each env its own pilot); the others read
+    /// only the observation.
+    pub fn act(&mut self, env: &Env) -> [f32; 2] {
+        match self {
+            Pilot::Privileged(p) => return p.act(env),
+            Pilot::Fapp(p) => return p.act(env),
+            _ => {}
         }
         let (mut map, mut state, mut command) = (vec![0.0; env.map().len()], [0.0; 4], [0.0; 2]);
         env.observe(&mut map, &mut state, &mut command);
         self.act_on_observation(&map, &state, &command, env.config().drone.a_max).unwrap_or([0.0, 0.0])
     }
 
-    /// Action in [-1, 1]^2 for one observation; `None` for the privileged planner, which needs
-    /// the world.
+    /// Action in [-1, 1]^2 for one observation; `None` for the privileged and FAPP-like
+    /// planners, which need the world or the point cloud.
     pub fn act_on_observation(&self, map: &[f32], state: &[f32], command: &[f32], a_max: f32) -> Option<[f32; 2]> {
         match self {
             Pilot::Hover => Some([0.0, 0.0]),
             Pilot::Straight(g) => Some(g.act(state, command, a_max)),
             Pilot::Sensor(p) => Some(p.act(map, state, command, a_max)),
-            Pilot::Privileged(_) => None,
+            Pilot::Privileged(_) | Pilot::Fapp(_) => None,
         }
     }
 }
@@ -433,7 +634,7 @@ impl fmt::Display for Pilot {
 
 /// An unknown pilot name.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown planner {0:?} (expected one of hover, straight, sensor, privileged)")]
+#[error("unknown planner {0:?} (expected one of hover, straight, sensor, privileged, fapp)")]
 pub struct UnknownPilot(pub String);
 
 impl FromStr for Pilot {
@@ -445,6 +646,7 @@ impl FromStr for Pilot {
             "straight" => Ok(Pilot::Straight(GoalSeeker { cruise_speed: 4.0, ..GoalSeeker::default() })),
             "sensor" => Ok(Pilot::Sensor(SensorPlanner::default())),
             "privileged" => Ok(Pilot::Privileged(PrivilegedPlanner::default())),
+            "fapp" => Ok(Pilot::Fapp(Box::default())),
             other => Err(UnknownPilot(other.to_string())),
         }
     }
@@ -531,6 +733,7 @@ mod tests {
         let cfg = std::sync::Arc::new(SimConfig::default());
         let fly = |pilot: &Pilot, seed: u64| {
             let mut env = Env::new(cfg.clone(), crate::scenario::Scenario::Benchmark(1), seed).unwrap();
+            let mut pilot = pilot.clone();
             loop {
                 let a = pilot.act(&env);
                 if let Some(m) = env.step(a).metrics {
@@ -549,12 +752,65 @@ mod tests {
         assert!(ok_p >= 10 && ok_p > ok_s, "privileged {ok_p}/12, straight {ok_s}/12");
     }
 
+    /// The FAPP-like perception finds the movers from the point cloud alone: after a second of
+    /// hovering in scenario 5 (40 dynamic obstacles, no static ones) most tracks it calls
+    /// dynamic sit on a true obstacle and move with it; in scenario 1 its static grid is mostly
+    /// on the true static obstacles.
+    #[test]
+    fn the_fapp_tracker_finds_the_movers_from_the_point_cloud() {
+        let cfg = std::sync::Arc::new(SimConfig::default());
+        let mut env = Env::new(cfg, crate::scenario::Scenario::Benchmark(5), 11).unwrap();
+        let mut fapp = FappPlanner::default();
+        for _ in 0..20 {
+            fapp.perceive(&env);
+            env.step([0.0, 0.0]);
+        }
+        fapp.perceive(&env);
+        let tracks: Vec<_> = fapp.dynamic_tracks().collect();
+        assert!(tracks.len() >= 3, "{} dynamic tracks", tracks.len());
+        let truth = &env.world().dynamics;
+        let matched = tracks
+            .iter()
+            .filter(|(p, v, _)| {
+                truth.iter().any(|o| {
+                    let dp = ((p[0] - o.pos[0]).powi(2) + (p[1] - o.pos[1]).powi(2)).sqrt();
+                    let dv = ((v[0] - o.vel[0]).powi(2) + (v[1] - o.vel[1]).powi(2)).sqrt();
+                    dp < o.radius + 0.5 && dv < 1.5
+                })
+            })
+            .count();
+        assert!(matched * 3 >= tracks.len() * 2, "{matched} of {} tracks match a true mover", tracks.len());
+        // In scenario 1 (10 static obstacles) most remembered static cells lie on a true static
+        // obstacle; the rest are slow movers (speeds start at 0 m/s) and edges of movers.
+        let cfg = std::sync::Arc::new(SimConfig::default());
+        let mut env = Env::new(cfg, crate::scenario::Scenario::Benchmark(1), 12).unwrap();
+        let mut fapp = FappPlanner::default();
+        for _ in 0..20 {
+            fapp.perceive(&env);
+            env.step([0.0, 0.0]);
+        }
+        let on_static = fapp
+            .grid
+            .keys()
+            .filter(|&&(i, j)| {
+                let c = [(i as f32 + 0.5) * fapp.cell_m, (j as f32 + 0.5) * fapp.cell_m];
+                env.world().static_distance(c) < 0.3
+            })
+            .count();
+        assert!(fapp.static_cells() > 20, "{} static cells", fapp.static_cells());
+        assert!(
+            on_static * 2 > fapp.static_cells(),
+            "{on_static} of {} static cells on a static obstacle",
+            fapp.static_cells()
+        );
+    }
+
     #[test]
     fn pilots_parse_and_act_in_the_unit_box() {
         let cfg = std::sync::Arc::new(SimConfig::default());
         let env = Env::new(cfg, crate::scenario::Scenario::Benchmark(2), 3).unwrap();
         for name in Pilot::NAMES {
-            let pilot: Pilot = name.parse().unwrap();
+            let mut pilot: Pilot = name.parse().unwrap();
             assert_eq!(pilot.name(), name);
             let a = pilot.act(&env);
             assert!(a.iter().all(|x| x.abs() <= 1.0 + 1e-6), "{name}: {a:?}");
