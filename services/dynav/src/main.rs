@@ -15,6 +15,7 @@ extern crate dynav_cli;
 mod demo_cmd;
 mod learner_cmd;
 mod record_cmd;
+mod report_cmd;
 mod serve_cmd;
 mod sitl_cmd;
 mod train_cmd;
@@ -44,6 +45,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Evaluate an ONNX policy on the benchmark scenarios (Table III).
     Eval(train_cmd::EvalArgs),
+    /// Regenerate docs/results: Table III with every baseline, Table IV's speed sweep, pictures.
+    Report(report_cmd::ReportArgs),
     /// The drone bridge: ROS 2 lidar and odometry in, policy queries, PX4 setpoints out (MAVLink).
     Bridge(bridge_cmd::BridgeArgs),
     /// Virtual drones + bridges + a policy server: a benchmark scenario through the flight stack.
@@ -217,6 +220,7 @@ fn main() -> Result<()> {
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),
         Command::Eval(args) => train_cmd::eval(args, runtime()?),
+        Command::Report(args) => report_cmd::report(args, runtime()?),
         Command::Bridge(args) => bridge_cmd::run_bridge(args, runtime()?),
         Command::Sitl(args) => sitl_cmd::run_sitl(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),

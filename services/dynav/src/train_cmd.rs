@@ -5,14 +5,13 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use dynav_cli::signals::{stop_on_signals, Repeat};
-use dynav_learner::eval::{evaluate, evaluate_pilot, EvalSet, Evaluation, ScenarioResult};
+use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
 use dynav_learner::local::{run_local, start_server};
 use dynav_learner::plot::Trace;
 use dynav_learner::train::TrainConfig;
 use dynav_learner::worker::{run_worker, WorkerSpec};
-use dynav_policy::PolicyClient;
-use dynav_proto::bus::{self, BusConfig};
+use dynav_proto::bus;
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::planner::Pilot;
@@ -433,28 +432,24 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         (format!("planner {name}"), results, serde_json::json!({ "planner": name }))
     } else {
         let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
-        dynav_policy::runtime::environment(None).context("loading ONNX Runtime")?;
-        let mut model = dynav_policy::model::PolicyModel::from_file(model_path, &Default::default())
-            .with_context(|| format!("loading {}", model_path.display()))?;
-        let name = model.meta().name.clone();
-        let port = bus::free_loopback_port().context("no free loopback port")?;
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let (a, b) = rt.block_on(async {
-            let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-            let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-            anyhow::Ok((a, b))
-        })?;
-        let srv = rt.block_on(start_server(&a, &name, model_path))?;
-        let client = PolicyClient::new(&b, &name, Duration::from_secs(5))?;
-        let results = run_all(&mut |sc| Ok(evaluate(&client, rt.handle(), &set_of(sc), &stop, Some(&mut model))?));
-        rt.block_on(async {
-            srv.shutdown().await;
-            let _ = b.close().await;
-            let _ = a.close().await;
-        });
+        let sets: Vec<EvalSet> = args.scenarios.iter().map(|&s| set_of(Scenario::Benchmark(s))).collect();
+        for s in &args.scenarios {
+            eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
+        }
+        let (name, evals) = evaluate_model_file(model_path, &sets, &stop, &rt, |e| {
+            eprintln!("eval: {}: success {:.1}%", e.result.scenario, e.result.summary.success_rate * 100.0)
+        })
+        .with_context(|| format!("evaluating {}", model_path.display()))?;
+        let results = evals
+            .into_iter()
+            .map(|e| {
+                plots.extend(e.traces);
+                e.result
+            })
+            .collect::<Vec<_>>();
         (
             format!("model {} (policy {name:?})", model_path.display()),
-            results?,
+            results,
             serde_json::json!({ "model": model_path, "policy": name }),
         )
     };

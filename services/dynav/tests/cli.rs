@@ -156,3 +156,33 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--model"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn report_writes_the_tables_pictures_and_json() {
+    let dir = dynav_tests::TempDir::new("report");
+    let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
+    let out = dynav()
+        .args(["report", "--episodes", "2", "--envs", "2", "--planners", "straight", "--speeds", "2", "--traces", "1"])
+        .arg("--model")
+        .arg(&model)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .expect("run dynav report");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let md = std::fs::read_to_string(dir.path().join("README.md")).expect("README.md");
+    assert!(md.contains("## Table III") && md.contains("## Table IV"), "{md}");
+    // Our two methods and the paper's four per scenario.
+    assert_eq!(md.matches("| PPO `dynav-default` |").count(), 5, "{md}");
+    assert_eq!(md.matches("| `straight` planner |").count(), 5, "{md}");
+    assert_eq!(md.matches("| paper: FAPP |").count(), 5, "{md}");
+    assert!(md.contains("| 2 m/s |"), "{md}");
+    let pics = std::fs::read_dir(dir.path().join("trajectories")).expect("trajectories").count();
+    assert_eq!(pics, 5, "one traced episode per scenario");
+    assert!(std::fs::read_to_string(dir.path().join("density.svg")).expect("density").contains("<polyline"));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).expect("json")).expect("parse");
+    assert_eq!(v["methods"].as_array().map(Vec::len), Some(2));
+    assert_eq!(v["methods"][0]["results"][0]["episodes"], 2);
+    assert_eq!(v["table_iv"][0]["mean_speed"], 2.0);
+}

@@ -159,6 +159,63 @@ pub fn evaluate(
     }))
 }
 
+/// A model file evaluated on several episode sets: a policy server for it on a loopback
+/// session, a client on a second one, [`evaluate`] on each set in turn (with the in-process
+/// timing model), and everything shut down again. `progress` hears each set's result as it
+/// comes. Returns the policy name and the evaluations (fewer than the sets if stopped).
+///
+/// # Errors
+/// [`TrainError`] if ONNX Runtime, the model, the sessions, the server or an evaluation fail.
+pub fn evaluate_model_file(
+    model_path: &std::path::Path,
+    sets: &[EvalSet],
+    stop: &Stop,
+    rt: &tokio::runtime::Runtime,
+    mut progress: impl FnMut(&Evaluation),
+) -> Result<(String, Vec<Evaluation>), TrainError> {
+    use dynav_proto::bus::{self, BusConfig};
+    dynav_policy::runtime::environment(None)?;
+    let mut model = PolicyModel::from_file(model_path, &Default::default())?;
+    let name = model.meta().name.clone();
+    let port = bus::free_loopback_port()
+        .map_err(|source| TrainError::System { what: "no free loopback port for the evaluation".into(), source })?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (a, b) = rt.block_on(async {
+        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+        Ok::<_, TrainError>((a, b))
+    })?;
+    let close = |srv: Option<dynav_policy::server::Server>| {
+        rt.block_on(async {
+            if let Some(srv) = srv {
+                srv.shutdown().await;
+            }
+            let _ = b.close().await;
+            let _ = a.close().await;
+        })
+    };
+    let srv = match rt.block_on(crate::local::start_server(&a, &name, model_path)) {
+        Ok(srv) => srv,
+        Err(e) => {
+            close(None);
+            return Err(e);
+        }
+    };
+    let mut run = || -> Result<Vec<Evaluation>, TrainError> {
+        let client = PolicyClient::new(&b, &name, std::time::Duration::from_secs(5))?;
+        let mut out = Vec::new();
+        for set in sets {
+            let Some(e) = evaluate(&client, rt.handle(), set, stop, Some(&mut model))? else { break };
+            progress(&e);
+            out.push(e);
+        }
+        Ok(out)
+    };
+    let result = run();
+    close(Some(srv));
+    Ok((name, result?))
+}
+
 /// [`evaluate`] times one in-process inference every this many steps.
 pub const TIMING_EVERY: u64 = 5;
 

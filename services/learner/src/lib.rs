@@ -43,6 +43,7 @@ pub mod net;
 pub mod plot;
 pub mod ppo;
 pub mod probe;
+pub mod report;
 pub mod sitl;
 pub mod train;
 pub mod worker;

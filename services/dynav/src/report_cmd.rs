@@ -1,0 +1,208 @@
+//! `dynav report`: regenerates `docs/results/` (Table III with every baseline, the obstacle-speed
+//! sweep of Table IV, the density chart and trajectory plots) from this build. Wiring only: the
+//! harness is `dynav_learner::eval`, the tables `dynav_learner::report`, the pictures
+//! `dynav_learner::plot`.
+
+use crate::load_config;
+use anyhow::{Context, Result};
+use clap::Args;
+use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation};
+use dynav_learner::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
+use dynav_learner::report::{below_paper, table_iii, table_iv, Method};
+use dynav_proto::stop::Stop;
+use dynav_sim::config::BenchmarkConfig;
+use dynav_sim::planner::Pilot;
+use dynav_sim::scenario::Scenario;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Regenerate docs/results: Table III (the model and every baseline), Table IV's speed sweep,
+/// the density chart and trajectory plots, with the command and commit that made them.
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// ONNX model to report (default: models/dynav-default/policy.onnx).
+    #[arg(long, value_name = "FILE", default_value = "models/dynav-default/policy.onnx")]
+    pub model: PathBuf,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "docs/results")]
+    pub out: PathBuf,
+    /// Episodes per scenario and method.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Base of the fixed seed set.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Envs per scenario.
+    #[arg(long, default_value_t = 20)]
+    pub envs: usize,
+    /// Baselines, comma-separated.
+    #[arg(long, default_value = "hover,straight,sensor,fapp,privileged", value_delimiter = ',')]
+    pub planners: Vec<String>,
+    /// Mean dynamic-obstacle speeds of the Table IV sweep (scenario 3), m/s.
+    #[arg(long, default_value = "1,2,3", value_delimiter = ',')]
+    pub speeds: Vec<f64>,
+    /// Episodes drawn per scenario for the model.
+    #[arg(long, default_value_t = 2)]
+    pub traces: usize,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+}
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = std::process::Command::new("git").args(args).output().ok()?;
+    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+/// `dynav report`.
+pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    let sim = load_config(&args.sim_config)?;
+    let stop = Stop::new();
+    let scenarios: Vec<Scenario> = (1..=5).map(Scenario::Benchmark).collect();
+    let sets = |sim: &Arc<dynav_sim::config::SimConfig>, traces: usize, which: &[Scenario]| -> Vec<EvalSet> {
+        which
+            .iter()
+            .map(|&sc| EvalSet { traces, ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed) })
+            .collect()
+    };
+    let base = Arc::new(sim.clone());
+    let progress = |who: &str, e: &Evaluation| {
+        eprintln!("report: {who} {}: success {:.1}%", e.result.scenario, e.result.summary.success_rate * 100.0)
+    };
+    eprintln!("report: model {} on s1..s5, {} episodes each ...", args.model.display(), args.episodes);
+    let (policy, evals) =
+        evaluate_model_file(&args.model, &sets(&base, args.traces, &scenarios), &stop, &rt, |e| progress("model", e))
+            .with_context(|| format!("evaluating {}", args.model.display()))?;
+    let ours_name = format!("PPO `{policy}`");
+    let mut traces = Vec::new();
+    let mut methods = vec![Method {
+        name: ours_name.clone(),
+        results: evals
+            .into_iter()
+            .map(|e| {
+                traces.extend(e.traces);
+                e.result
+            })
+            .collect(),
+    }];
+    for name in &args.planners {
+        let pilot: Pilot = name.parse()?;
+        let mut results = Vec::new();
+        for set in sets(&base, 0, &scenarios) {
+            if let Some(e) = evaluate_pilot(&pilot, &set, &stop)? {
+                progress(name, &e);
+                results.push(e.result);
+            }
+        }
+        methods.push(Method { name: format!("`{name}` planner"), results });
+    }
+    let mut sweep = Vec::new();
+    for &speed in &args.speeds {
+        let mut s = sim.clone();
+        s.benchmark = BenchmarkConfig::with_mean_speed(speed as f32);
+        let (_, e) =
+            evaluate_model_file(&args.model, &sets(&Arc::new(s), 0, &[Scenario::Benchmark(3)]), &stop, &rt, |e| {
+                progress(&format!("model at {speed} m/s"), e)
+            })?;
+        sweep.extend(e.into_iter().map(|e| (speed, e.result)));
+    }
+    write(&args, &methods, &sweep, &traces, &ours_name)?;
+    outln!("report written to {}", args.out.display());
+    Ok(())
+}
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn write(
+    args: &ReportArgs,
+    methods: &[Method],
+    sweep: &[(f64, dynav_learner::eval::ScenarioResult)],
+    traces: &[dynav_learner::plot::Trace],
+    ours: &str,
+) -> Result<()> {
+    let out = &args.out;
+    let pics = out.join("trajectories");
+    std::fs::create_dir_all(&pics).with_context(|| format!("creating {}", pics.display()))?;
+    let mut series: Vec<Series> = methods
+        .iter()
+        .filter(|m| !m.name.starts_with("`hover`"))
+        .map(|m| Series {
+            name: m.name.replace('`', ""),
+            points: m
+                .results
+                .iter()
+                .filter_map(|r| Some((r.scenario.trim_start_matches('s').parse().ok()?, r.summary.success_rate)))
+                .collect(),
+            dashed: false,
+        })
+        .collect();
+    series.push(Series { name: "paper: Ours".into(), points: (1..=5).zip(PAPER_SUCCESS).collect(), dashed: true });
+    let fapp: Vec<(u8, f64)> =
+        dynav_learner::report::PAPER_TABLE_III.iter().zip(1u8..).map(|(rows, k)| (k, rows[1].eta / 100.0)).collect();
+    series.push(Series { name: "paper: FAPP".into(), points: fapp, dashed: true });
+    write_file(&out.join("density.svg"), &density_svg(&series, "Table III: success against obstacle density"))?;
+    let mut pictures = Vec::new();
+    for t in traces {
+        let name = format!("{}-{}.svg", t.scenario, t.seed);
+        write_file(&pics.join(&name), &trajectory_svg(t))?;
+        pictures.push(name);
+    }
+    let commit = git(&["rev-parse", "--short", "HEAD"]).unwrap_or_else(|| "unknown".into());
+    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+    let mut md = String::new();
+    let _ = writeln!(md, "# Results: the paper's Table III and Table IV, measured here\n");
+    let _ = writeln!(
+        md,
+        "Regenerated by `dynav report --model {} --episodes {} --seed {}` at commit `{commit}`{}. \
+         Every method flies the same {} episodes per scenario (seeds from {}, deterministic actions); \
+         t_p is measured on this machine (2 CPU cores, no GPU) per decision. The paper's rows are its own \
+         numbers (10 goals per scenario, i5-13600KF + RTX 4060 Ti).\n",
+        args.model.display(),
+        args.episodes,
+        args.seed,
+        if dirty { " with uncommitted changes" } else { "" },
+        args.episodes,
+        args.seed
+    );
+    let _ = writeln!(md, "## Table III\n\n{}", table_iii(methods));
+    let short = methods.first().map(below_paper).unwrap_or_default();
+    if short.is_empty() {
+        let _ = writeln!(md, "{ours} is at or above the paper's success on every scenario.\n");
+    } else {
+        let _ = writeln!(md, "**Where {ours} is below the paper:**\n");
+        for l in short {
+            let _ = writeln!(md, "- {l}");
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(
+        md,
+        "Not yet in the table: the DRL-VO-style and Double-DQN baselines (they need their own \
+         trainings). The paper's rows for them are shown.\n\n![success against obstacle density](density.svg)\n"
+    );
+    let _ = writeln!(
+        md,
+        "## Table IV: scenario 3 at other obstacle speeds\n\nThe speeds of the dynamic obstacles are \
+         drawn from [0, 2 × mean] (`dynav eval --obstacle-speed MEAN`). Our column is the model above. \
+         The reward ablation (the same recipe trained with `dynamic_penalty = \"static_form\"`) has \
+         not been trained yet, so only the paper has that column.\n\n{}",
+        table_iv(ours, sweep)
+    );
+    let _ = writeln!(md, "## Trajectories\n\nThe first episodes of each scenario flown by {ours} (grey: static obstacles, orange: dynamic obstacle tracks, blue: the drone, red cross: a collision).\n");
+    for p in &pictures {
+        let _ = writeln!(md, "![{p}](trajectories/{p})");
+    }
+    let _ = writeln!(md, "\n## Ball dodge\n\nNot measured yet: the ball-dodge experiment (paper Sec. IV-C) has no harness in the project.");
+    write_file(&out.join("README.md"), &md)?;
+    let json = serde_json::json!({
+        "command": format!("dynav report --model {} --episodes {} --seed {}", args.model.display(), args.episodes, args.seed),
+        "commit": commit,
+        "dirty": dirty,
+        "methods": methods.iter().map(|m| serde_json::json!({ "name": m.name, "results": m.results })).collect::<Vec<_>>(),
+        "table_iv": sweep.iter().map(|(s, r)| serde_json::json!({ "mean_speed": s, "result": r })).collect::<Vec<_>>(),
+    });
+    write_file(&out.join("results.json"), &serde_json::to_string_pretty(&json)?)
+}

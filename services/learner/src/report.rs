@@ -1,0 +1,208 @@
+//! `dynav report`: the paper's Table III (and the obstacle-speed sweep of Table IV) measured by
+//! this project's harness, written as markdown with the paper's numbers beside ours.
+
+use crate::eval::ScenarioResult;
+use dynav_sim::scenario::BENCHMARK_COUNTS;
+use std::fmt::Write;
+
+/// One row of the paper's Table III.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperRow {
+    /// Method as the paper names it.
+    pub method: &'static str,
+    /// Success, %.
+    pub eta: f64,
+    /// Processing time per step, ms.
+    pub t_p: f64,
+    /// Average speed, m/s (`None`: the paper prints "/").
+    pub v_a: Option<f64>,
+    /// Path ratio R_l (`None`: "/").
+    pub r_l: Option<f64>,
+}
+
+const fn row(method: &'static str, eta: f64, t_p: f64, v_a: Option<f64>, r_l: Option<f64>) -> PaperRow {
+    PaperRow { method, eta, t_p, v_a, r_l }
+}
+
+/// The paper's Table III, scenarios 1..5 (10 goals each, i5-13600KF + RTX 4060 Ti).
+pub const PAPER_TABLE_III: [[PaperRow; 4]; 5] = [
+    [
+        row("Ours", 100.0, 3.4, Some(4.1), Some(10.6)),
+        row("FAPP", 70.0, 11.8, Some(1.9), Some(8.5)),
+        row("DRL-VO", 40.0, 5.4, Some(1.4), Some(11.8)),
+        row("UAV DQN", 50.0, 5.2, Some(2.0), Some(25.4)),
+    ],
+    [
+        row("Ours", 70.0, 3.8, Some(4.5), Some(9.4)),
+        row("FAPP", 50.0, 20.7, Some(1.8), Some(10.3)),
+        row("DRL-VO", 40.0, 5.8, Some(1.5), Some(10.3)),
+        row("UAV DQN", 10.0, 5.9, Some(2.0), Some(12.5)),
+    ],
+    [
+        row("Ours", 50.0, 5.2, Some(3.8), Some(13.0)),
+        row("FAPP", 30.0, 35.0, Some(1.5), Some(9.4)),
+        row("DRL-VO", 20.0, 6.9, Some(1.1), Some(8.8)),
+        row("UAV DQN", 0.0, 7.1, None, None),
+    ],
+    [
+        row("Ours", 100.0, 2.9, Some(4.8), Some(8.6)),
+        row("FAPP", 100.0, 10.7, Some(1.7), Some(8.9)),
+        row("DRL-VO", 90.0, 5.0, Some(1.4), Some(13.7)),
+        row("UAV DQN", 90.0, 4.7, Some(2.0), Some(16.7)),
+    ],
+    [
+        row("Ours", 80.0, 3.5, Some(3.8), Some(9.5)),
+        row("FAPP", 40.0, 25.6, Some(1.8), Some(9.3)),
+        row("DRL-VO", 60.0, 5.5, Some(1.7), Some(10.7)),
+        row("UAV DQN", 20.0, 5.4, Some(2.0), Some(9.7)),
+    ],
+];
+
+/// The paper's Table IV: success on scenario 3 at mean dynamic-obstacle speeds 1, 2, 3 m/s,
+/// with its reward and without the dynamic-obstacle term, %.
+pub const PAPER_TABLE_IV: [(f64, f64, f64); 3] = [(1.0, 60.0, 50.0), (2.0, 50.0, 30.0), (3.0, 40.0, 20.0)];
+
+/// One method's results, for the tables.
+#[derive(Debug, Clone)]
+pub struct Method {
+    /// Name in the table.
+    pub name: String,
+    /// Its result per scenario (any subset of s1..s5).
+    pub results: Vec<ScenarioResult>,
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("/".into(), |v| format!("{v:.digits$}"))
+}
+
+/// Table III as markdown: per scenario our methods (success with its 95 % Wilson interval,
+/// collisions by what was hit, t_p, v_a of the successful flights, R_l) and then the paper's rows.
+pub fn table_iii(methods: &[Method]) -> String {
+    let mut s = String::from(
+        "| scenario | method | success η [95 % interval] | collisions static / dynamic / wall | timeouts | t_p (ms) | v_a (m/s) | R_l |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for k in 1..=5u8 {
+        let (dy, st) = BENCHMARK_COUNTS[(k - 1) as usize];
+        let label = format!("s{k} ({dy} dynamic + {st} static)");
+        for m in methods {
+            let Some(r) = m.results.iter().find(|r| r.scenario == format!("s{k}")) else { continue };
+            let (lo, hi) = r.success_interval();
+            let a = &r.summary;
+            let _ = writeln!(
+                s,
+                "| {label} | {} | {:.0} % [{:.0}, {:.0}] | {:.0} / {:.0} / {:.0} % | {:.0} % | {:.2} | {} | {} |",
+                m.name,
+                a.success_rate * 100.0,
+                lo * 100.0,
+                hi * 100.0,
+                a.static_collision_rate * 100.0,
+                a.dynamic_collision_rate * 100.0,
+                a.wall_collision_rate * 100.0,
+                a.timeout_rate * 100.0,
+                r.processing.t_p_ms,
+                if a.success_rate > 0.0 { format!("{:.2}", a.average_speed) } else { "/".into() },
+                if a.success_rate > 0.0 { format!("{:.2}", a.path_ratio) } else { "/".into() },
+            );
+        }
+        for p in &PAPER_TABLE_III[(k - 1) as usize] {
+            let _ = writeln!(
+                s,
+                "| {label} | paper: {} | {:.0} % (10 goals) | – | – | {:.1} | {} | {} |",
+                p.method,
+                p.eta,
+                p.t_p,
+                opt(p.v_a, 1),
+                opt(p.r_l, 1)
+            );
+        }
+    }
+    s
+}
+
+/// One line per scenario where `ours` is below the paper's own method, and by how much.
+pub fn below_paper(ours: &Method) -> Vec<String> {
+    ours.results
+        .iter()
+        .filter_map(|r| {
+            let k: usize = r.scenario.trim_start_matches('s').parse().ok()?;
+            let paper = PAPER_TABLE_III.get(k.checked_sub(1)?)?[0].eta;
+            let got = r.summary.success_rate * 100.0;
+            (got < paper).then(|| {
+                format!("{}: {got:.0} % against the paper's {paper:.0} % ({:+.0} points)", r.scenario, got - paper)
+            })
+        })
+        .collect()
+}
+
+/// The obstacle-speed sweep: success on scenario 3 per mean speed, ours beside the paper's two
+/// reward variants.
+pub fn table_iv(ours: &str, rows: &[(f64, ScenarioResult)]) -> String {
+    let mut s = format!(
+        "| mean dynamic-obstacle speed | {ours} [95 % interval] | paper: original reward | paper: without r_d |\n|---|---|---|---|\n"
+    );
+    for (speed, r) in rows {
+        let (lo, hi) = r.success_interval();
+        let paper = PAPER_TABLE_IV.iter().find(|p| (p.0 - speed).abs() < 1e-9);
+        let _ = writeln!(
+            s,
+            "| {speed:.0} m/s | {:.0} % [{:.0}, {:.0}] | {} | {} |",
+            r.summary.success_rate * 100.0,
+            lo * 100.0,
+            hi * 100.0,
+            paper.map_or("–".into(), |p| format!("{:.0} %", p.1)),
+            paper.map_or("–".into(), |p| format!("{:.0} %", p.2)),
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::eval::Processing;
+    use dynav_sim::service::aggregate;
+
+    fn result(scenario: &str, successes: usize, n: usize) -> ScenarioResult {
+        let mut r = ScenarioResult {
+            scenario: scenario.into(),
+            summary: aggregate(std::iter::empty()),
+            versions: [0, 0],
+            processing: Processing::default(),
+        };
+        r.summary.episodes = n;
+        r.summary.success_rate = successes as f64 / n as f64;
+        r.summary.collision_rate = 1.0 - r.summary.success_rate;
+        r.summary.dynamic_collision_rate = r.summary.collision_rate;
+        r.processing.t_p_ms = 0.25;
+        r
+    }
+
+    #[test]
+    fn table_iii_puts_our_rows_before_the_papers_with_intervals() {
+        let m = Method { name: "PPO".into(), results: vec![result("s1", 58, 100), result("s3", 0, 100)] };
+        let t = table_iii(&[m]);
+        // 58 of 100: Wilson [48.2, 67.2] (hand-computed in eval's test).
+        assert!(t.contains("| s1 (10 dynamic + 10 static) | PPO | 58 % [48, 67] | 0 / 42 / 0 % | 0 % | 0.25 |"), "{t}");
+        // A method that never succeeds has no speed or path ratio, like the paper's "/".
+        assert!(t.contains("| s3 (40 dynamic + 30 static) | PPO | 0 % [0, 4] |") && t.contains("| / | / |"), "{t}");
+        assert!(t.contains("| s3 (40 dynamic + 30 static) | paper: UAV DQN | 0 % (10 goals) | – | – | 7.1 | / | / |"));
+        assert_eq!(t.matches("paper: Ours").count(), 5);
+        let s1 = t.find("| s1 (10 dynamic + 10 static) | PPO").unwrap();
+        assert!(s1 < t.find("paper: Ours").unwrap(), "ours first");
+    }
+
+    #[test]
+    fn below_paper_names_each_shortfall() {
+        let m = Method { name: "PPO".into(), results: vec![result("s1", 100, 100), result("s2", 40, 100)] };
+        assert_eq!(below_paper(&m), vec!["s2: 40 % against the paper's 70 % (-30 points)".to_string()]);
+    }
+
+    #[test]
+    fn table_iv_lines_up_with_the_papers_speeds() {
+        let t = table_iv("PPO", &[(1.0, result("s3", 30, 100)), (2.5, result("s3", 20, 100))]);
+        assert!(t.contains("| 1 m/s | 30 % ["), "{t}");
+        assert!(t.contains("| 60 % | 50 % |"), "{t}");
+        assert!(t.contains("| – | – |"), "a speed the paper did not measure: {t}");
+    }
+}
