@@ -32,6 +32,7 @@ use dynav_proto::bus::ZenohError;
 use dynav_proto::encoder::ObstacleEncoder;
 use dynav_proto::keys;
 use dynav_proto::mav::{self, Link};
+use dynav_proto::stop::Stop;
 use nalgebra::UnitQuaternion;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -97,6 +98,64 @@ pub struct BridgeStats {
     pub heartbeats: AtomicU64,
     /// OFFBOARD + arm requests sent.
     pub engage_requests: AtomicU64,
+}
+
+/// What a bridge did: its counters when it stopped.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeSummary {
+    /// Setpoints sent.
+    pub setpoints: u64,
+    /// Policy answers received in time.
+    pub policy_ok: u64,
+    /// Policy answers missed.
+    pub policy_missed: u64,
+    /// Failsafe engagements.
+    pub engagements: u64,
+    /// Lidar sub-scans encoded.
+    pub scans: u64,
+    /// Goals refused.
+    pub goals_refused: u64,
+    /// Autopilot heartbeats believed.
+    pub heartbeats: u64,
+    /// OFFBOARD + arm requests sent.
+    pub engage_requests: u64,
+}
+
+impl BridgeStats {
+    /// The counters now.
+    pub fn summary(&self) -> BridgeSummary {
+        let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        BridgeSummary {
+            setpoints: get(&self.setpoints),
+            policy_ok: get(&self.policy_ok),
+            policy_missed: get(&self.policy_missed),
+            engagements: get(&self.engagements),
+            scans: get(&self.scans),
+            goals_refused: get(&self.goals_refused),
+            heartbeats: get(&self.heartbeats),
+            engage_requests: get(&self.engage_requests),
+        }
+    }
+}
+
+/// The service convention (`run(config, stop) -> Result<Summary>`): starts the bridge on
+/// `session`, calls `started` once it runs, flies until `stop`, shuts down and returns what it
+/// did. [`start`] and [`Bridge::shutdown`] remain for callers that run several bridges (SITL).
+///
+/// # Errors
+/// As [`start`].
+pub async fn run(
+    session: &zenoh::Session,
+    cfg: BridgeConfig,
+    stop: &Stop,
+    started: impl FnOnce(&Bridge),
+) -> Result<BridgeSummary, BridgeError> {
+    let b = start(session, cfg).await?;
+    started(&b);
+    stop.wait_async().await;
+    let summary = b.stats().summary();
+    b.shutdown().await;
+    Ok(summary)
 }
 
 /// A running bridge.

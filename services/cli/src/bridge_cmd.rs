@@ -9,7 +9,6 @@ use dynav_bridge::bridge;
 use dynav_bridge::config::BridgeConfig;
 use dynav_proto::bus;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 
 /// Run the bridge for a real (or virtual) drone.
 #[derive(Args, Debug)]
@@ -75,19 +74,17 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let stop = stop_on_signals("stopping", Repeat::Ignore);
     rt.block_on(async {
         let session = bus::open(&args.zenoh.to_bus()).await?;
-        let b = bridge::start(&session, cfg).await?;
-        eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)");
-        stop.wait_async().await;
-        let s = b.stats().clone();
-        b.shutdown().await;
+        let s =
+            bridge::run(&session, cfg, &stop, |_| eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)")).await;
         let _ = session.close().await;
+        let s = s?;
         crate::outln!(
             "setpoints {}, policy answers {} ok / {} missed, failsafe engagements {}, scans {}",
-            s.setpoints.load(Ordering::Relaxed),
-            s.policy_ok.load(Ordering::Relaxed),
-            s.policy_missed.load(Ordering::Relaxed),
-            s.engagements.load(Ordering::Relaxed),
-            s.scans.load(Ordering::Relaxed)
+            s.setpoints,
+            s.policy_ok,
+            s.policy_missed,
+            s.engagements,
+            s.scans
         );
         anyhow::Ok(())
     })
