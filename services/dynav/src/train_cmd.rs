@@ -433,9 +433,11 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     } else {
         let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
         let sets: Vec<EvalSet> = args.scenarios.iter().map(|&s| set_of(Scenario::Benchmark(s))).collect();
-        for s in &args.scenarios {
-            eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
-        }
+        eprintln!(
+            "eval: {} episodes on each of s{} ...",
+            args.episodes,
+            args.scenarios.iter().map(u8::to_string).collect::<Vec<_>>().join(", s")
+        );
         let (name, evals) = evaluate_model_file(model_path, &sets, &stop, &rt, |e| {
             eprintln!("eval: {}: success {:.1}%", e.result.scenario, e.result.summary.success_rate * 100.0)
         })
