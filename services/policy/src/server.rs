@@ -246,6 +246,29 @@ impl Server {
     }
 }
 
+/// Declares a queryable on `key` (`complete` as given; `what` names it in the error) and starts
+/// the task that hands each of its queries to `answer`, until the queryable closes.
+async fn answer_queries<F, Fut>(
+    session: &zenoh::Session,
+    key: String,
+    complete: bool,
+    what: &str,
+    mut answer: F,
+) -> Result<tokio::task::JoinHandle<()>, ServerError>
+where
+    F: FnMut(zenoh::query::Query) -> Fut + Send + 'static,
+    Fut: std::future::Future<Output = ()> + Send,
+{
+    use dynav_proto::bus::ZenohContext;
+    let q =
+        session.declare_queryable(key.clone()).complete(complete).await.zenoh(|| format!("declare {what} on {key}"))?;
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = q.recv_async().await {
+            answer(query).await;
+        }
+    }))
+}
+
 fn encode<T: serde::Serialize>(msg: &T) -> Vec<u8> {
     // Encoding our own well-formed messages cannot fail; an empty payload would be refused by
     // every decoder, which is the honest outcome if it ever did.

@@ -4,8 +4,7 @@
 //! over `max_request_batch`, another policy's name), `STATUS_OVERLOADED` (the queue is full) or
 //! `STATUS_INTERNAL` (shutting down).
 
-use super::{error_reply, Job, Served, ServerError, Work};
-use dynav_proto::bus::ZenohContext;
+use super::{answer_queries, error_reply, Job, Served, ServerError, Work};
 use dynav_proto::cdr;
 use dynav_proto::keys::{self, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest};
@@ -22,17 +21,12 @@ pub(super) async fn spawn(
     limit: u32,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
     let key = keys::policy(&s.name, PolicyTopic::Act)?;
-    let q = session
-        .declare_queryable(key.clone())
-        .complete(true)
-        .await
-        .zenoh(|| format!("declare a queryable on {key}"))?;
     let s = s.clone();
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = q.recv_async().await {
-            admit(&s, query, limit).await;
-        }
-    }))
+    answer_queries(session, key, true, "a queryable", move |query| {
+        let s = s.clone();
+        async move { admit(&s, query, limit).await }
+    })
+    .await
 }
 
 /// Decodes and checks one act query; queues it or answers the error.

@@ -3,9 +3,8 @@
 //! `dynav/policy/*/act` and `dynav/policy/*/info` that answer for names this server does not
 //! serve.
 
-use super::{encode, error_reply, Served, ServerError, Shared};
+use super::{answer_queries, encode, error_reply, Served, ServerError, Shared};
 use crate::model::PolicyModel;
-use dynav_proto::bus::ZenohContext;
 use dynav_proto::keys::{self, Key, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActReply, PolicyInfo};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
@@ -40,21 +39,17 @@ pub(super) async fn spawn(
     s: &Arc<Served>,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
     let key = keys::policy(&s.name, PolicyTopic::Info)?;
-    let q = session
-        .declare_queryable(key.clone())
-        .complete(true)
-        .await
-        .zenoh(|| format!("declare a queryable on {key}"))?;
     let s = s.clone();
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = q.recv_async().await {
-            let mut info = s.info.lock().map(|i| i.clone()).unwrap_or_default();
-            info.header = Header::new(now_ns(), "");
-            info.served_requests = s.stats.requests.load(Ordering::Relaxed);
-            info.served_observations = s.stats.observations.load(Ordering::Relaxed);
+    answer_queries(session, key, true, "a queryable", move |query| {
+        let mut info = s.info.lock().map(|i| i.clone()).unwrap_or_default();
+        info.header = Header::new(now_ns(), "");
+        info.served_requests = s.stats.requests.load(Ordering::Relaxed);
+        info.served_observations = s.stats.observations.load(Ordering::Relaxed);
+        async move {
             let _ = query.reply(query.key_expr().clone(), encode(&info)).await;
         }
-    }))
+    })
+    .await
 }
 
 /// Answers `dynav/policy/*/{topic}` queries for names this server does not serve: `act` with an
@@ -65,20 +60,16 @@ pub(super) async fn catch_all(
     topic: PolicyTopic,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
     let key = keys::every_policy(topic);
-    let q = session
-        .declare_queryable(key.clone())
-        .complete(false)
-        .await
-        .zenoh(|| format!("declare the catch-all queryable on {key}"))?;
     let shared = shared.clone();
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = q.recv_async().await {
+    answer_queries(session, key, false, "the catch-all queryable", move |query| {
+        let shared = shared.clone();
+        async move {
             let name = match Key::parse(query.key_expr().as_str()) {
                 Ok(Key::Policy { name, .. }) => name,
-                _ => continue,
+                _ => return,
             };
             if shared.policies.contains_key(&name) {
-                continue; // its own queryable answers
+                return; // its own queryable answers
             }
             let mut have: Vec<&String> = shared.policies.keys().collect();
             have.sort();
@@ -89,5 +80,6 @@ pub(super) async fn catch_all(
                 query.reply_err(msg.into_bytes()).await
             };
         }
-    }))
+    })
+    .await
 }
