@@ -320,6 +320,12 @@ fn cases() -> Vec<Case> {
                 episode_return: vec![-12.5],
                 episode_steps: vec![311],
                 episode_speed: vec![2.75],
+                privileged_len: 3,
+                privileged: vec![0.5, -1.0, 10.0, 2.0, 0.0, 1.0],
+                bootstrap_obstacle_map: (0..2 * OBS_MAP_LEN).map(|i| (i % 89) as f32 / 89.0).collect(),
+                bootstrap_state: vec![0.5, 0.5, -0.25, 1.0, 2.0, -2.0, 0.0, 0.75],
+                bootstrap_command: vec![3.0, 1.0, -6.5, 0.5],
+                bootstrap_privileged: vec![1.0, 2.0, 3.0, -4.0, 5.0, 0.0],
             },
         ),
         case(

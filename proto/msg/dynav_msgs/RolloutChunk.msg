@@ -25,3 +25,11 @@ uint8[] episode_outcome
 float32[] episode_return
 uint32[] episode_steps
 float32[] episode_speed
+# Privileged observations for an asymmetric critic (privileged_len P = 0: none): T * N * P values,
+# and the observation after the last step (N maps, states, commands and privileged observations).
+uint32 privileged_len
+float32[] privileged
+float32[] bootstrap_obstacle_map
+float32[] bootstrap_state
+float32[] bootstrap_command
+float32[] bootstrap_privileged

@@ -437,6 +437,54 @@ mod tests {
         assert!(silent.validate().is_err());
         assert!(ActReply { status: 9, ..ok }.validate().is_err());
     }
+
+    /// Two steps of one env; with `p` privileged values per observation when `p > 0`.
+    fn chunk(p: usize) -> RolloutChunk {
+        let mut c = RolloutChunk {
+            n_envs: 1,
+            steps: 2,
+            obstacle_map: vec![1.0; 2 * OBS_MAP_LEN],
+            state: vec![0.0; 2 * STATE_LEN],
+            command: vec![1.0; 2 * COMMAND_LEN],
+            action: vec![0.0; 2 * ACCEL_LEN],
+            log_prob: vec![-1.0; 2],
+            value: vec![0.5; 2],
+            reward: vec![0.1, -10.0],
+            terminated: vec![0, 1],
+            truncated: vec![0, 0],
+            policy_version: vec![3, 3],
+            bootstrap_value: vec![0.0],
+            ..RolloutChunk::default()
+        };
+        if p > 0 {
+            c.privileged_len = p as u32;
+            c.privileged = vec![0.25; 2 * p];
+            c.bootstrap_obstacle_map = vec![1.0; OBS_MAP_LEN];
+            c.bootstrap_state = vec![0.0; STATE_LEN];
+            c.bootstrap_command = vec![1.0; COMMAND_LEN];
+            c.bootstrap_privileged = vec![0.5; p];
+        }
+        c
+    }
+
+    #[test]
+    fn rollout_chunks_with_and_without_privileged_observations() {
+        chunk(0).validate().expect("a chunk without privileged observations");
+        chunk(5).validate().expect("a chunk with them");
+        let why = |c: RolloutChunk| match c.validate() {
+            Err(ProtoError::InvalidRequest(m)) => m,
+            other => panic!("expected a refusal, got {other:?}"),
+        };
+        let short = RolloutChunk { privileged: vec![0.0; 9], ..chunk(5) };
+        assert!(why(short).contains("privileged has 9 values, expected batch (2) x 5"));
+        let no_boot = RolloutChunk { bootstrap_state: vec![], ..chunk(5) };
+        assert!(why(no_boot).contains("bootstrap_state has 0 values"));
+        let unlabelled = RolloutChunk { privileged: vec![0.0; 4], ..chunk(0) };
+        assert!(why(unlabelled).contains("without privileged_len"));
+        let mut nan = chunk(5);
+        nan.bootstrap_privileged[2] = f32::NAN;
+        assert!(why(nan).contains("bootstrap_privileged[2] is NaN"));
+    }
 }
 
 /// `dynav_msgs/msg/ActExchange`: a copy of one answered act query, published by the policy
@@ -580,6 +628,21 @@ pub struct RolloutChunk {
     pub episode_steps: Vec<u32>,
     /// Average speed of each finished episode, m/s.
     pub episode_speed: Vec<f32>,
+    /// Values per privileged observation P (0: the chunk carries none). The privileged
+    /// observation is the simulator's own view (nearest obstacles' relative states, layout in
+    /// `dynav_sim::privileged`) for an asymmetric critic; the policy never reads it.
+    pub privileged_len: u32,
+    /// `T * N * P` privileged observations, one per step (of the observation acted on).
+    pub privileged: Vec<f32>,
+    /// `N * 36 * 36` map values of the observations after the last step (with P > 0: a
+    /// learner that recomputes values needs the bootstrap observation itself).
+    pub bootstrap_obstacle_map: Vec<f32>,
+    /// `N * 4` state values of the observations after the last step (with P > 0).
+    pub bootstrap_state: Vec<f32>,
+    /// `N * 2` command values of the observations after the last step (with P > 0).
+    pub bootstrap_command: Vec<f32>,
+    /// `N * P` privileged observations after the last step.
+    pub bootstrap_privileged: Vec<f32>,
 }
 
 impl RolloutChunk {
@@ -627,6 +690,22 @@ impl RolloutChunk {
                 self.episode_speed.len()
             ));
         }
+        let p = self.privileged_len as usize;
+        if p > 0 {
+            let with_privileged: [(&str, usize, usize, usize); 5] = [
+                ("privileged", self.privileged.len(), tn, p),
+                ("bootstrap_obstacle_map", self.bootstrap_obstacle_map.len(), n, OBS_MAP_LEN),
+                ("bootstrap_state", self.bootstrap_state.len(), n, STATE_LEN),
+                ("bootstrap_command", self.bootstrap_command.len(), n, COMMAND_LEN),
+                ("bootstrap_privileged", self.bootstrap_privileged.len(), n, p),
+            ];
+            for (name, len, batch, per) in with_privileged {
+                check_len(name, len, batch, per, "")
+                    .map_err(|m| ProtoError::InvalidRequest(format!("rollout chunk: {m}")))?;
+            }
+        } else if !(self.privileged.is_empty() && self.bootstrap_privileged.is_empty()) {
+            return bad("privileged values without privileged_len".into());
+        }
         for (name, values) in [
             ("obstacle_map", &self.obstacle_map),
             ("state", &self.state),
@@ -636,6 +715,11 @@ impl RolloutChunk {
             ("value", &self.value),
             ("reward", &self.reward),
             ("bootstrap_value", &self.bootstrap_value),
+            ("privileged", &self.privileged),
+            ("bootstrap_obstacle_map", &self.bootstrap_obstacle_map),
+            ("bootstrap_state", &self.bootstrap_state),
+            ("bootstrap_command", &self.bootstrap_command),
+            ("bootstrap_privileged", &self.bootstrap_privileged),
         ] {
             if let Some((i, v)) = first_non_finite(values) {
                 return bad(format!("{name}[{i}] is {v}: values must be finite"));

@@ -171,3 +171,47 @@ fn sigint_checkpoints_and_resume_goes_on_from_it() {
     assert_eq!(after[before.len()]["policy_version"].as_u64(), Some(v0 + 1), "versions go on from the checkpoint");
     assert_eq!(after[before.len()]["updates"].as_u64(), Some(last["updates"].as_u64().expect("updates") + 1));
 }
+
+/// A run that adds a privileged critic to a plain checkpoint (`init_from`): the workers' chunks
+/// carry the privileged observations, the learner computes the values itself, trains and exports
+/// a model of the deployed contract.
+#[test]
+fn a_privileged_critic_fine_tunes_a_plain_checkpoint() {
+    let tmp = TempDir::new("dynav-train-privileged");
+    let cfg = tmp.path().join("plain.toml");
+    std::fs::write(&cfg, CONFIG.replace("total_env_steps = 4096", "total_env_steps = 1024")).expect("config");
+    let run = |cfg: &Path, dir: &str| {
+        Command::new(DYNAV)
+            .args(["train", "--quiet", "--config"])
+            .arg(cfg)
+            .arg("--run-dir")
+            .arg(tmp.path().join(dir))
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("run dynav train")
+    };
+    let out = run(&cfg, "plain");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ckpt = tmp.path().join("plain").join("checkpoint.bin");
+    let critic = tmp.path().join("critic.toml");
+    let text = CONFIG
+        .replace(
+            "total_env_steps = 4096",
+            &format!("total_env_steps = 1024\ninit_from = {:?}", ckpt.display().to_string()),
+        )
+        .replace("preset = \"tiny\"", "preset = \"tiny\"\nprivileged_critic = [32]");
+    std::fs::write(&critic, text).expect("config");
+    let out = run(&critic, "critic");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("dropping a chunk"), "every chunk is read: {err}");
+    let ups = updates(&tmp.path().join("critic").join("log.jsonl"));
+    assert_eq!(ups.len(), 2, "two 512-step updates");
+    for u in &ups {
+        let (ev, vl) = (u["explained_variance"].as_f64().expect("EV"), u["value_loss"].as_f64().expect("value loss"));
+        assert!(ev.is_finite() && vl.is_finite() && vl > 0.0, "{u}");
+    }
+    let onnx = std::fs::metadata(tmp.path().join("critic").join("policy.onnx")).expect("the model is exported");
+    let plain_onnx = std::fs::metadata(tmp.path().join("plain").join("policy.onnx")).expect("plain model");
+    assert_eq!(onnx.len(), plain_onnx.len(), "the exported model has no privileged branch");
+}

@@ -14,7 +14,13 @@
 //! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)
 //! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
 //! # frame = "world"        # "goal": the network sees the observation turned towards the goal
+//! # privileged_critic = [] # e.g. [64, 64]: an asymmetric value branch on the simulator's view
 //! ```
+//!
+//! `privileged_critic` adds a value branch that reads `dynav_sim::privileged` (the nearest
+//! obstacles' relative positions and velocities, the walls) during training; the learner then
+//! computes every value itself. The actor never reads it and the exported model has no such
+//! branch. A run may add it to a checkpoint without it (`init_from`).
 //!
 //! `map_input`, `sector_padding` and `frame` change what the network computes inside, not the policy
 //! contract: the ONNX model still takes the encoder's map as it is.
@@ -166,6 +172,10 @@ pub struct NetConfig {
     pub map_skip: usize,
     /// The frame the network reads the observation in.
     pub frame: Frame,
+    /// Hidden widths of the privileged critic, an asymmetric value branch that reads the
+    /// simulator's privileged observation (`dynav_sim::privileged`) beside the trunk's features
+    /// during training; empty = off. The actor, and the exported model, never read it.
+    pub privileged_critic: Vec<usize>,
 }
 
 impl Default for NetConfig {
@@ -190,6 +200,7 @@ impl NetConfig {
             sector_padding: SectorPadding::Zeros,
             map_skip: 0,
             frame: Frame::World,
+            privileged_critic: Vec::new(),
         }
     }
 
@@ -229,6 +240,9 @@ impl NetConfig {
         }
         if self.map_skip > 36 {
             return bad("map_skip", "must be at most the map's 36 columns");
+        }
+        if self.privileged_critic.len() > 4 || self.privileged_critic.iter().any(|&w| w == 0 || w > 4096) {
+            return bad("privileged_critic", "needs 0 to 4 layers, each of width 1..=4096");
         }
         Ok(())
     }
@@ -272,6 +286,8 @@ struct RawNetConfig {
     map_skip: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     frame: Option<Frame>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    privileged_critic: Vec<usize>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -314,6 +330,7 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.frame {
             c.frame = v;
         }
+        c.privileged_critic = r.privileged_critic;
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -339,6 +356,7 @@ impl From<NetConfig> for RawNetConfig {
             sector_padding: Some(c.sector_padding),
             map_skip: Some(c.map_skip),
             frame: Some(c.frame),
+            privileged_critic: c.privileged_critic,
         }
     }
 }

@@ -26,6 +26,7 @@ use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
+use dynav_sim::privileged::PRIVILEGED_LEN;
 use dynav_sim::scenario::Scenario;
 use std::collections::BTreeSet;
 use std::io::Write;
@@ -122,18 +123,27 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     let c = Checkpoint::load(path)?;
     let bad = |detail: String| TrainError::Checkpoint { path: path.display().to_string(), detail };
     let theirs = TrainConfig::from_toml(&c.meta.config_toml).map_err(|e| bad(format!("its config: {e}")))?;
-    if theirs.net != cfg.net {
+    // A run may add a privileged critic to the source's network: its parameters come last (see
+    // `PolicyNet::privileged`), so the source's are a prefix, and its zero output layer keeps the
+    // source's values at the start.
+    let adds_critic = theirs.net.privileged_critic.is_empty() && !cfg.net.privileged_critic.is_empty();
+    let comparable = crate::NetConfig { privileged_critic: cfg.net.privileged_critic.clone(), ..theirs.net.clone() };
+    if comparable != cfg.net || !(adds_critic || theirs.net.privileged_critic == cfg.net.privileged_critic) {
         return Err(bad(format!(
             "its network differs from this run's [net], so its weights cannot start it (its [net]: {:?}; this run's: {:?})",
             theirs.net, cfg.net
         )));
     }
+    let mut params = c.params;
+    if adds_critic && params.len() < trainer.params.len() {
+        params.extend_from_slice(&trainer.params[params.len()..]);
+    }
     let mut adam = trainer.adam.clone();
-    adam.m = vec![0.0; c.params.len()];
-    adam.v = vec![0.0; c.params.len()];
+    adam.m = vec![0.0; params.len()];
+    adam.v = vec![0.0; params.len()];
     adam.t = 0;
     trainer
-        .restore(c.params, adam)
+        .restore(params, adam)
         .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
     let RunCounters { version, env_steps, .. } = c.meta.counters;
     tracing::info!(version, env_steps, "network initialised from {}", path.display());
@@ -320,6 +330,7 @@ impl Learner {
         let started = Instant::now();
         let total = self.cfg.run.total_env_steps;
         let ppo = self.cfg.ppo.clone();
+        let privileged_critic = !self.cfg.net.privileged_critic.is_empty();
         let mut buf = RolloutBuffer::default();
         let mut since = Instant::now();
         let mut last_heard = Instant::now();
@@ -380,6 +391,15 @@ impl Learner {
                 tracing::debug!(worker = %chunk.worker, oldest, version = self.counters.version, "dropping a stale chunk");
                 self.counters.chunks_dropped += 1;
                 continue;
+            }
+            let mut chunk = chunk;
+            if privileged_critic {
+                if let Err(e) = self.privileged_values(&mut chunk) {
+                    tracing::warn!(worker = %chunk.worker, "dropping a chunk the privileged critic cannot read: {e}");
+                    self.counters.chunks_dropped += 1;
+                    continue;
+                }
+                buf.privileged.extend_from_slice(&chunk.privileged);
             }
             workers.insert(chunk.worker.clone());
             ep.add(&chunk);
@@ -450,6 +470,37 @@ impl Learner {
             tracing::warn!("cannot draw the learning curve: {e}");
         }
         Ok(LearnerSummary { counters: RunCounters { wall_time: wall, ..self.counters }, finished })
+    }
+
+    /// With a privileged critic the chunk's values (and bootstrap values) are this learner's own,
+    /// from its network with the privileged observations: the policy server runs the exported
+    /// model, whose value is the plain critic head's.
+    fn privileged_values(&self, c: &mut RolloutChunk) -> Result<(), String> {
+        if c.privileged_len as usize != PRIVILEGED_LEN {
+            return Err(format!(
+                "it carries {} privileged values per observation, the critic reads {PRIVILEGED_LEN} (a worker of another version?)",
+                c.privileged_len
+            ));
+        }
+        let net = self.trainer.inference_net();
+        let dev = Device::flex();
+        let (tn, n) = (c.value.len(), c.n_envs as usize);
+        let steps = net
+            .forward_host_privileged(tn, &c.obstacle_map, &c.state, &c.command, Some(&c.privileged), &dev)
+            .map_err(|e| e.to_string())?;
+        let boot = net
+            .forward_host_privileged(
+                n,
+                &c.bootstrap_obstacle_map,
+                &c.bootstrap_state,
+                &c.bootstrap_command,
+                Some(&c.bootstrap_privileged),
+                &dev,
+            )
+            .map_err(|e| e.to_string())?;
+        c.value = steps.value;
+        c.bootstrap_value = boot.value;
+        Ok(())
     }
 
     fn spawn_eval(
@@ -741,6 +792,22 @@ mod tests {
         assert!(tuned.run.config().exists());
         let written = std::fs::read_to_string(tuned.run.config()).unwrap();
         assert!(written.contains("init_from"), "the run's config.toml says where it started: {written}");
+
+        // Adding a privileged critic: the source's weights are the prefix, the branch is new.
+        let mut critic = fresh.clone();
+        critic.net.privileged_critic = vec![32];
+        let mut with = Learner::prepare(options(&tmp.join("e"), critic.clone())).unwrap();
+        let n = source.trainer.params.len();
+        assert!(with.trainer.params.len() > n);
+        assert_eq!(&with.trainer.params[..n], &source.trainer.params[..]);
+        assert_eq!(with.value_norm, source.value_norm);
+        // ... but a checkpoint with one does not start a run with another.
+        with.checkpoint(1.0).unwrap();
+        let mut other_critic = critic;
+        other_critic.net.privileged_critic = vec![16];
+        other_critic.run.init_from = Some(with.run.checkpoint().display().to_string());
+        let e = Learner::prepare(options(&tmp.join("f"), other_critic)).unwrap_err();
+        assert!(e.to_string().contains("network differs"), "{e}");
 
         let mut small = fresh;
         small.net = crate::NetConfig::preset(crate::config::Preset::Small);

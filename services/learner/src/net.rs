@@ -9,6 +9,10 @@
 //! state [N,4] * STATE_SCALE, command [N,2] * COMMAND_SCALE             (raw SI in, ~[-1,1] out)
 //! concat(features, state, command) -> mlp x [ linear -> relu ]         = z
 //! accel_mean = tanh(linear(z)) [N,2];  value = linear(z) [N,1];  log_std = parameter [2]
+//!
+//! with [NetConfig::privileged_critic] (training only; not exported):
+//! privileged [N,P] * privileged_scale, its 2-vectors turned like the state's
+//! value += linear0(mlp_p x [ linear -> relu ](concat(z, privileged)))  (last layer zero at init)
 //! ```
 //!
 //! The stacks are Unity ML-Agents' `resnet` encoder, except that the max-pool pads by 1 (as the
@@ -30,6 +34,7 @@ use burn::nn::{Linear, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
+use dynav_sim::privileged::{privileged_scale, PRIVILEGED_LEN, PRIVILEGED_VECTORS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -76,6 +81,17 @@ pub struct Stack {
     pub blocks: Vec<ResBlock>,
 }
 
+/// The privileged critic: an MLP on the trunk's features and the privileged observation whose
+/// output is added to the critic head's value. Its last layer starts at zero, so a network
+/// initialised from one without it starts with the same values.
+#[derive(Module, Debug)]
+pub struct PrivilegedCritic {
+    /// Hidden layers (ReLU).
+    pub hidden: Vec<Linear>,
+    /// Output layer, zero at initialisation.
+    pub out: Linear,
+}
+
 /// The policy network: actor (tanh mean, learned log-std) and critic on a shared trunk.
 #[derive(Module, Debug)]
 pub struct PolicyNet {
@@ -91,6 +107,9 @@ pub struct PolicyNet {
     pub critic: Linear,
     /// Learned log standard deviation of the Gaussian before the tanh, [2].
     pub log_std: Param<Tensor<1>>,
+    /// The privileged critic branch ([`NetConfig::privileged_critic`]); last, so that the
+    /// parameters of the same network without it are a prefix of this one's.
+    pub privileged: Option<PrivilegedCritic>,
     /// The configuration the network was built from.
     #[module(skip)]
     pub config: NetConfig,
@@ -325,7 +344,21 @@ impl PolicyNet {
         let actor = init.linear(width, 2, config.actor_gain * (1.0 / width as f32).sqrt(), 0.0, device);
         let critic = init.linear(width, 1, (1.0 / width as f32).sqrt(), 0.0, device);
         let log_std = Param::from_data(TensorData::new(vec![config.init_log_std; 2], [2]), device);
-        Ok(Self { stacks, dense, mlp, actor, critic, log_std, config: config.clone(), a_max })
+        // Drawn after everything else: the same seed gives the same trunk and heads either way.
+        let privileged = (!config.privileged_critic.is_empty()).then(|| {
+            let mut w = width + PRIVILEGED_LEN;
+            let hidden = config
+                .privileged_critic
+                .iter()
+                .map(|&h| {
+                    let l = init.hidden(w, h, device);
+                    w = h;
+                    l
+                })
+                .collect();
+            PrivilegedCritic { hidden, out: init.linear(w, 1, 0.0, 0.0, device) }
+        });
+        Ok(Self { stacks, dense, mlp, actor, critic, log_std, privileged, config: config.clone(), a_max })
     }
 
     /// Number of trainable values (weights, biases and the log-std).
@@ -347,6 +380,19 @@ impl PolicyNet {
         map: Tensor<4>,
         state: Tensor<2>,
         command: Tensor<2>,
+    ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
+        self.forward_heads_privileged(map, state, command, None)
+    }
+
+    /// [`Self::forward_heads`] with the privileged observation `[N, PRIVILEGED_LEN]` (raw SI, the
+    /// layout of `dynav_sim::privileged`) for the privileged critic. Without a privileged critic,
+    /// or with `None`, the value is the plain critic head's (what the exported model computes).
+    pub fn forward_heads_privileged(
+        &self,
+        map: Tensor<4>,
+        state: Tensor<2>,
+        command: Tensor<2>,
+        privileged: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
         let device = state.device();
         let frame = (self.config.frame == Frame::Goal).then(|| GoalFrame::new(&command));
@@ -388,7 +434,27 @@ impl PolicyNet {
             Some(f) => f.turn_back(mu),
             None => mu,
         };
-        (mu, self.log_std.val(), self.critic.forward(z))
+        let mut value = self.critic.forward(z.clone());
+        if let (Some(pc), Some(x)) = (&self.privileged, privileged) {
+            let n = x.dims()[0];
+            let scale =
+                Tensor::<2>::from_data(TensorData::new(privileged_scale().to_vec(), [1, PRIVILEGED_LEN]), &device);
+            let x = x * scale;
+            let x = match &frame {
+                Some(f) => {
+                    let vectors = x.clone().slice([0..n, 0..2 * PRIVILEGED_VECTORS]);
+                    let scalars = x.slice([0..n, 2 * PRIVILEGED_VECTORS..PRIVILEGED_LEN]);
+                    Tensor::cat(vec![f.turn(vectors), scalars], 1)
+                }
+                None => x,
+            };
+            let mut h = Tensor::cat(vec![z, x], 1);
+            for layer in &pc.hidden {
+                h = relu(layer.forward(h));
+            }
+            value = value + pc.out.forward(h);
+        }
+        (mu, self.log_std.val(), value)
     }
 
     /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2
@@ -401,9 +467,26 @@ impl PolicyNet {
         commands: &[f32],
         device: &Device,
     ) -> Result<HostOutput, NetError> {
-        for (name, data, per) in
-            [("obstacle_map", maps, OBS_MAP_LEN), ("state", states, STATE_LEN), ("command", commands, COMMAND_LEN)]
-        {
+        self.forward_host_privileged(n, maps, states, commands, None, device)
+    }
+
+    /// [`Self::forward_host`] with `n * PRIVILEGED_LEN` privileged values for the privileged
+    /// critic (see [`Self::forward_heads_privileged`]).
+    pub fn forward_host_privileged(
+        &self,
+        n: usize,
+        maps: &[f32],
+        states: &[f32],
+        commands: &[f32],
+        privileged: Option<&[f32]>,
+        device: &Device,
+    ) -> Result<HostOutput, NetError> {
+        for (name, data, per) in [
+            ("obstacle_map", maps, OBS_MAP_LEN),
+            ("state", states, STATE_LEN),
+            ("command", commands, COMMAND_LEN),
+            ("privileged", privileged.unwrap_or(&[]), if privileged.is_some() { PRIVILEGED_LEN } else { 0 }),
+        ] {
             if data.len() != n * per {
                 return Err(NetError::Inputs(format!("{name} has {} values, expected {n} x {per}", data.len())));
             }
@@ -414,7 +497,10 @@ impl PolicyNet {
         let map = Tensor::<4>::from_data(TensorData::new(maps.to_vec(), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), device);
         let state = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, STATE_LEN]), device);
         let command = Tensor::<2>::from_data(TensorData::new(commands.to_vec(), [n, COMMAND_LEN]), device);
-        let out = self.forward(map, state, command);
+        let privileged =
+            privileged.map(|p| Tensor::<2>::from_data(TensorData::new(p.to_vec(), [n, PRIVILEGED_LEN]), device));
+        let (mu, log_std, value) = self.forward_heads_privileged(map, state, command, privileged);
+        let out = NetOutput { accel_mean: mu.tanh(), log_std, value };
         let read = |d: TensorData| d.try_into_vec::<f32>().map_err(|e| NetError::Read(format!("{e:?}")));
         let log_std = read(out.log_std.into_data())?;
         Ok(HostOutput {
@@ -625,6 +711,54 @@ mod tests {
         s[0] += 3.0;
         let moved = PolicyNet::new(&cfg, 3.0, 9, &dev).unwrap().forward_host(1, &m, &s, &c, &dev).unwrap();
         assert_ne!(moved.value, three.value);
+    }
+
+    #[test]
+    fn a_privileged_critic_starts_at_the_plain_value_then_reads_its_input_in_the_goal_frame() {
+        use crate::ppo::{flatten_params, load_params};
+        let d = Device::flex();
+        let plain_cfg = NetConfig { frame: Frame::Goal, actor_gain: 1.0, ..NetConfig::preset(Preset::Tiny) };
+        let cfg = NetConfig { privileged_critic: vec![32, 16], ..plain_cfg.clone() };
+        let plain = PolicyNet::new(&plain_cfg, 6.0, 5, &d).unwrap();
+        let net = PolicyNet::new(&cfg, 6.0, 5, &d).unwrap();
+        let (pa, pb) = (flatten_params(&plain), flatten_params(&net));
+        assert_eq!(pb.len() - pa.len(), (64 + PRIVILEGED_LEN) * 32 + 32 + 32 * 16 + 16 + 16 + 1);
+        assert_eq!(&pb[..pa.len()], &pa[..], "the same seed draws the same trunk and heads: a prefix");
+        let (m, s, c) = inputs(1, 6);
+        let mut r = ChaCha8Rng::seed_from_u64(11);
+        let x: Vec<f32> = (0..PRIVILEGED_LEN).map(|_| r.random_range(-8.0..8.0)).collect();
+        let y: Vec<f32> = (0..PRIVILEGED_LEN).map(|_| r.random_range(-8.0..8.0)).collect();
+        let at_start = net.forward_host_privileged(1, &m, &s, &c, Some(&x), &d).unwrap();
+        assert_eq!(at_start, plain.forward_host(1, &m, &s, &c, &d).unwrap(), "the zero output layer adds nothing");
+        // A trained branch (random output weights): the value reads the privileged input, the
+        // mean does not, and without the input the value is the plain head's (the exported one).
+        let mut p = pb.clone();
+        for v in &mut p[pa.len()..] {
+            *v = r.random_range(-0.5..0.5);
+        }
+        let net = load_params(net, &p, false).unwrap();
+        let vx = net.forward_host_privileged(1, &m, &s, &c, Some(&x), &d).unwrap();
+        let vy = net.forward_host_privileged(1, &m, &s, &c, Some(&y), &d).unwrap();
+        assert!((vx.value[0] - vy.value[0]).abs() > 1e-3, "{vx:?} {vy:?}");
+        assert_eq!(vx.accel_mean, vy.accel_mean);
+        assert_eq!(net.forward_host(1, &m, &s, &c, &d).unwrap(), plain.forward_host(1, &m, &s, &c, &d).unwrap());
+        // The world turned by 7 sectors: map rows shifted, every 2-vector of state, command and
+        // the privileged head turned by 70 deg, its scalars kept. The value stays.
+        let a = 70f32.to_radians();
+        let turn = |v: &[f32]| -> Vec<f32> {
+            v.chunks(2).flat_map(|q| [a.cos() * q[0] - a.sin() * q[1], a.sin() * q[0] + a.cos() * q[1]]).collect()
+        };
+        let mut m7 = vec![0.0; OBS_MAP_LEN];
+        for row in 0..OBS_MAP_ROWS {
+            let to = (row + 7) % OBS_MAP_ROWS;
+            m7[to * OBS_MAP_COLS..(to + 1) * OBS_MAP_COLS]
+                .copy_from_slice(&m[row * OBS_MAP_COLS..(row + 1) * OBS_MAP_COLS]);
+        }
+        let mut x7 = turn(&x[..2 * PRIVILEGED_VECTORS]);
+        x7.extend_from_slice(&x[2 * PRIVILEGED_VECTORS..]);
+        let v7 = net.forward_host_privileged(1, &m7, &turn(&s), &turn(&c), Some(&x7), &d).unwrap();
+        assert!((v7.value[0] - vx.value[0]).abs() < 1e-4, "{v7:?} vs {vx:?}");
+        assert!(net.forward_host_privileged(1, &m, &s, &c, Some(&x[1..]), &d).is_err(), "a short input is refused");
     }
 
     #[test]

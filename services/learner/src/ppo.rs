@@ -32,6 +32,7 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Device, Gradients, Tensor, TensorData};
 use dynav_policy::sampling;
 use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
+use dynav_sim::privileged::PRIVILEGED_LEN;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -528,6 +529,19 @@ pub fn observation_tensors(
     )
 }
 
+/// Rows `idx` of `[S, PRIVILEGED_LEN]` privileged observations as a tensor on `dev`; `None` when
+/// the buffer of `s` samples holds none.
+pub fn privileged_tensor(privileged: &[f32], s: usize, idx: &[usize], dev: &Device) -> Option<Tensor<2>> {
+    if s == 0 || privileged.len() != s * PRIVILEGED_LEN {
+        return None;
+    }
+    let mut p = Vec::with_capacity(idx.len() * PRIVILEGED_LEN);
+    for &i in idx {
+        p.extend_from_slice(&privileged[i * PRIVILEGED_LEN..(i + 1) * PRIVILEGED_LEN]);
+    }
+    Some(Tensor::<2>::from_data(TensorData::new(p, [idx.len(), PRIVILEGED_LEN]), dev))
+}
+
 /// One optimiser step from `grads` of a loss of `net`: the gradients flattened, clipped to the
 /// global norm `max_norm`, Adam on `params` at `lr`, and the parameters loaded back (trainable).
 /// Returns the network and the gradient norm before the clip.
@@ -606,6 +620,8 @@ pub struct RolloutBuffer {
     pub advantages: Vec<f32>,
     /// `[S]` GAE returns.
     pub returns: Vec<f32>,
+    /// `[S, PRIVILEGED_LEN]` privileged observations, for a privileged critic (empty otherwise).
+    pub privileged: Vec<f32>,
 }
 
 impl RolloutBuffer {
@@ -629,6 +645,7 @@ impl RolloutBuffer {
         self.values.clear();
         self.advantages.clear();
         self.returns.clear();
+        self.privileged.clear();
     }
 }
 
@@ -707,6 +724,13 @@ impl Trainer {
 
     /// Runs `epochs` passes of shuffled minibatches over `buf` at run `progress` in [0, 1].
     pub fn update(&mut self, buf: &RolloutBuffer, progress: f32) -> UpdateStats {
+        if self.net.privileged.is_some() && buf.privileged.len() != buf.len() * PRIVILEGED_LEN {
+            tracing::error!(
+                have = buf.privileged.len(),
+                want = buf.len() * PRIVILEGED_LEN,
+                "the privileged critic has no privileged observations for this buffer: it is not trained this update"
+            );
+        }
         let s = buf.len();
         let sched = self.cfg.scheduled(progress);
         let mb = self.cfg.minibatch.min(s).max(1);
@@ -745,7 +769,8 @@ impl Trainer {
                 let d = &self.device;
                 let t1 = |v: &Vec<f32>| Tensor::<1>::from_data(TensorData::new(v.clone(), [n]), d);
                 let (map, state, cmd) = observation_tensors(&buf.maps, &buf.states, &buf.commands, chunk, d);
-                let (mu, log_std, value) = self.net.forward_heads(map, state, cmd);
+                let privileged = privileged_tensor(&buf.privileged, buf.len(), chunk, d);
+                let (mu, log_std, value) = self.net.forward_heads_privileged(map, state, cmd, privileged);
                 let u_t = Tensor::<2>::from_data(TensorData::new(u.clone(), [n, 2]), d);
                 let new_lp = gaussian_log_prob(u_t, mu, log_std.clone()) - t1(&jac);
                 let losses = ppo_losses(
@@ -1026,5 +1051,47 @@ mod tests {
         assert_eq!(stats.minibatches, 8);
         assert!(stats.grad_norm > 0.0 && stats.policy_loss.is_finite());
         assert!(after.unwrap().accel_mean[0] > before.unwrap().accel_mean[0] + 0.01, "mean x moves towards +0.5");
+    }
+
+    /// Returns that only the privileged observation predicts (its first value): the value
+    /// loss trains the privileged branch, whose output layer starts at zero.
+    #[test]
+    fn an_update_trains_the_privileged_critic_on_the_privileged_observation() {
+        let d = Device::flex().autodiff();
+        let net_cfg = NetConfig { privileged_critic: vec![16], ..NetConfig::preset(Preset::Tiny) };
+        let net = PolicyNet::new(&net_cfg, 6.0, 2, &d).unwrap();
+        let plain = flatten_params(&PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 2, &d).unwrap()).len();
+        let cfg = PpoConfig { minibatch: 32, buffer: 64, epochs: 8, learning_rate: 3e-3, ..PpoConfig::default() };
+        let mut tr = Trainer::new(net, cfg, 5, d);
+        assert!(tr.params[plain..].iter().rev().take(17).all(|&w| w == 0.0), "the output layer starts at zero");
+        let mut buf = RolloutBuffer::default();
+        for i in 0..64 {
+            buf.maps.extend([1.0; OBS_MAP_LEN]);
+            buf.states.extend([0.0; 4]);
+            buf.commands.extend([5.0, 0.0]);
+            buf.actions.extend([0.0, 0.0]);
+            buf.log_probs.push(sampling::log_prob([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]));
+            buf.values.push(0.0);
+            buf.advantages.push(0.0);
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            buf.returns.push(sign);
+            let mut p = [0.0; PRIVILEGED_LEN];
+            p[0] = 5.0 * sign;
+            buf.privileged.extend(p);
+        }
+        let value = |tr: &Trainer, sign: f32| {
+            let mut p = [0.0; PRIVILEGED_LEN];
+            p[0] = 5.0 * sign;
+            let m = [1.0; OBS_MAP_LEN];
+            tr.inference_net()
+                .forward_host_privileged(1, &m, &[0.0; 4], &[5.0, 0.0], Some(&p), &Device::flex())
+                .unwrap()
+                .value[0]
+        };
+        assert_eq!(value(&tr, 1.0), value(&tr, -1.0), "the same map, state and command: no difference yet");
+        for _ in 0..5 {
+            tr.update(&buf, 0.0);
+        }
+        assert!(value(&tr, 1.0) > value(&tr, -1.0) + 0.2, "{} vs {}", value(&tr, 1.0), value(&tr, -1.0));
     }
 }

@@ -17,6 +17,7 @@ use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::{EpisodeMetrics, Outcome};
+use dynav_sim::privileged::PRIVILEGED_LEN;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::vec_env::{episode_seed, Batch, VecEnv};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -118,6 +119,16 @@ pub fn act_retrying(
     }
 }
 
+/// Appends every env's privileged observation of the current step (for a learner whose critic
+/// reads them; ~4 % of a chunk's bytes, so every chunk carries them).
+fn push_privileged(venv: &VecEnv, out: &mut Vec<f32>) {
+    let mut one = [0.0; PRIVILEGED_LEN];
+    for i in 0..venv.len() {
+        venv.env(i).privileged(&mut one);
+        out.extend_from_slice(&one);
+    }
+}
+
 fn outcome_code(m: &EpisodeMetrics) -> u8 {
     match m.outcome {
         Outcome::Success => RolloutChunk::OUTCOME_SUCCESS,
@@ -203,6 +214,8 @@ pub fn run_worker(
             n_envs: n as u32,
             steps: t_len as u32,
             obstacle_map: Vec::with_capacity(t_len * n * map_len),
+            privileged_len: PRIVILEGED_LEN as u32,
+            privileged: Vec::with_capacity(t_len * n * PRIVILEGED_LEN),
             ..RolloutChunk::default()
         };
         for _ in 0..t_len {
@@ -221,6 +234,7 @@ pub fn run_worker(
             c.obstacle_map.extend_from_slice(&b.maps);
             c.state.extend_from_slice(&b.states);
             c.command.extend_from_slice(&b.commands);
+            push_privileged(&venv, &mut c.privileged);
             let actions: Vec<[f32; 2]> = (0..n)
                 .map(|i| {
                     let a = reply.accel_of(i).unwrap_or([0.0, 0.0]);
@@ -246,6 +260,11 @@ pub fn run_worker(
         let req = request_for(venv.batch(), &spec.policy, ActRequest::MODE_STOCHASTIC, next_request_seed())?;
         let Some(reply) = act_retrying(&client, &req, rt, stop, &mut summary.act_retries) else { return Ok(summary) };
         c.bootstrap_value = reply.value.clone();
+        let b = venv.batch();
+        c.bootstrap_obstacle_map = b.maps.clone();
+        c.bootstrap_state = b.states.clone();
+        c.bootstrap_command = b.commands.clone();
+        push_privileged(&venv, &mut c.bootstrap_privileged);
         pending = Some(reply);
         let oldest = c.policy_version.iter().copied().min().unwrap_or(0);
         if oldest > version {

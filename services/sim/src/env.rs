@@ -412,6 +412,13 @@ impl Env {
         command.copy_from_slice(&[self.goal[0] - self.drone.pos[0], self.goal[1] - self.drone.pos[1]]);
     }
 
+    /// Writes the privileged observation of the current step (what the simulator knows about
+    /// the nearest obstacles and walls; layout in [`crate::privileged`]) into `out`
+    /// (`PRIVILEGED_LEN` values). For an asymmetric critic; never an input of the actor.
+    pub fn privileged(&self, out: &mut [f32]) {
+        crate::privileged::write(&self.world, self.drone.pos, self.drone.vel, out);
+    }
+
     /// The map of the last decision.
     pub fn map(&self) -> &[f32] {
         self.encoder.map()

@@ -76,6 +76,7 @@ pub mod dynamics;
 pub mod env;
 pub mod lidar;
 pub mod planner;
+pub mod privileged;
 pub mod scenario;
 pub mod service;
 pub mod tracker;
