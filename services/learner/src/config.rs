@@ -8,7 +8,7 @@
 //! # blocks = 1             # residual blocks per stack
 //! # dense = 128            # width of the dense layer after the encoder
 //! # mlp = [128, 128]       # hidden widths of the MLP after the concatenation
-//! # init_log_std = 0.0     # initial value of the learned log-std
+//! # init_log_std = 0.0     # initial value of the learned log-std (with init_from: resets the source's if it differs)
 //! # actor_gain = 0.01      # scale of the actor head's initial weights
 //! # map_input = "distance" # "proximity": the encoder sees 1 - map (obstacles high, free 0)
 //! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)

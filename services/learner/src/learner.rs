@@ -127,7 +127,14 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     // `PolicyNet::privileged`), so the source's are a prefix, and its zero output layer keeps the
     // source's values at the start.
     let adds_critic = theirs.net.privileged_critic.is_empty() && !cfg.net.privileged_critic.is_empty();
-    let comparable = crate::NetConfig { privileged_critic: cfg.net.privileged_critic.clone(), ..theirs.net.clone() };
+    // Initialisation-only keys may differ: the weights come from the checkpoint, and a different
+    // `init_log_std` resets the learned log-std to it (less exploration noise for a fine-tune).
+    let comparable = crate::NetConfig {
+        privileged_critic: cfg.net.privileged_critic.clone(),
+        init_log_std: cfg.net.init_log_std,
+        actor_gain: cfg.net.actor_gain,
+        ..theirs.net.clone()
+    };
     if comparable != cfg.net || !(adds_critic || theirs.net.privileged_critic == cfg.net.privileged_critic) {
         return Err(bad(format!(
             "its network differs from this run's [net], so its weights cannot start it (its [net]: {:?}; this run's: {:?})",
@@ -145,6 +152,12 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     trainer
         .restore(params, adam)
         .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
+    if theirs.net.init_log_std != cfg.net.init_log_std {
+        trainer
+            .set_log_std(cfg.net.init_log_std)
+            .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
+        tracing::info!(log_std = cfg.net.init_log_std, "the learned log-std starts at this run's init_log_std");
+    }
     let RunCounters { version, env_steps, .. } = c.meta.counters;
     tracing::info!(version, env_steps, "network initialised from {}", path.display());
     Ok(if cfg.ppo.normalize_values { c.meta.value_norm } else { None })
@@ -792,6 +805,15 @@ mod tests {
         assert!(tuned.run.config().exists());
         let written = std::fs::read_to_string(tuned.run.config()).unwrap();
         assert!(written.contains("init_from"), "the run's config.toml says where it started: {written}");
+
+        // Another init_log_std: the same weights, the log-std (the last two plain parameters) reset.
+        let mut quieter = fresh.clone();
+        quieter.net.init_log_std = -1.0;
+        let q = Learner::prepare(options(&tmp.join("g"), quieter)).unwrap();
+        let n = q.trainer.params.len();
+        assert_eq!(&q.trainer.params[..n - 2], &source.trainer.params[..n - 2]);
+        assert_eq!(&q.trainer.params[n - 2..], &[-1.0, -1.0]);
+        assert_eq!(q.trainer.inference_net().log_std.val().into_data().try_to_vec::<f32>().unwrap(), vec![-1.0, -1.0]);
 
         // Adding a privileged critic: the source's weights are the prefix, the branch is new.
         let mut critic = fresh.clone();

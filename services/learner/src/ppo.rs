@@ -707,6 +707,20 @@ impl Trainer {
         self.net.valid()
     }
 
+    /// Sets both components of the learned log-std to `v` (a fine-tuning start with less
+    /// exploration noise than its source), keeping every other parameter.
+    ///
+    /// # Errors
+    /// [`ParamCountError`] never in practice: the parameters are flattened from this network.
+    pub fn set_log_std(&mut self, v: f32) -> Result<(), ParamCountError> {
+        let mut net = self.net.clone();
+        let device = net.log_std.val().device();
+        net.log_std = Param::from_data(TensorData::new(vec![v; 2], [2]), &device);
+        self.params = flatten_params(&net);
+        self.net = load_params(net, &self.params, true)?;
+        Ok(())
+    }
+
     /// Replaces the parameters and optimiser state (resuming a checkpoint).
     ///
     /// # Errors
