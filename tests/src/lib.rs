@@ -7,6 +7,8 @@
 //!   of `tests/python/requirements.txt` (rosbags, and later eclipse-zenoh, mcap, ...), created
 //!   on first use under `target/pyenv` and reused afterwards.
 //! * [`TempDir`]: a uniquely named scratch directory removed on drop.
+//! * [`deploy`]: the deployment files (Kubernetes manifests, systemd units) and the command
+//!   lines they start, for the tests that hold them to the binaries.
 //!
 //! Helpers here may panic: they run only inside tests, where a panic is a clear failure.
 
@@ -17,6 +19,7 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+pub mod deploy;
 pub mod netem;
 
 /// The workspace root (the directory holding the workspace `Cargo.toml`).

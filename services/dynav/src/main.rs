@@ -292,4 +292,147 @@ mod tests {
         }
         assert!(Cli::try_parse_from(["dynav", "bridge", "--goal", "8"]).is_err());
     }
+
+    use dynav_tests::deploy;
+    use train_cmd::TrainPart;
+
+    /// Every `dynav` command line of deploy/ (the Kubernetes manifests and the systemd units),
+    /// as the binary receives it: Kubernetes' `$(VAR)` expanded with sample downward-API values,
+    /// shell scripts followed to their `exec dynav ...` (with and without `--resume`).
+    fn deployed() -> Vec<deploy::CommandLine> {
+        let lines = deploy::command_lines(&dynav_tests::workspace_root()).unwrap_or_else(|e| panic!("{e}"));
+        lines.into_iter().filter(|l| l.program() == "dynav").collect()
+    }
+
+    fn parse(line: &deploy::CommandLine) -> Cli {
+        Cli::try_parse_from(&line.argv)
+            .unwrap_or_else(|e| panic!("{}: dynav refuses {:?}:\n{e}", line.source, line.argv))
+    }
+
+    /// What the command checks once it runs, beyond clap: the bus settings (`bus::open`
+    /// validates them), names that become key chunks, scenarios.
+    fn check_service(cli: &Cli) -> Result<(), String> {
+        let bus = |z: &ZenohArgs| z.to_bus().validate().map_err(|e| format!("bus: {e}"));
+        let chunk = |what, v: &str| dynav_proto::keys::validate_chunk(what, v).map_err(|e| e.to_string());
+        let scenario =
+            |s: &str| s.parse::<dynav_sim::scenario::Scenario>().map(drop).map_err(|e| format!("scenario: {e}"));
+        match &cli.command {
+            Command::Serve(a) => {
+                if a.models.len() != a.names.len() {
+                    return Err(format!("{} models, {} names", a.models.len(), a.names.len()));
+                }
+                a.names.iter().try_for_each(|n| chunk("policy name", n))?;
+                bus(&a.zenoh)
+            }
+            Command::Sim(a) => {
+                scenario(&a.scenario)?;
+                bus(&a.zenoh)
+            }
+            Command::Train(t) => match &t.part {
+                Some(TrainPart::Learner(a)) => bus(&a.zenoh),
+                Some(TrainPart::Worker(w)) => {
+                    chunk("worker name", &w.name)?;
+                    chunk("policy name", &w.policy)?;
+                    scenario(&w.scenario)?;
+                    bus(&w.zenoh)
+                }
+                other => Err(format!("`dynav train {other:?}` is not a service")),
+            },
+            Command::Bridge(b) => bus(&b.zenoh),
+            other => Err(format!("{other:?} is not a long-running service")),
+        }
+    }
+
+    #[test]
+    fn every_deployed_command_line_is_accepted() {
+        let lines = deployed();
+        for file in [
+            "deploy/k8s/policy-server.yaml",
+            "deploy/k8s/learner.yaml",
+            "deploy/k8s/rollout-workers.yaml",
+            "deploy/systemd/dynav-sim.service",
+        ] {
+            assert!(lines.iter().any(|l| l.source.starts_with(file)), "no dynav command line from {file}: {lines:?}");
+        }
+        for line in &lines {
+            check_service(&parse(line)).unwrap_or_else(|e| panic!("{}: {e}", line.source));
+        }
+    }
+
+    #[test]
+    fn a_deployed_command_line_with_a_made_up_flag_or_an_unexpanded_variable_is_refused() {
+        let lines = deployed();
+        let worker = lines.iter().find(|l| l.source.starts_with("deploy/k8s/rollout-workers.yaml")).expect("worker");
+        let mut argv = worker.argv.clone();
+        argv.push("--made-up-flag".into());
+        let e = Cli::try_parse_from(&argv).expect_err("a made-up flag");
+        assert_eq!(e.kind(), clap::error::ErrorKind::UnknownArgument, "{e}");
+        // A pod whose WORKER_INDEX were not defined would get the text itself as its seed.
+        let mut argv = worker.argv.clone();
+        let seed = argv.iter().position(|a| a == "--seed").expect("--seed") + 1;
+        argv[seed] = "$(WORKER_INDEX)".into();
+        let e = Cli::try_parse_from(&argv).expect_err("a seed that is no number");
+        assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{e}");
+        // And a name with a key-expression character is refused once it runs.
+        let mut argv = worker.argv.clone();
+        let name = argv.iter().position(|a| a == "--name").expect("--name") + 1;
+        argv[name] = "$(POD_NAME)".into();
+        assert!(check_service(&Cli::try_parse_from(&argv).expect("parses")).is_err());
+    }
+
+    /// The training run's parts agree: the learner reads the ConfigMap's train.toml where it is
+    /// mounted, the workers ask for the policy it serves with its time horizon, and pace
+    /// themselves to fill one buffer per version, and the flight server serves another name.
+    #[test]
+    fn the_deployed_training_run_fits_together() {
+        let root = dynav_tests::workspace_root();
+        let all = deploy::manifests(&root).unwrap_or_else(|e| panic!("{e}"));
+        let find = |kind: &str, name: &str| {
+            all.iter().find(|m| m.kind() == kind && m.name() == name).unwrap_or_else(|| panic!("no {kind}/{name}"))
+        };
+        let cm = find("ConfigMap", "dynav-learner-config");
+        let toml = cm.doc["data"]["train.toml"].as_str().expect("train.toml");
+        let cfg = dynav_learner::train::TrainConfig::from_toml(toml).unwrap_or_else(|e| panic!("{}: {e}", cm.label()));
+
+        let lines = deployed();
+        let of = |file: &str| lines.iter().filter(|l| l.source.starts_with(file)).map(parse).collect::<Vec<_>>();
+        let learners = of("deploy/k8s/learner.yaml");
+        assert_eq!(learners.len(), 2, "with and without --resume");
+        let learner = find("Deployment", "dynav-learner");
+        let pod = deploy::pod_spec(&learner.doc).expect("pod");
+        let mount = pod["containers"][0]["volumeMounts"]
+            .as_sequence()
+            .and_then(|ms| ms.iter().find(|m| m["name"] == "config"))
+            .expect("the config volume's mount");
+        let volume = pod["volumes"]
+            .as_sequence()
+            .and_then(|vs| vs.iter().find(|v| v["name"] == "config"))
+            .expect("volume config");
+        assert_eq!(volume["configMap"]["name"], "dynav-learner-config");
+        let mounted = format!("{}/train.toml", mount["mountPath"].as_str().expect("mountPath"));
+        for cli in &learners {
+            let Command::Train(train_cmd::TrainArgs { part: Some(TrainPart::Learner(a)), .. }) = &cli.command else {
+                panic!("not `dynav train learner`: {cli:?}")
+            };
+            assert_eq!(a.run.config.as_deref(), Some(std::path::Path::new(&mounted)), "--config");
+            assert!(!a.no_serve, "the learner serves its policy itself (deploy/k8s/policy-server.yaml says why)");
+        }
+
+        let workers = of("deploy/k8s/rollout-workers.yaml");
+        let Command::Train(train_cmd::TrainArgs { part: Some(TrainPart::Worker(w)), .. }) = &workers[0].command else {
+            panic!("not `dynav train worker`: {workers:?}")
+        };
+        assert_eq!(w.policy, cfg.run.policy, "the workers ask for the learner's policy");
+        assert_eq!(w.time_horizon, cfg.ppo.time_horizon, "chunk length = the learner's time horizon");
+        assert_eq!(w.scenario, cfg.run.scenario);
+        assert_eq!(w.envs, cfg.workers.envs);
+        let replicas = find("StatefulSet", "dynav-worker").doc["spec"]["replicas"].as_u64().expect("replicas") as usize;
+        let per_version = cfg.ppo.buffer.div_ceil(w.envs * w.time_horizon * replicas) as u64;
+        assert_eq!(w.chunks_per_version, Some(per_version), "as dynav train paces its in-process workers");
+
+        let servers = of("deploy/k8s/policy-server.yaml");
+        let Command::Serve(s) = &servers[0].command else { panic!("not `dynav serve`: {servers:?}") };
+        assert!(!s.names.contains(&cfg.run.policy), "the flight server must not serve the training run's policy");
+        assert_eq!(s.names, ["dynav-default"]);
+    }
 }

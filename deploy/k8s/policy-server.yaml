@@ -1,0 +1,83 @@
+# The policy server for flight: the trained default policy (models/dynav-default, baked into the
+# image) served as `dynav-default`, the name the bridge asks for by default, to whatever flies
+# through the router as a client: `dynav sim --policy dynav-default` agents in the cluster,
+# bridges, and drones over Wi-Fi once the router may be reached from outside (issue 14 item 5).
+#
+# It is not the training run's server. That one must hold the learner's current version at every
+# moment, and the learner publishes each new model once: a server that restarted would reload
+# policy.onnx, which the learner rewrites only at checkpoints, answer the workers with a version
+# the learner drops as stale, and so no buffer would fill and no update come again. So the
+# learner serves its own policy, `dynav-train`, in its own process (learner.yaml), and this
+# server never takes the training run's updates: it serves no `dynav-train`, and it ignores
+# updates for names it does not serve.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: dynav-policy-server
+  namespace: dynav
+  labels:
+    app.kubernetes.io/name: dynav
+    app.kubernetes.io/component: policy-server
+    app.kubernetes.io/part-of: dynav
+spec:
+  # One server per policy name: two would both answer dynav/policy/dynav-default/act.
+  replicas: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/component: policy-server
+      app.kubernetes.io/part-of: dynav
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: dynav
+        app.kubernetes.io/component: policy-server
+        app.kubernetes.io/part-of: dynav
+    spec:
+      automountServiceAccountToken: false
+      enableServiceLinks: false
+      securityContext:
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: policy-server
+          image: dynav:0.1.0
+          imagePullPolicy: IfNotPresent
+          command: ["dynav"]
+          # --no-watch: the model file is part of the image and never changes. ONNX Runtime is
+          # the image's (ORT_DYLIB_PATH), so nothing is fetched at start.
+          args:
+            - serve
+            - --model
+            - /usr/local/share/dynav/models/dynav-default.onnx
+            - --name
+            - dynav-default
+            - --no-watch
+            - --intra-threads
+            - "1"
+            - --mode
+            - client
+            - --connect
+            - tcp/zenohd.dynav.svc.cluster.local:7447
+          env:
+            - name: RUST_LOG
+              value: info,zenoh=warn
+          # No readiness or liveness probe: a Zenoh client listens on no port, so a tcpSocket
+          # probe has nothing to reach, and dynav has no health check command an exec probe could
+          # run. Health endpoints and metrics come with issue 14 item 3. Until then the kubelet
+          # restarts the container when the process exits (e.g. when the router cannot be
+          # reached at start).
+          resources:
+            requests:
+              cpu: 500m
+              memory: 256Mi
+            limits:
+              cpu: "1"
+              memory: 512Mi
+          securityContext:
+            runAsNonRoot: true
+            runAsUser: 10001
+            runAsGroup: 10001
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
