@@ -47,6 +47,41 @@ fn actions(t: u64, i: usize) -> [f32; 2] {
     [w, -w]
 }
 
+/// Per-decision cost of a hand-written pilot, microseconds: `pilot.act` (perception and
+/// planning; the sensor planner's observation copy included) on `decisions` decisions of
+/// `scenario`, the pilot flying, one thread. Returns `(us_per_decision, us_per_env_step)`: the
+/// env's own step time of the same run is the baseline the table divides by.
+pub fn pilot_cost(
+    cfg: &SimConfig,
+    scenario: Scenario,
+    pilot: &str,
+    decisions: u64,
+    seed: u64,
+) -> Result<(f64, f64), SimError> {
+    let cfg = Arc::new(cfg.clone());
+    let mut pilot: crate::planner::Pilot =
+        pilot.parse::<crate::planner::Pilot>().map_err(|e| SimError::Config(e.to_string()))?.for_sim(&cfg);
+    let fresh = pilot.clone();
+    let mut env = Env::new(cfg, scenario, seed)?;
+    let (mut act_ns, mut step_ns) = (0u128, 0u128);
+    let mut episode = 0;
+    for _ in 0..decisions {
+        let t = Instant::now();
+        let a = pilot.act(&env);
+        act_ns += t.elapsed().as_nanos();
+        let t = Instant::now();
+        let info = env.step(a);
+        step_ns += t.elapsed().as_nanos();
+        if info.done() {
+            episode += 1;
+            env.reset(seed.wrapping_add(episode))?;
+            pilot = fresh.clone();
+        }
+    }
+    let n = decisions.max(1) as f64;
+    Ok((act_ns as f64 / n / 1e3, step_ns as f64 / n / 1e3))
+}
+
 /// Single-thread decisions per second on `scenario` with `pattern`, and the per-part profile.
 pub fn env_throughput(
     cfg: &SimConfig,
@@ -292,6 +327,18 @@ pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> R
     rows.push(row("VecEnv 16 envs, 1 thread", one, "steps/s", "baseline"));
     rows.push(row("VecEnv 16 envs, 2 threads", two, "steps/s", ""));
     rows.push(row("  scaling 1 -> 2 threads", two / one, "x", "ideal 2.0"));
+    progress("planners' per-decision cost");
+    let decisions = (opts.steps / 10).max(200);
+    for name in ["straight", "sensor", "fapp", "privileged"] {
+        let (act, step) = pilot_cost(cfg, Scenario::Benchmark(3), name, decisions, opts.seed)?;
+        rows.push(row(format!("planner {name}: one decision, s3"), act, "us", "perception + planning, 1 thread"));
+        rows.push(row(
+            format!("  {name} / one env step of the same run"),
+            act / step.max(1e-9),
+            "x",
+            "baseline: Env::step",
+        ));
+    }
     progress("training lidar fidelity vs Mid-360");
     let default_k = cfg.lidar.training_rays_per_sector;
     let mut ks = vec![1, 2, 4, 8];
@@ -320,6 +367,20 @@ pub fn run(cfg: &SimConfig, opts: &Options, mut progress: impl FnMut(&str)) -> R
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_planner_has_a_measured_cost_and_an_unknown_one_is_refused() {
+        let cfg = SimConfig::default();
+        for name in ["straight", "sensor", "fapp", "privileged"] {
+            let (act, step) = pilot_cost(&cfg, Scenario::Benchmark(1), name, 60, 3).unwrap();
+            assert!(act > 0.0 && act.is_finite() && step > 0.0, "{name}: {act} us, step {step} us");
+        }
+        // The sampling planners do real work per decision: more than the blind flyer's few ns.
+        let (blind, _) = pilot_cost(&cfg, Scenario::Benchmark(1), "straight", 60, 3).unwrap();
+        let (sampling, _) = pilot_cost(&cfg, Scenario::Benchmark(1), "privileged", 60, 3).unwrap();
+        assert!(sampling > 10.0 * blind, "privileged {sampling} us vs straight {blind} us");
+        assert!(pilot_cost(&cfg, Scenario::Benchmark(1), "nobody", 10, 3).is_err());
+    }
 
     #[test]
     fn fidelity_is_measured_and_plausible() {
