@@ -63,7 +63,11 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let sets = |sim: &Arc<dynav_sim::config::SimConfig>, traces: usize, which: &[Scenario]| -> Vec<EvalSet> {
         which
             .iter()
-            .map(|&sc| EvalSet { traces, ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed) })
+            .map(|&sc| EvalSet {
+                traces,
+                progress: crate::train_cmd::progress_bar(format!("report {sc}")),
+                ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed)
+            })
             .collect()
     };
     let base = Arc::new(sim.clone());

@@ -5,7 +5,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use dynav_cli::signals::{stop_on_signals, Repeat};
-use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation, ScenarioResult};
+use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation, Progress, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
 use dynav_learner::local::{run_local, start_server};
 use dynav_learner::plot::Trace;
@@ -395,6 +395,26 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
     s
 }
 
+/// A progress bar on stderr for an evaluation set, redrawn in place as its episodes end; `None`
+/// (nothing drawn) when stderr is not a terminal, as in CI and in logs.
+pub fn progress_bar(label: String) -> Option<Progress> {
+    use std::io::{IsTerminal, Write};
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    Some(Progress(Arc::new(move |done, all| {
+        let width = 30;
+        let filled = (done * width).checked_div(all).unwrap_or(width).min(width);
+        let mut err = std::io::stderr().lock();
+        let _ =
+            write!(err, "\r{label}: [{}{}] {done:>4}/{all} episodes", "#".repeat(filled), "-".repeat(width - filled));
+        if done >= all {
+            let _ = writeln!(err);
+        }
+        let _ = err.flush();
+    })))
+}
+
 /// `dynav eval`.
 pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let mut sim = load_sim(&args.sim_config)?;
@@ -406,8 +426,11 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     }
     let sim = Arc::new(sim);
     let traces = if args.plots.is_some() { args.traces } else { 0 };
-    let set_of =
-        |sc: Scenario| EvalSet { traces, ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed) };
+    let set_of = |sc: Scenario| EvalSet {
+        traces,
+        progress: progress_bar(format!("eval {sc}")),
+        ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed)
+    };
     let mut plots = Vec::new();
     if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
         bail!("--scenarios: {s} is not a benchmark scenario (1..5)");

@@ -97,12 +97,24 @@ pub struct EvalSet {
     pub seed: u64,
     /// Record the first episode of each of the first `traces` envs, for trajectory plots.
     pub traces: usize,
+    /// Told `(episodes finished, episodes in all)` whenever an episode of this set ends.
+    pub progress: Option<Progress>,
 }
 
 impl EvalSet {
-    /// `episodes` of `scenario` on `envs` envs from `seed`, without traces.
+    /// `episodes` of `scenario` on `envs` envs from `seed`, without traces or progress.
     pub fn new(sim: Arc<SimConfig>, scenario: Scenario, episodes: usize, envs: usize, seed: u64) -> Self {
-        Self { sim, scenario, episodes, envs, seed, traces: 0 }
+        Self { sim, scenario, episodes, envs, seed, traces: 0, progress: None }
+    }
+}
+
+/// A progress callback of an [`EvalSet`]: `(episodes finished, episodes in all)`.
+#[derive(Clone)]
+pub struct Progress(pub Arc<dyn Fn(usize, usize) + Send + Sync>);
+
+impl std::fmt::Debug for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Progress(..)")
     }
 }
 
@@ -306,6 +318,9 @@ fn run_episodes(
             }
             if done[*i].len() < quota[*i] {
                 done[*i].push(m.clone());
+                if let Some(p) = &set.progress {
+                    (p.0)(done.iter().map(Vec::len).sum(), episodes);
+                }
             }
         }
         for (i, t) in live.iter_mut().enumerate() {
@@ -327,6 +342,20 @@ fn run_episodes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The progress callback hears every episode of the set once, in order, ending at the total.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn progress_counts_every_episode_up_to_the_total() {
+        let heard = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let h = heard.clone();
+        let set = EvalSet {
+            progress: Some(Progress(Arc::new(move |done, all| h.lock().unwrap().push((done, all))))),
+            ..EvalSet::new(Arc::new(SimConfig::default()), Scenario::Benchmark(4), 5, 2, 1000)
+        };
+        evaluate_pilot(&"straight".parse().unwrap(), &set, &Stop::new()).unwrap().unwrap();
+        assert_eq!(*heard.lock().unwrap(), (1..=5).map(|d| (d, 5)).collect::<Vec<_>>());
+    }
 
     /// t_p is measured, not assumed: the envs' encoder and the pilot's planning both take time,
     /// and only a pilot that perceives through the map is charged for the encoder.
