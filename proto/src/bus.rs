@@ -160,6 +160,9 @@ pub enum OpenError {
     /// The session could not be opened.
     #[error("cannot open the zenoh session")]
     Open(#[source] zenoh::Error),
+    /// No free loopback TCP port for [`loopback_pair`].
+    #[error("no free loopback TCP port")]
+    NoFreePort(#[source] std::io::Error),
 }
 
 /// The `zenoh::Config` of these settings (dynav's defaults, scouting off).
@@ -176,6 +179,20 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
 #[cfg(feature = "zenoh")]
 pub async fn open(bus: &BusConfig) -> Result<zenoh::Session, OpenError> {
     zenoh::open(zenoh_config(bus)?).await.map_err(OpenError::Open)
+}
+
+/// Two sessions joined over loopback TCP, as two machines would be: the first listens on a free
+/// port of 127.0.0.1, the second connects to it (peers with scouting off, so they find each other
+/// only through that endpoint). For in-process setups that keep their parts apart on the bus: the
+/// learner and its rollout workers, an evaluation's policy server and its envs. Returns
+/// `(listener, connector, endpoint)`.
+#[cfg(feature = "zenoh")]
+pub async fn loopback_pair() -> Result<(zenoh::Session, zenoh::Session, String), OpenError> {
+    let port = free_loopback_port().map_err(OpenError::NoFreePort)?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let listener = open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+    let connector = open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
+    Ok((listener, connector, endpoint))
 }
 
 /// A free UDP port on 127.0.0.1 (MAVLink links of tests and `dynav sitl`).

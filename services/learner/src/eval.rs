@@ -185,18 +185,11 @@ pub fn evaluate_model_file(
     rt: &tokio::runtime::Runtime,
     mut progress: impl FnMut(&Evaluation),
 ) -> Result<(String, Vec<Evaluation>), TrainError> {
-    use dynav_proto::bus::{self, BusConfig};
+    use dynav_proto::bus;
     dynav_policy::runtime::environment(None)?;
     let mut model = PolicyModel::from_file(model_path, &Default::default())?;
     let name = model.meta().name.clone();
-    let port = bus::free_loopback_port()
-        .map_err(|source| TrainError::System { what: "no free loopback port for the evaluation".into(), source })?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let (a, b) = rt.block_on(async {
-        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-        Ok::<_, TrainError>((a, b))
-    })?;
+    let (a, b, _) = rt.block_on(bus::loopback_pair())?;
     let close = |srv: Option<dynav_policy::server::Server>| {
         rt.block_on(async {
             if let Some(srv) = srv {

@@ -7,7 +7,7 @@ use crate::learner::{Learner, LearnerSummary};
 use crate::train::TrainError;
 use crate::worker::{run_worker, WorkerSpec};
 use dynav_policy::server::{self, ModelSource, Server, ServerConfig};
-use dynav_proto::bus::{self, BusConfig};
+use dynav_proto::bus;
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::vec_env::episode_seed;
@@ -43,14 +43,7 @@ pub fn run_local(
 ) -> Result<LearnerSummary, TrainError> {
     let cfg = learner.config().clone();
     let n_workers = workers.max(1);
-    let port = bus::free_loopback_port()
-        .map_err(|source| TrainError::System { what: "no free loopback TCP port for the learner".into(), source })?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let (learner_session, worker_session) = rt.block_on(async {
-        let a = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-        let b = bus::open(&BusConfig::peer(vec![], vec![endpoint.clone()])).await?;
-        Ok::<_, bus::OpenError>((a, b))
-    })?;
+    let (learner_session, worker_session, endpoint) = rt.block_on(bus::loopback_pair())?;
     let srv = rt.block_on(start_server(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
     announce(&format!(
         "run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; budget {} env steps",
