@@ -505,6 +505,15 @@ impl ModuleMapper for LoadParams<'_> {
     }
 }
 
+/// Rows `idx` of a row-major `[S, per]` array, in that order.
+fn gather_rows(src: &[f32], per: usize, idx: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * per);
+    for &i in idx {
+        out.extend_from_slice(&src[i * per..(i + 1) * per]);
+    }
+    out
+}
+
 /// Rows `idx` of row-major observations (`maps` `[S, 1296]`, `states` `[S, 4]`, `commands`
 /// `[S, 2]`) as the network's three input tensors on `dev`.
 pub fn observation_tensors(
@@ -515,31 +524,22 @@ pub fn observation_tensors(
     dev: &Device,
 ) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
     let n = idx.len();
-    let (mut m, mut s, mut c) =
-        (Vec::with_capacity(n * OBS_MAP_LEN), Vec::with_capacity(n * STATE_LEN), Vec::with_capacity(n * COMMAND_LEN));
-    for &i in idx {
-        m.extend_from_slice(&maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN]);
-        s.extend_from_slice(&states[i * STATE_LEN..(i + 1) * STATE_LEN]);
-        c.extend_from_slice(&commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
-    }
     (
-        Tensor::<4>::from_data(TensorData::new(m, [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), dev),
-        Tensor::<2>::from_data(TensorData::new(s, [n, STATE_LEN]), dev),
-        Tensor::<2>::from_data(TensorData::new(c, [n, COMMAND_LEN]), dev),
+        Tensor::<4>::from_data(
+            TensorData::new(gather_rows(maps, OBS_MAP_LEN, idx), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]),
+            dev,
+        ),
+        Tensor::<2>::from_data(TensorData::new(gather_rows(states, STATE_LEN, idx), [n, STATE_LEN]), dev),
+        Tensor::<2>::from_data(TensorData::new(gather_rows(commands, COMMAND_LEN, idx), [n, COMMAND_LEN]), dev),
     )
 }
 
-/// Rows `idx` of `[S, PRIVILEGED_LEN]` privileged observations as a tensor on `dev`; `None` when
-/// the buffer of `s` samples holds none.
-pub fn privileged_tensor(privileged: &[f32], s: usize, idx: &[usize], dev: &Device) -> Option<Tensor<2>> {
-    if s == 0 || privileged.len() != s * PRIVILEGED_LEN {
-        return None;
-    }
-    let mut p = Vec::with_capacity(idx.len() * PRIVILEGED_LEN);
-    for &i in idx {
-        p.extend_from_slice(&privileged[i * PRIVILEGED_LEN..(i + 1) * PRIVILEGED_LEN]);
-    }
-    Some(Tensor::<2>::from_data(TensorData::new(p, [idx.len(), PRIVILEGED_LEN]), dev))
+/// Rows `idx` of `[S, PRIVILEGED_LEN]` privileged observations as a tensor on `dev`.
+pub fn privileged_tensor(privileged: &[f32], idx: &[usize], dev: &Device) -> Tensor<2> {
+    Tensor::<2>::from_data(
+        TensorData::new(gather_rows(privileged, PRIVILEGED_LEN, idx), [idx.len(), PRIVILEGED_LEN]),
+        dev,
+    )
 }
 
 /// One optimiser step from `grads` of a loss of `net`: the gradients flattened, clipped to the
@@ -738,7 +738,10 @@ impl Trainer {
 
     /// Runs `epochs` passes of shuffled minibatches over `buf` at run `progress` in [0, 1].
     pub fn update(&mut self, buf: &RolloutBuffer, progress: f32) -> UpdateStats {
-        if self.net.privileged.is_some() && buf.privileged.len() != buf.len() * PRIVILEGED_LEN {
+        // Decided once per update: the privileged critic reads the buffer's privileged
+        // observations when it holds one per sample.
+        let with_privileged = self.net.privileged.is_some() && buf.privileged.len() == buf.len() * PRIVILEGED_LEN;
+        if self.net.privileged.is_some() && !with_privileged {
             tracing::error!(
                 have = buf.privileged.len(),
                 want = buf.len() * PRIVILEGED_LEN,
@@ -783,7 +786,7 @@ impl Trainer {
                 let d = &self.device;
                 let t1 = |v: &Vec<f32>| Tensor::<1>::from_data(TensorData::new(v.clone(), [n]), d);
                 let (map, state, cmd) = observation_tensors(&buf.maps, &buf.states, &buf.commands, chunk, d);
-                let privileged = privileged_tensor(&buf.privileged, buf.len(), chunk, d);
+                let privileged = with_privileged.then(|| privileged_tensor(&buf.privileged, chunk, d));
                 let (mu, log_std, value) = self.net.forward_heads_privileged(map, state, cmd, privileged);
                 let u_t = Tensor::<2>::from_data(TensorData::new(u.clone(), [n, 2]), d);
                 let new_lp = gaussian_log_prob(u_t, mu, log_std.clone()) - t1(&jac);
