@@ -278,6 +278,32 @@ mod tests {
 
     /// `dynav bridge` takes the shared bridge flags (their parsing is tested in dynav-cli).
     #[test]
+    fn train_distill_takes_its_config_run_dir_and_start() {
+        let cli = Cli::try_parse_from([
+            "dynav",
+            "train",
+            "distill",
+            "--config",
+            "d.toml",
+            "--run-dir",
+            "runs/d",
+            "--init-from",
+            "c.bin",
+        ])
+        .unwrap();
+        match cli.command {
+            Command::Train(train_cmd::TrainArgs { part: Some(train_cmd::TrainPart::Distill(d)), .. }) => {
+                assert_eq!(d.config, PathBuf::from("d.toml"));
+                assert_eq!(d.run_dir, PathBuf::from("runs/d"));
+                assert_eq!(d.init_from, Some(PathBuf::from("c.bin")));
+            }
+            other => panic!("parsed as {other:?}"),
+        }
+        let e = Cli::try_parse_from(["dynav", "train", "distill"]).expect_err("--config is required");
+        assert_eq!(e.kind(), clap::error::ErrorKind::MissingRequiredArgument, "{e}");
+    }
+
+    #[test]
     fn bridge_is_the_shared_bridge_command() {
         match Cli::try_parse_from(["dynav", "bridge", "--goal", "-3.5,12", "--auto-engage", "--mode", "client"])
             .unwrap()

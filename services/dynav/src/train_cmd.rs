@@ -40,6 +40,9 @@ pub enum TrainPart {
     Learner(LearnerArgs),
     /// One rollout worker, connected to a learner's bus.
     Worker(WorkerArgs),
+    /// DAgger from a hand-written pilot into the network ([distill] of the config): writes a
+    /// checkpoint.bin that a PPO run starts from with --init-from.
+    Distill(DistillArgs),
     /// Draw a run's learning curve (curve.svg) from its log.jsonl.
     Plot {
         /// The run directory.
@@ -82,6 +85,25 @@ pub struct RunArgs {
     /// No progress lines on stderr.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// `dynav train distill`.
+#[derive(Args, Debug)]
+pub struct DistillArgs {
+    /// Training config (TOML) with a [distill] section; its [net] is the student's, [run]
+    /// scenario the world flown, [run] init_from the student's start, [eval] the evaluation
+    /// after each iteration.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Simulator config (TOML); default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+    /// Run directory (config, checkpoint, policy.onnx, log.jsonl); must not hold a run.
+    #[arg(long, default_value = "runs/distill")]
+    pub run_dir: PathBuf,
+    /// Start the student from this checkpoint (overrides [run] init_from; the networks must match).
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub init_from: Option<PathBuf>,
 }
 
 /// `dynav train learner`.
@@ -280,6 +302,7 @@ pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         None => in_process(args.run, args.workers, rt),
         Some(TrainPart::Learner(a)) => learner(a, rt),
         Some(TrainPart::Worker(a)) => worker(a, rt),
+        Some(TrainPart::Distill(a)) => distill(a, rt),
         Some(TrainPart::Plot { run_dir }) => {
             let run = RunDir { dir: run_dir };
             let name = run.dir.file_name().and_then(|s| s.to_str()).unwrap_or("run").to_string();
@@ -288,6 +311,46 @@ pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn distill(args: DistillArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    use dynav_learner::distill::{run, DistillOptions};
+    let mut config = TrainConfig::from_file(&args.config)?;
+    if let Some(p) = &args.init_from {
+        config.run.init_from = Some(p.display().to_string());
+    }
+    config.validate()?;
+    let sim = load_sim(&args.sim_config)?;
+    let stop = stop_on_signals_checkpointing();
+    let opts = DistillOptions { run_dir: args.run_dir.clone(), config, sim };
+    let s = run(opts, &rt, &stop, |l| {
+        let eval: Vec<String> = l.eval.iter().map(|(s, r)| format!("{s} {:.0}%", 100.0 * r)).collect();
+        eprintln!(
+            "dynav train distill: iteration {} ({:.0} % teacher): {} decisions, collection success {:.0} %, \
+             student error on them {:.4} (label variance {:.4}), fitted {:.4} on {}, critic EV {:.2}; {:.0} s{}{}",
+            l.iteration,
+            100.0 * l.collect.teacher_share,
+            l.collect.decisions,
+            100.0 * l.collect.successes as f64 / l.collect.episodes.max(1) as f64,
+            l.mse_new_before,
+            l.label_variance_new,
+            l.fit.action_mse,
+            l.aggregate,
+            l.fit.value_ev,
+            l.wall_s,
+            if eval.is_empty() { "" } else { "; eval " },
+            eval.join(" ")
+        )
+    })?;
+    outln!(
+        "{} after {} iterations, {} decisions, {:.0} s; checkpoint {} (start PPO from it with --init-from)",
+        if s.finished { "finished" } else { "stopped" },
+        s.iterations,
+        s.decisions,
+        s.wall_s,
+        s.checkpoint.display()
+    );
+    Ok(())
 }
 
 fn in_process(args: RunArgs, workers: Option<usize>, rt: tokio::runtime::Runtime) -> Result<()> {

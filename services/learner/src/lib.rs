@@ -16,7 +16,8 @@
 //!   [`local`]: all of it in one process; [`train`]: the training config.
 //! * [`eval`]: deterministic evaluation on the benchmark scenarios with a fixed seed set;
 //!   [`checkpoint`]: the checkpoint file; [`curve`]: the learning-curve SVG; [`bench`]: the
-//!   learner and whole-loop throughput table.
+//!   learner and whole-loop throughput table; [`distill`]: DAgger from a hand-written pilot into
+//!   the network, the start of a PPO fine-tune.
 //!
 //! **Default preset.** [`DEFAULT_PRESET`] is `tiny`, the preset whose training run met the
 //! training-time target on this project's 2-core machine (models/dynav-default/README.md).
@@ -35,6 +36,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod curve;
+pub mod distill;
 pub mod eval;
 pub mod export;
 pub mod learner;

@@ -273,6 +273,10 @@ pub struct TrainConfig {
     pub eval: EvalConfig,
     /// `[checkpoint]`.
     pub checkpoint: CheckpointConfig,
+    /// `[distill]`: DAgger from a hand-written pilot (`dynav train distill`); absent in a plain
+    /// PPO config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distill: Option<crate::distill::DistillConfig>,
 }
 
 impl TrainConfig {
@@ -344,6 +348,9 @@ impl TrainConfig {
         }
         if let Some(s) = self.eval.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
             return bad(format!("[eval] scenarios: {s} is not a benchmark scenario (1..=5)"));
+        }
+        if let Some(d) = &self.distill {
+            d.validate()?;
         }
         Ok(())
     }

@@ -237,6 +237,14 @@ pub struct PrivilegedPlanner {
     pub w_clearance: f32,
     /// Cost per m/s above the speed that can still stop at the goal.
     pub w_overspeed: f32,
+    /// Softmin temperature, in cost units: 0 chooses the cheapest candidate; above 0 the chosen
+    /// velocity is the average of the candidates weighted by `exp(-(cost - best) / temperature)`
+    /// (smooth labels for imitation; the baselines use 0).
+    pub temperature: f32,
+    /// Cost per m/s of a candidate's distance from the previous decision's velocity (a planner
+    /// that keeps state, the FAPP-like one, commits to a side of an obstacle instead of
+    /// flipping; 0 in the baselines).
+    pub w_commit: f32,
 }
 
 impl Default for PrivilegedPlanner {
@@ -253,6 +261,8 @@ impl Default for PrivilegedPlanner {
             w_collision: 40.0,
             w_clearance: 6.0,
             w_overspeed: 1.5,
+            temperature: 0.0,
+            w_commit: 0.0,
         }
     }
 }
@@ -291,7 +301,7 @@ impl PrivilegedPlanner {
             clear
         };
         let goal = [target[0] - p0[0], target[1] - p0[1]];
-        self.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, clearance)
+        self.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, None, clearance)
     }
 
     /// Rollout steps over the horizon.
@@ -301,7 +311,9 @@ impl PrivilegedPlanner {
 
     /// The sampling itself, on any obstacle model: `clearance(p, k)` is the distance from `p`
     /// to the nearest obstacle surface at rollout step `k` (0-based, time `(k + 1) step_s`).
-    /// `goal` is relative to `p0`.
+    /// `goal` is relative to `p0`; `prev` is the previous decision's velocity, for
+    /// [`Self::w_commit`].
+    #[allow(clippy::too_many_arguments)]
     fn sample(
         &self,
         p0: [f32; 2],
@@ -309,6 +321,7 @@ impl PrivilegedPlanner {
         goal: [f32; 2],
         radius: f32,
         a_max: f32,
+        prev: Option<[f32; 2]>,
         clearance: impl Fn([f32; 2], usize) -> f32,
     ) -> [f32; 2] {
         let steps = self.steps();
@@ -331,16 +344,18 @@ impl PrivilegedPlanner {
             }
             cost
         };
+        let commit = |u: [f32; 2]| match prev {
+            Some(p) if self.w_commit > 0.0 => self.w_commit * ((u[0] - p[0]).powi(2) + (u[1] - p[1]).powi(2)).sqrt(),
+            _ => 0.0,
+        };
         // A stop, then the goal-seeking candidates.
-        let mut best = ([0.0, 0.0], rollout([0.0, 0.0]));
-        for (dir, s) in goal.candidates(self.headings, &self.speeds) {
-            let u = [dir[0] * s, dir[1] * s];
-            let cost = rollout(u) - goal.progress(u, s, self.w_overspeed);
-            if cost < best.1 {
-                best = (u, cost);
-            }
-        }
-        best.0
+        let scored: Vec<([f32; 2], f32)> = std::iter::once(([0.0, 0.0], rollout([0.0, 0.0]) + commit([0.0, 0.0])))
+            .chain(goal.candidates(self.headings, &self.speeds).map(|(dir, s)| {
+                let u = [dir[0] * s, dir[1] * s];
+                (u, rollout(u) - goal.progress(u, s, self.w_overspeed) + commit(u))
+            }))
+            .collect();
+        softmin(&scored, self.temperature)
     }
 
     /// Action in [-1, 1]^2 (acceleration / `a_max`) for `env`'s drone.
@@ -388,6 +403,8 @@ pub struct FappPlanner {
     transient: Vec<[f32; 2]>,
     frame: u32,
     last: Option<(u64, u32)>,
+    /// The previous decision's velocity (for the sampler's `w_commit`), this episode.
+    last_u: Option<[f32; 2]>,
 }
 
 impl Default for FappPlanner {
@@ -406,6 +423,7 @@ impl Default for FappPlanner {
             transient: Vec::new(),
             frame: 0,
             last: None,
+            last_u: None,
         }
     }
 }
@@ -439,6 +457,7 @@ impl FappPlanner {
             self.tracker.clear();
             self.grid.clear();
             self.frame = 0;
+            self.last_u = None;
         }
         self.last = Some((env.seed(), env.steps()));
         self.frame += 1;
@@ -507,7 +526,9 @@ impl FappPlanner {
         };
         let target = env.goal();
         let goal = [target[0] - p0[0], target[1] - p0[1]];
-        self.sampler.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, clearance)
+        let u = self.sampler.sample(p0, v0, goal, cfg.drone.radius, cfg.drone.a_max, self.last_u, clearance);
+        self.last_u = Some(u);
+        u
     }
 
     /// Action in [-1, 1]^2 for `env`'s drone.
@@ -518,6 +539,24 @@ impl FappPlanner {
         let a = track_velocity(u, [d.vel[0], d.vel[1]], self.sampler.gain, a_max);
         [a[0] / a_max, a[1] / a_max]
     }
+}
+
+/// The cheapest of the `(velocity, cost)` candidates (the first of equals) for `temperature` 0,
+/// else their average weighted by `exp(-(cost - best) / temperature)`.
+fn softmin(scored: &[([f32; 2], f32)], temperature: f32) -> [f32; 2] {
+    let Some(best) = scored.iter().copied().reduce(|a, b| if b.1 < a.1 { b } else { a }) else {
+        return [0.0, 0.0];
+    };
+    if temperature <= 0.0 {
+        return best.0;
+    }
+    let (mut sum, mut u) = (0.0f32, [0.0f32; 2]);
+    for (v, c) in scored {
+        let w = (-(c - best.1) / temperature).exp();
+        sum += w;
+        u = [u[0] + w * v[0], u[1] + w * v[1]];
+    }
+    [u[0] / sum, u[1] / sum]
 }
 
 /// The goal's part of both planners' scoring.
@@ -590,6 +629,20 @@ impl Pilot {
     /// processing time); false for pilots that read the true world or nothing.
     pub fn reads_map(&self) -> bool {
         matches!(self, Pilot::Sensor(_))
+    }
+
+    /// The sampling planners' label smoothing ([`PrivilegedPlanner::temperature`] and
+    /// [`PrivilegedPlanner::w_commit`]); `None` for a pilot that does not sample.
+    pub fn with_smoothing(self, temperature: f32, w_commit: f32) -> Option<Self> {
+        match self {
+            Pilot::Privileged(p) => Some(Pilot::Privileged(PrivilegedPlanner { temperature, w_commit, ..p })),
+            Pilot::Fapp(mut f) => {
+                f.sampler.temperature = temperature;
+                f.sampler.w_commit = w_commit;
+                Some(Pilot::Fapp(f))
+            }
+            _ => None,
+        }
     }
 
     /// The same pilot set up for `sim` (the planner's encoder geometry and decision rate).
@@ -665,6 +718,25 @@ mod tests {
 
     fn set(map: &mut [f32], sector: usize, age: usize, range_m: f32) {
         map[sector * N + age] = range_m / 10.0;
+    }
+
+    #[test]
+    fn softmin_by_hand() {
+        let c = [([1.0, 0.0], 2.0), ([0.0, 1.0], 2.0 + 2f32.ln()), ([-1.0, 0.0], 50.0)];
+        assert_eq!(softmin(&c, 0.0), [1.0, 0.0], "temperature 0: the cheapest");
+        // T = 1: weights 1, 1/2, e^-48.
+        let u = softmin(&c, 1.0);
+        assert!((u[0] - 2.0 / 3.0).abs() < 1e-5 && (u[1] - 1.0 / 3.0).abs() < 1e-5, "{u:?}");
+        assert_eq!(softmin(&[], 1.0), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn smoothing_applies_to_the_sampling_pilots_only() {
+        let f: Pilot = "fapp".parse().unwrap();
+        let Some(Pilot::Fapp(f)) = f.with_smoothing(0.5, 0.2) else { panic!("fapp samples") };
+        assert_eq!((f.sampler.temperature, f.sampler.w_commit), (0.5, 0.2));
+        assert!("straight".parse::<Pilot>().unwrap().with_smoothing(0.5, 0.0).is_none());
+        assert_eq!(PrivilegedPlanner::default().temperature, 0.0, "the baselines stay argmin");
     }
 
     #[test]
