@@ -327,13 +327,17 @@ fn distill(args: DistillArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         let eval: Vec<String> = l.eval.iter().map(|(s, r)| format!("{s} {:.0}%", 100.0 * r)).collect();
         eprintln!(
             "dynav train distill: iteration {} ({:.0} % teacher): {} decisions, collection success {:.0} %, \
-             student error on them {:.4} (label variance {:.4}), fitted {:.4} on {}, critic EV {:.2}; {:.0} s{}{}",
+             student error on them {:.4} (label variance {:.4}; within 2 m, {:.0} % of them: {:.4} of {:.4}), \
+             fitted {:.4} on {}, critic EV {:.2}; {:.0} s{}{}",
             l.iteration,
             100.0 * l.collect.teacher_share,
             l.collect.decisions,
             100.0 * l.collect.successes as f64 / l.collect.episodes.max(1) as f64,
             l.mse_new_before,
             l.label_variance_new,
+            100.0 * l.near_share_new,
+            l.mse_near_before,
+            l.label_variance_near,
             l.fit.action_mse,
             l.aggregate,
             l.fit.value_ev,

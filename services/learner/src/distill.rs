@@ -31,7 +31,7 @@ use crate::ppo::{
 use crate::train::{TrainConfig, TrainError};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
-use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_LEN, STATE_LEN};
+use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::Outcome;
@@ -72,6 +72,12 @@ pub struct DistillConfig {
     /// A FAPP-like teacher's cost per m/s of change from its previous velocity (commits to a
     /// side instead of flipping; 0 = the baseline's behaviour).
     pub teacher_commit: f32,
+    /// Extra weight of a decision in the action loss when an obstacle is near: a decision's
+    /// weight is `1 + near_weight * max(0, 1 - r / near_range_m)`, `r` the nearest range of the
+    /// newest map column (0 = every decision counts the same).
+    pub near_weight: f32,
+    /// Range under which [`Self::near_weight`] starts to add, m.
+    pub near_range_m: f32,
 }
 
 impl Default for DistillConfig {
@@ -88,6 +94,8 @@ impl Default for DistillConfig {
             envs: 16,
             teacher_temperature: 0.0,
             teacher_commit: 0.0,
+            near_weight: 0.0,
+            near_range_m: 3.0,
         }
     }
 }
@@ -103,7 +111,14 @@ impl DistillConfig {
             Ok(p) => p,
             Err(e) => return bad(format!("teacher: {e}")),
         };
-        for (k, v) in [("teacher_temperature", self.teacher_temperature), ("teacher_commit", self.teacher_commit)] {
+        if !(self.near_range_m > 0.0 && self.near_range_m.is_finite()) {
+            return bad(format!("near_range_m must be positive, not {}", self.near_range_m));
+        }
+        for (k, v) in [
+            ("teacher_temperature", self.teacher_temperature),
+            ("teacher_commit", self.teacher_commit),
+            ("near_weight", self.near_weight),
+        ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(format!("{k} must be >= 0, not {v}"));
             }
@@ -132,6 +147,11 @@ impl DistillConfig {
         Ok(teacher)
     }
 
+    /// The action-loss weight of a decision whose nearest obstacle is `nearest_m` away.
+    pub fn weight(&self, nearest_m: f32) -> f32 {
+        1.0 + self.near_weight * (1.0 - nearest_m / self.near_range_m).max(0.0)
+    }
+
     /// The teacher's share of the actions flown in iteration `k`.
     pub fn teacher_share(&self, k: usize) -> f32 {
         self.beta.powi(k as i32)
@@ -151,6 +171,8 @@ pub struct Dataset {
     pub labels: Vec<f32>,
     /// Discounted return from each decision (NaN while its episode is still being flown).
     pub returns: Vec<f32>,
+    /// Nearest range in the newest map column, m (`d_max` when nothing is seen).
+    pub nearest: Vec<f32>,
 }
 
 impl Dataset {
@@ -211,6 +233,12 @@ pub struct Collector {
     pending: Vec<Vec<(usize, f32)>>,
     rng: ChaCha8Rng,
     gamma: f32,
+    d_max: f32,
+}
+
+/// The nearest range of a map's newest column (column 0 of each sector row), m.
+pub fn nearest_range(map: &[f32], d_max: f32) -> f32 {
+    map.iter().step_by(OBS_MAP_COLS).take(OBS_MAP_ROWS).fold(1.0f32, |a, &x| a.min(x)) * d_max
 }
 
 impl std::fmt::Debug for Collector {
@@ -233,6 +261,7 @@ impl Collector {
         gamma: f32,
     ) -> Result<Self, TrainError> {
         let teacher = teacher.for_sim(&sim);
+        let d_max = sim.encoder.d_max;
         let venv = VecEnv::new(sim, scenario, envs, seed, 0)?;
         Ok(Self {
             teachers: vec![teacher; envs],
@@ -240,6 +269,7 @@ impl Collector {
             venv,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xD1_57_11),
             gamma,
+            d_max,
         })
     }
 
@@ -302,6 +332,7 @@ impl Collector {
                 data.commands.extend_from_slice(&b.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN]);
                 data.labels.extend_from_slice(&labels[i]);
                 data.returns.push(f32::NAN);
+                data.nearest.push(nearest_range(&b.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN], self.d_max));
                 self.pending[i].push((k, 0.0));
             }
             let b = self.venv.step(&actions)?;
@@ -439,7 +470,13 @@ impl Student {
                 let per_action = diff.powi_scalar(2).sum_dim(1);
                 se += per_action.clone().sum().into_scalar::<f32>() as f64;
                 count += n;
-                let mut loss = per_action.mean();
+                let mut loss = if cfg.near_weight > 0.0 {
+                    let w: Vec<f32> = chunk.iter().map(|&i| cfg.weight(data.nearest[i])).collect();
+                    let total = w.iter().sum::<f32>();
+                    (per_action * Tensor::<2>::from_data(TensorData::new(w, [n, 1]), dev)).sum().div_scalar(total)
+                } else {
+                    per_action.mean()
+                };
                 if cfg.value_coef > 0.0 {
                     let (targets, mask): (Vec<f32>, Vec<f32>) = chunk
                         .iter()
@@ -513,6 +550,12 @@ pub struct IterationLog {
     pub mse_new_before: f64,
     /// The new decisions' label variance (the error of answering their mean).
     pub label_variance_new: f64,
+    /// Of the new decisions, the share with an obstacle within 2 m in the newest map column.
+    pub near_share_new: f64,
+    /// The student's action error on those before fitting them.
+    pub mse_near_before: f64,
+    /// Their label variance.
+    pub label_variance_near: f64,
     /// The fit.
     pub fit: FitStats,
     /// Wall time of the run so far, s.
@@ -556,6 +599,9 @@ pub struct DistillOptions {
     /// The simulator.
     pub sim: SimConfig,
 }
+
+/// An obstacle this close in the newest map column makes a decision "near" in the log, m.
+pub const NEAR_M: f32 = 2.0;
 
 /// What a distillation did.
 #[derive(Debug, Clone, PartialEq)]
@@ -635,11 +681,17 @@ pub fn run(
         let new: Vec<usize> = (before..data.len()).collect();
         let mse_new_before = action_mse(&inference, &data, &new, &cpu)?;
         let label_variance_new = data.label_variance(&new);
+        let near: Vec<usize> = new.iter().copied().filter(|&i| data.nearest[i] < NEAR_M).collect();
+        let near_share_new = near.len() as f64 / new.len().max(1) as f64;
+        let mse_near_before = action_mse(&inference, &data, &near, &cpu)?;
+        let label_variance_near = data.label_variance(&near);
         tracing::info!(
             iteration = k,
             success = collect.successes as f64 / collect.episodes.max(1) as f64,
             mse_new_before,
             label_variance_new,
+            near_share_new,
+            mse_near_before,
             teacher_ms = collect.teacher_ms,
             "collected; fitting {} decisions",
             data.len()
@@ -679,6 +731,9 @@ pub fn run(
             aggregate: data.len(),
             mse_new_before,
             label_variance_new,
+            near_share_new,
+            mse_near_before,
+            label_variance_near,
             fit,
             wall_s: started.elapsed().as_secs_f64(),
             eval,
@@ -732,10 +787,25 @@ mod tests {
             DistillConfig { value_coef: f32::NAN, ..DistillConfig::default() },
             DistillConfig { teacher_temperature: -1.0, ..DistillConfig::default() },
             DistillConfig { teacher: "straight".into(), teacher_commit: 0.5, ..DistillConfig::default() },
+            DistillConfig { near_weight: -1.0, ..DistillConfig::default() },
+            DistillConfig { near_range_m: 0.0, ..DistillConfig::default() },
         ] {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains("[distill]"), "{e}");
         }
+    }
+
+    #[test]
+    fn near_weight_and_nearest_range_by_hand() {
+        let c = DistillConfig { near_weight: 4.0, near_range_m: 3.0, ..DistillConfig::default() };
+        assert_eq!((c.weight(3.0), c.weight(10.0), c.weight(0.0)), (1.0, 1.0, 5.0));
+        assert!((c.weight(1.5) - 3.0).abs() < 1e-6);
+        assert_eq!(DistillConfig::default().weight(0.0), 1.0, "off by default");
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        assert_eq!(nearest_range(&m, 10.0), 10.0);
+        m[7 * OBS_MAP_COLS + 3] = 0.05; // an older column: not the newest
+        m[20 * OBS_MAP_COLS] = 0.25;
+        assert_eq!(nearest_range(&m, 10.0), 2.5);
     }
 
     #[test]
@@ -797,6 +867,7 @@ mod tests {
             d.commands.extend([r * th.cos(), r * th.sin()]);
             d.labels.extend([0.6 * th.cos(), 0.6 * th.sin()]);
             d.returns.push(10.0 - r);
+            d.nearest.push(10.0);
         }
         let idx: Vec<usize> = (0..d.len()).collect();
         let dev = Device::flex();
