@@ -9,6 +9,9 @@
 //! * [`TempDir`]: a uniquely named scratch directory removed on drop.
 //! * [`deploy`]: the deployment files (Kubernetes manifests, systemd units) and the command
 //!   lines they start, for the tests that hold them to the binaries.
+//! * [`prometheus`]: a real Prometheus server (Debian's package, installed by
+//!   `tests/setup/debian-packages.sh`) scraping the services, its HTTP API, and a child-process
+//!   guard that kills what a test started.
 //!
 //! Helpers here may panic: they run only inside tests, where a panic is a clear failure.
 
@@ -21,6 +24,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 pub mod deploy;
 pub mod netem;
+pub mod prometheus;
 
 /// The workspace root (the directory holding the workspace `Cargo.toml`).
 pub fn workspace_root() -> PathBuf {

@@ -18,10 +18,12 @@
 //!
 //! Each job is a submodule: `sensors` (the three subscribers), `policy_loop`, `setpoint` (the
 //! setpoint loop and the publishers it writes) and `autopilot` (the MAVLink link and its receive
-//! thread). They share one `Shared` state behind an `Arc`; this module holds it, the public API
+//! thread); [`metrics`] holds what `dynav bridge --metrics` exposes (failsafe state, link ages,
+//! setpoints) and the health (not in failsafe). They share one `Shared` state behind an `Arc`; this module holds it, the public API
 //! and [`start`], which builds the state and starts each job.
 
 mod autopilot;
+pub mod metrics;
 mod policy_loop;
 mod sensors;
 mod setpoint;
@@ -37,6 +39,8 @@ use nalgebra::UnitQuaternion;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
+
+pub use metrics::BridgeMetrics;
 
 /// Errors of the bridge.
 #[derive(Debug, thiserror::Error)]
@@ -139,18 +143,20 @@ impl BridgeStats {
 }
 
 /// The service convention (`run(config, stop) -> Result<Summary>`): starts the bridge on
-/// `session`, calls `started` once it runs, flies until `stop`, shuts down and returns what it
-/// did. [`start`] and [`Bridge::shutdown`] remain for callers that run several bridges (SITL).
+/// `session` recording into `metrics`, calls `started` once it runs, flies until `stop`, shuts
+/// down and returns what it did. [`start`] and [`Bridge::shutdown`] remain for callers that run
+/// several bridges (SITL).
 ///
 /// # Errors
 /// As [`start`].
 pub async fn run(
     session: &zenoh::Session,
     cfg: BridgeConfig,
+    metrics: BridgeMetrics,
     stop: &Stop,
     started: impl FnOnce(&Bridge),
 ) -> Result<BridgeSummary, BridgeError> {
-    let b = start(session, cfg).await?;
+    let b = start_with_metrics(session, cfg, metrics).await?;
     started(&b);
     stop.wait_async().await;
     let summary = b.stats().summary();
@@ -217,6 +223,8 @@ struct Inputs {
     policy: Option<(Instant, Result<[f32; 2], Reason>)>,
     /// A query in flight since.
     inflight: Option<Instant>,
+    /// When the newest reply within its deadline arrived.
+    policy_ok_at: Option<Instant>,
     /// The horizontal command last sent (the state's `a_prev`).
     cmd_prev: [f32; 2],
 }
@@ -240,6 +248,8 @@ struct Shared {
     transitions: Mutex<Vec<(Instant, Transition)>>,
     /// Counters.
     stats: Arc<BridgeStats>,
+    /// The Prometheus metrics.
+    metrics: BridgeMetrics,
     /// A decision per lidar sub-scan (the paper's control rate is the sub-scan rate); the policy
     /// loop also wakes on its own period, so a silent lidar still reaches the failsafe.
     scan_ready: tokio::sync::Notify,
@@ -249,7 +259,7 @@ struct Shared {
 
 impl Shared {
     /// The state before any input: no odometry, lidar or policy reply; the configured goal.
-    fn new(cfg: &BridgeConfig) -> Result<Arc<Self>, BridgeError> {
+    fn new(cfg: &BridgeConfig, metrics: BridgeMetrics) -> Result<Arc<Self>, BridgeError> {
         let encoder = ObstacleEncoder::new(cfg.encoder.clone()).map_err(BridgeError::Encoder)?;
         Ok(Arc::new(Self {
             inputs: Mutex::new(Inputs {
@@ -259,11 +269,13 @@ impl Shared {
                 goal: cfg.goal,
                 policy: None,
                 inflight: None,
+                policy_ok_at: None,
                 cmd_prev: [0.0; 2],
             }),
             vehicle: Mutex::new(Vehicle::default()),
             transitions: Mutex::new(Vec::new()),
             stats: Arc::new(BridgeStats::default()),
+            metrics,
             scan_ready: tokio::sync::Notify::new(),
             stop: AtomicBool::new(false),
         }))
@@ -277,9 +289,21 @@ impl Shared {
 /// [`BridgeError`] if the config is bad, the key or the socket cannot be opened, or the policy's
 /// observation spec differs from the bridge's encoder.
 pub async fn start(session: &zenoh::Session, cfg: BridgeConfig) -> Result<Bridge, BridgeError> {
+    start_with_metrics(session, cfg, BridgeMetrics::default()).await
+}
+
+/// [`start`], recording the bridge's metrics and health into `metrics`.
+///
+/// # Errors
+/// As [`start`].
+pub async fn start_with_metrics(
+    session: &zenoh::Session,
+    cfg: BridgeConfig,
+    metrics: BridgeMetrics,
+) -> Result<Bridge, BridgeError> {
     cfg.validate()?;
     let client = policy_loop::connect(session, &cfg).await?;
-    let shared = Shared::new(&cfg)?;
+    let shared = Shared::new(&cfg, metrics)?;
     let subs = sensors::subscribe(session, &cfg, &shared).await?;
     let outputs = setpoint::Outputs::declare(session, cfg.agent_id)?;
     let link = autopilot::open_link(&cfg)?;

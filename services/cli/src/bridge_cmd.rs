@@ -25,6 +25,8 @@ pub struct BridgeArgs {
     pub auto_engage: bool,
     #[command(flatten)]
     pub zenoh: crate::ZenohArgs,
+    #[command(flatten)]
+    pub metrics: crate::MetricsArgs,
 }
 
 /// Parses `x,y` (two finite numbers, comma-separated) into a point.
@@ -72,11 +74,21 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     }
     cfg.validate()?;
     let stop = stop_on_signals("stopping", Repeat::Ignore);
+    let metrics = bridge::BridgeMetrics::default();
+    let mut registry = dynav_metrics::Registry::new();
+    metrics.register(&mut registry);
+    let health = {
+        let m = metrics.clone();
+        move || m.health()
+    };
+    let _endpoint = args.metrics.serve(registry, health, &stop)?;
     rt.block_on(async {
         let session = bus::open(&args.zenoh.to_bus()).await?;
-        let s =
-            bridge::run(&session, cfg, &stop, |_| eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)")).await;
+        metrics.session().set_open(true);
+        let running = |_: &bridge::Bridge| eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)");
+        let s = bridge::run(&session, cfg, metrics.clone(), &stop, running).await;
         let _ = session.close().await;
+        metrics.session().set_open(false);
         let s = s?;
         crate::outln!(
             "setpoints {}, policy answers {} ok / {} missed, failsafe engagements {}, scans {}",
@@ -119,6 +131,11 @@ mod tests {
         }
         assert!(!bridge_args(&[]).unwrap().auto_engage);
         assert!(bridge_args(&["--auto-engage"]).unwrap().auto_engage);
+        assert_eq!(bridge_args(&[]).unwrap().metrics.metrics, None);
+        assert_eq!(
+            bridge_args(&["--metrics", "0.0.0.0:9464"]).unwrap().metrics.metrics,
+            Some("0.0.0.0:9464".parse().unwrap())
+        );
     }
 
     #[test]

@@ -2,6 +2,8 @@
 //! (services/dynav) and the thin drone binary `dynav-bridge` (this crate's `src/bin`).
 //!
 //! * [`ZenohArgs`]: the `--listen`, `--connect` and `--mode` flags of every service command.
+//! * [`MetricsArgs`] ([`metrics`]): the `--metrics ADDR` flag of every long-running service, which
+//!   serves its Prometheus metrics and health check over HTTP.
 //! * [`signals`]: SIGINT and SIGTERM turned into a [`dynav_proto::stop::Stop`].
 //! * [`out!`] and [`outln!`] (with [`write_stdout`]): stdout that a closed pipe ends quietly.
 //! * [`init_tracing`] and [`runtime`]: logging to stderr and the commands' tokio runtime.
@@ -15,7 +17,10 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 pub mod bridge_cmd;
+pub mod metrics;
 pub mod signals;
+
+pub use metrics::MetricsArgs;
 
 /// `print!` for the CLI's output: a closed pipe (`dynav inspect FILE | head`) ends the process
 /// quietly with status 0 instead of panicking as `print!` does.

@@ -171,6 +171,8 @@ struct SimArgs {
     mavlink_peer: String,
     #[command(flatten)]
     zenoh: ZenohArgs,
+    #[command(flatten)]
+    metrics: dynav_cli::MetricsArgs,
 }
 
 pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
@@ -240,6 +242,11 @@ fn run_sim(args: SimArgs) -> Result<()> {
         };
     }
     let scenario = args.scenario.parse().context("--scenario")?;
+    if args.virtual_drone && args.metrics.metrics.is_some() {
+        anyhow::bail!(
+            "--metrics serves the simulator's metrics; the virtual drone has none (drop --virtual-drone or --metrics)"
+        );
+    }
     if args.virtual_drone {
         let vc = sitl_cmd::virtual_drone_config(
             cfg,
@@ -261,9 +268,17 @@ fn run_sim(args: SimArgs) -> Result<()> {
         rate: args.rate,
         bus: args.zenoh.to_bus(),
         policy_timeout: std::time::Duration::from_millis(args.policy_timeout_ms),
+        metrics: dynav_sim::service::SimMetrics::default(),
     };
     let rt = runtime()?;
     let stop = signals::stop_on_signals("finishing", signals::Repeat::Ignore);
+    let mut registry = dynav_metrics::Registry::new();
+    service.metrics.register(&mut registry);
+    let health = {
+        let m = service.metrics.clone();
+        move || m.health()
+    };
+    let _endpoint = args.metrics.serve(registry, health, &stop)?;
     rt.block_on(async move {
         let summary = dynav_sim::service::run(service, stop).await?;
         out!("{}", summary.format_table());

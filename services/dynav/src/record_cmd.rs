@@ -57,6 +57,8 @@ pub struct RecordArgs {
     recover: Option<PathBuf>,
     #[command(flatten)]
     zenoh: dynav_cli::ZenohArgs,
+    #[command(flatten)]
+    metrics: dynav_cli::MetricsArgs,
 }
 
 /// `dynav replay`.
@@ -197,6 +199,13 @@ pub fn record(args: RecordArgs) -> Result<()> {
     cfg.duration = args.duration.as_deref().map(dynav_recorder::parse_duration).transpose().context("--duration")?;
     cfg.extra_metadata.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
     let stop = stop_on_signals("finishing", Repeat::Ignore);
+    let mut registry = dynav_metrics::Registry::new();
+    cfg.metrics.register(&mut registry);
+    let health = {
+        let m = cfg.metrics.clone();
+        move || m.health()
+    };
+    let endpoint = args.metrics.serve(registry, health, &stop)?;
     eprintln!("dynav record: {} -> {} (Ctrl-C or SIGTERM finishes the file)", cfg.keys.join(" "), cfg.out.display());
     // A progress line every 10 s while recording.
     let (progress, done) = (cfg.progress.clone(), Stop::new());
@@ -212,6 +221,8 @@ pub fn record(args: RecordArgs) -> Result<()> {
     let result = dynav_recorder::record::run(cfg, stop);
     done.stop();
     let _ = ticker.join();
+    // Ends the endpoint also when the recording ended by itself (--duration, an error).
+    drop(endpoint);
     let report = result?;
     out!("{}", report.format());
     Ok(())

@@ -46,6 +46,8 @@ pub struct ServeArgs {
     pub max_version_step: u64,
     #[command(flatten)]
     pub zenoh: dynav_cli::ZenohArgs,
+    #[command(flatten)]
+    pub metrics: dynav_cli::MetricsArgs,
 }
 
 fn device(s: &str) -> Result<Device> {
@@ -81,6 +83,13 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
     cfg.max_version_step = args.max_version_step;
     let stop = dynav_cli::signals::stop_on_signals("stopping", dynav_cli::signals::Repeat::Ignore);
+    let mut registry = dynav_metrics::Registry::new();
+    cfg.metrics.register(&mut registry);
+    let health = {
+        let m = cfg.metrics.clone();
+        move || m.health()
+    };
+    let _endpoint = args.metrics.serve(registry, health, &stop)?;
     rt.block_on(server::run(cfg, stop))?;
     Ok(())
 }

@@ -31,6 +31,9 @@ pub struct TrainArgs {
     /// Rollout workers in this process (default: [workers] count of the config).
     #[arg(long)]
     pub workers: Option<usize>,
+    /// The learner's Prometheus metrics and health (`dynav_learner_*`).
+    #[command(flatten)]
+    pub metrics: dynav_cli::MetricsArgs,
 }
 
 /// The parts of a distributed run.
@@ -116,6 +119,9 @@ pub struct LearnerArgs {
     pub no_serve: bool,
     #[command(flatten)]
     pub zenoh: dynav_cli::ZenohArgs,
+    /// The learner's Prometheus metrics and health (`dynav_learner_*`).
+    #[command(flatten)]
+    pub metrics: dynav_cli::MetricsArgs,
 }
 
 /// `dynav train worker`.
@@ -157,6 +163,9 @@ pub struct WorkerArgs {
     pub sim_config: Option<PathBuf>,
     #[command(flatten)]
     pub zenoh: dynav_cli::ZenohArgs,
+    /// The worker's Prometheus metrics and health (`dynav_worker_*`).
+    #[command(flatten)]
+    pub metrics: dynav_cli::MetricsArgs,
 }
 
 /// Evaluate a model on the benchmark scenarios (Table III).
@@ -299,7 +308,7 @@ fn print_summary(s: &dynav_learner::learner::LearnerSummary, run: &RunDir) {
 /// `dynav train ...`.
 pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     match args.part {
-        None => in_process(args.run, args.workers, rt),
+        None => in_process(args.run, args.workers, &args.metrics, rt),
         Some(TrainPart::Learner(a)) => learner(a, rt),
         Some(TrainPart::Worker(a)) => worker(a, rt),
         Some(TrainPart::Distill(a)) => distill(a, rt),
@@ -357,15 +366,40 @@ fn distill(args: DistillArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     Ok(())
 }
 
-fn in_process(args: RunArgs, workers: Option<usize>, rt: tokio::runtime::Runtime) -> Result<()> {
+/// Serves `m`'s metrics and health with `--metrics` (the learner's session counts as open
+/// while the endpoint runs).
+fn serve_learner_metrics(
+    args: &dynav_cli::MetricsArgs,
+    m: &dynav_learner::metrics::LearnerMetrics,
+    stop: &Stop,
+) -> Result<Option<dynav_cli::metrics::MetricsServer>> {
+    let mut registry = dynav_metrics::Registry::new();
+    m.register(&mut registry);
+    let health = {
+        let m = m.clone();
+        move || m.health()
+    };
+    args.serve(registry, health, stop)
+}
+
+fn in_process(
+    args: RunArgs,
+    workers: Option<usize>,
+    metrics: &dynav_cli::MetricsArgs,
+    rt: tokio::runtime::Runtime,
+) -> Result<()> {
     let (learner, sim) = prepare(&args)?;
     let n_workers = workers.unwrap_or(learner.config().workers.count).max(1);
     let run_dir = learner.run_dir().clone();
     let stop = stop_on_signals_checkpointing();
+    let m = learner.metrics().clone();
+    let _endpoint = serve_learner_metrics(metrics, &m, &stop)?;
+    m.session.set_open(true);
     let summary = run_local(learner, sim, n_workers, stop, &rt, |setup| {
         eprintln!("dynav train: {setup} (Ctrl-C checkpoints and stops; --resume goes on)")
-    })?;
-    print_summary(&summary, &run_dir);
+    });
+    m.session.set_open(false);
+    print_summary(&summary?, &run_dir);
     Ok(())
 }
 
@@ -388,6 +422,9 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     );
     let stop = stop_on_signals_checkpointing();
     let run_dir = learner.run_dir().clone();
+    let m = learner.metrics().clone();
+    let _endpoint = serve_learner_metrics(&args.metrics, &m, &stop)?;
+    m.session.set_open(true);
     let result = learner.run(&session, &stop, rt.handle());
     rt.block_on(async {
         if let Some(s) = srv {
@@ -395,6 +432,7 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         }
         let _ = session.close().await;
     });
+    m.session.set_open(false);
     print_summary(&result?, &run_dir);
     Ok(())
 }
@@ -412,12 +450,21 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         scenario: args.scenario.parse()?,
         max_chunks: args.max_chunks,
         chunks_per_version: args.chunks_per_version,
+        metrics: Default::default(),
     };
     if spec.envs == 0 {
         bail!("--envs must be at least 1");
     }
     let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
     let stop = stop_on_signals_checkpointing();
+    let mut registry = dynav_metrics::Registry::new();
+    spec.metrics.register(&mut registry);
+    let health = {
+        let m = spec.metrics.clone();
+        move || m.health()
+    };
+    let _endpoint = args.metrics.serve(registry, health, &stop)?;
+    spec.metrics.session.set_open(true);
     eprintln!(
         "dynav train worker {}: {} envs on {}, asking policy {:?}",
         spec.name, spec.envs, spec.scenario, spec.policy
@@ -426,6 +473,7 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     rt.block_on(async {
         let _ = session.close().await;
     });
+    spec.metrics.session.set_open(false);
     let s = s?;
     outln!("worker {}: {} chunks, {} env steps, {} act retries", spec.name, s.chunks, s.env_steps, s.act_retries);
     Ok(())

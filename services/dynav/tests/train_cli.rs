@@ -2,8 +2,10 @@
 //! and another joining do not stop the learner; SIGINT checkpoints, and `--resume` goes on from
 //! the checkpoint with the same counters.
 
+use dynav_tests::prometheus::http_get;
 use dynav_tests::TempDir;
 use serde_json::Value;
+use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -49,10 +51,11 @@ fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-fn worker(name: &str, endpoint: &str, seed: u64) -> Child {
+fn worker(name: &str, endpoint: &str, seed: u64, metrics: Option<SocketAddr>) -> Child {
     Command::new(DYNAV)
         .args(["train", "worker", "--name", name, "--envs", "8", "--time-horizon", "16", "--connect", endpoint])
         .args(["--seed", &seed.to_string(), "--chunks-per-version", "4"])
+        .args(metrics.map(|m| vec!["--metrics".to_string(), m.to_string()]).unwrap_or_default())
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -79,12 +82,14 @@ fn a_worker_that_dies_or_joins_mid_run_does_not_stop_training() {
     let run = tmp.path().join("run");
     let port = dynav_proto::bus::free_loopback_port().expect("port");
     let endpoint = format!("tcp/127.0.0.1:{port}");
+    let free = || SocketAddr::from(([127, 0, 0, 1], dynav_proto::bus::free_loopback_port().expect("port")));
+    let (learner_metrics, worker_metrics) = (free(), free());
     let learner = Command::new(DYNAV)
         .args(["train", "learner", "--quiet", "--config"])
         .arg(&cfg)
         .arg("--run-dir")
         .arg(&run)
-        .args(["--listen", &endpoint])
+        .args(["--listen", &endpoint, "--metrics", &learner_metrics.to_string()])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -94,14 +99,31 @@ fn a_worker_that_dies_or_joins_mid_run_does_not_stop_training() {
     let log = run.join("log.jsonl");
     // The learner writes its first model before it serves it.
     wait_for("the learner's policy.onnx", Duration::from_secs(60), || run.join("policy.onnx").exists());
-    guard.0.push(worker("doomed", &endpoint, 1));
+    guard.0.push(worker("doomed", &endpoint, 1, Some(worker_metrics)));
     wait_for("two updates from the first worker", Duration::from_secs(120), || updates(&log).len() >= 2);
+    // Both expose their progress: the learner its updates and version, the worker its chunks.
+    let metric = |addr: SocketAddr, name: &str| -> f64 {
+        let (status, body) = http_get(addr, "/metrics").unwrap_or_else(|e| panic!("scrape {addr}: {e}"));
+        assert_eq!(status, 200, "{body}");
+        body.lines()
+            .find(|l| l.split(' ').next() == Some(name))
+            .and_then(|l| l.rsplit(' ').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no {name} on {addr}:\n{body}"))
+    };
+    assert!(metric(learner_metrics, "dynav_learner_updates_total") >= 2.0);
+    assert!(metric(learner_metrics, "dynav_learner_policy_version") >= 3.0);
+    assert_eq!(metric(learner_metrics, "dynav_zenoh_session_open"), 1.0);
+    assert!(metric(worker_metrics, "dynav_worker_chunks_total") >= 1.0);
+    assert!(metric(worker_metrics, "dynav_worker_env_steps_total") >= 8.0 * 16.0);
+    for addr in [learner_metrics, worker_metrics] {
+        assert_eq!(http_get(addr, "/healthz").expect("healthz").0, 200, "{addr} is healthy while training");
+    }
     // Kill it without warning, mid-chunk.
     let mut doomed = guard.0.remove(1);
     doomed.kill().expect("SIGKILL the worker");
     let _ = doomed.wait();
     let at_death = updates(&log).len();
-    guard.0.push(worker("late", &endpoint, 2));
+    guard.0.push(worker("late", &endpoint, 2, None));
     let mut learner = guard.0.remove(0);
     let t = Instant::now();
     let status = loop {

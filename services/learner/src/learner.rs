@@ -111,6 +111,7 @@ pub struct Learner {
     /// added when a checkpoint or the summary is written).
     counters: RunCounters,
     value_norm: ValueNorm,
+    metrics: crate::metrics::LearnerMetrics,
 }
 
 fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
@@ -227,7 +228,16 @@ impl Learner {
         }
         write_file(&run.config(), &cfg.to_toml())?;
         write_file(&run.sim(), &toml::to_string(&opts.sim).unwrap_or_default())?;
-        let mut l = Self { sim: Arc::new(opts.sim.clone()), opts, cfg, run, trainer, counters, value_norm };
+        let mut l = Self {
+            sim: Arc::new(opts.sim.clone()),
+            opts,
+            cfg,
+            run,
+            trainer,
+            counters,
+            value_norm,
+            metrics: Default::default(),
+        };
         l.write_model()?;
         Ok(l)
     }
@@ -240,6 +250,11 @@ impl Learner {
     /// The run directory.
     pub fn run_dir(&self) -> &RunDir {
         &self.run
+    }
+
+    /// Its Prometheus metrics (register them to expose them; clones share the values).
+    pub fn metrics(&self) -> &crate::metrics::LearnerMetrics {
+        &self.metrics
     }
 
     /// The current policy version.
@@ -343,6 +358,8 @@ impl Learner {
         let started = Instant::now();
         let total = self.cfg.run.total_env_steps;
         let ppo = self.cfg.ppo.clone();
+        let metrics = self.metrics.clone();
+        let _running = crate::metrics::Running::learner(&metrics);
         let privileged_critic = !self.cfg.net.privileged_critic.is_empty();
         let mut buf = RolloutBuffer::default();
         let mut since = Instant::now();
@@ -452,6 +469,7 @@ impl Learner {
             if let Ok(p) = cdr::encode(&ts) {
                 let _ = stats_pub.put(p).wait();
             }
+            metrics.observe(&ts);
             write_json_line(&mut log, "update", &ts, &critic.fields(), &log_path)?;
             if self.opts.progress {
                 eprintln!("{}, EV {:.2}", progress_line(&ts), critic.explained_variance);

@@ -41,6 +41,7 @@ pub mod eval;
 pub mod export;
 pub mod learner;
 pub mod local;
+pub mod metrics;
 pub mod net;
 pub mod plot;
 pub mod ppo;

@@ -73,6 +73,7 @@ pub fn run_local(
             scenario,
             max_chunks: None,
             chunks_per_version: Some(per_version),
+            metrics: Default::default(),
         };
         let (session, sim, stop, handle) = (worker_session.clone(), sim.clone(), stop.clone(), rt.handle().clone());
         let h = std::thread::Builder::new()

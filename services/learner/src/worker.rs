@@ -52,6 +52,8 @@ pub struct WorkerSpec {
     /// is the slow part on a small machine; without this the workers' excess chunks go stale
     /// and are dropped, and their CPU time is taken from the learner. `None` = never wait.
     pub chunks_per_version: Option<u64>,
+    /// Its Prometheus metrics (exposed only where a command registers them).
+    pub metrics: crate::metrics::WorkerMetrics,
 }
 
 /// Longest wait for a newer policy version under [`WorkerSpec::chunks_per_version`]; after it
@@ -189,6 +191,7 @@ pub fn run_worker(
     };
     let (mut version, mut at_version) = (0u64, 0u64);
     tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
+    let _running = crate::metrics::Running::worker(&spec.metrics);
     while !stop.is_stopped() && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
         if let Some(cap) = spec.chunks_per_version {
             if at_version >= cap {
@@ -207,6 +210,7 @@ pub fn run_worker(
             }
         }
         let map_len = venv.batch().maps.len() / n;
+        let (mut successes, retries_before) = (0u64, summary.act_retries);
         let mut c = RolloutChunk {
             worker: spec.name.clone(),
             seq: summary.chunks,
@@ -250,6 +254,7 @@ pub fn run_worker(
             c.terminated.extend(b.terminated.iter().map(|&x| x as u8));
             c.truncated.extend(b.truncated.iter().map(|&x| x as u8));
             for (_, m) in &b.finished {
+                successes += u64::from(m.outcome == Outcome::Success);
                 c.episode_outcome.push(outcome_code(m));
                 c.episode_return.push(m.episode_return);
                 c.episode_steps.push(m.steps);
@@ -275,6 +280,8 @@ pub fn run_worker(
         let bytes = cdr::encode(&c).map_err(|source| TrainError::Encode { what: "rollout chunk", source })?;
         publisher.put(bytes).wait().zenoh(|| format!("put a rollout chunk on {key}"))?;
         summary.chunks += 1;
+        spec.metrics.chunk((t_len * n) as u64, c.episode_outcome.len() as u64, successes);
+        spec.metrics.act_retries(summary.act_retries - retries_before);
     }
     tracing::info!(worker = %spec.name, chunks = summary.chunks, steps = summary.env_steps, "rollout worker stopped");
     Ok(summary)

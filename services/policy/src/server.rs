@@ -21,7 +21,8 @@
 //! Each job is a submodule: `admission` (the act queryable: decode, check, queue or refuse),
 //! `batching` (the inference thread that forms and runs batches and swaps models between them,
 //! and the replier thread that answers them), `reload` (updates, the file watch, the swap checks
-//! and the status events) and `info` (the info queryable and the catch-alls). Each served policy
+//! and the status events), `info` (the info queryable and the catch-alls) and [`metrics`] (the
+//! Prometheus metrics and the health that `dynav serve --metrics` exposes). Each served policy
 //! has one `Served` state that its jobs share behind an `Arc`, and the server's `Shared`
 //! state holds them all. This module holds the shared state, the public API, [`start`], which
 //! builds the state and starts each job, and [`run`].
@@ -29,7 +30,10 @@
 mod admission;
 mod batching;
 mod info;
+pub mod metrics;
 mod reload;
+
+pub use metrics::ServerMetrics;
 
 use crate::model::{ModelError, ModelOptions, PolicyModel};
 use dynav_proto::bus::{BusConfig, OpenError, ZenohError};
@@ -124,6 +128,9 @@ pub struct ServerConfig {
     /// version per update, so a far larger jump is a corrupt or hostile update — accepted, it would
     /// make every legitimate update "not newer" until a restart.
     pub max_version_step: u64,
+    /// Where the server records its metrics and health (register it to expose them; the default
+    /// is registered nowhere).
+    pub metrics: ServerMetrics,
 }
 
 impl ServerConfig {
@@ -140,6 +147,7 @@ impl ServerConfig {
             options: ModelOptions::default(),
             watch: Some(Duration::from_millis(500)),
             max_version_step: 1_000_000,
+            metrics: ServerMetrics::default(),
         }
     }
 }
@@ -193,6 +201,7 @@ struct Served {
     info: Arc<Mutex<PolicyInfo>>,
     status: zenoh::pubsub::Publisher<'static>,
     path: PathBuf,
+    metrics: metrics::PolicyMetrics,
 }
 
 /// The state the server's jobs share.
@@ -208,6 +217,7 @@ pub struct Server {
     shared: Arc<Shared>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     threads: Vec<std::thread::JoinHandle<()>>,
+    metrics: ServerMetrics,
 }
 
 impl std::fmt::Debug for Server {
@@ -229,7 +239,8 @@ impl Server {
 
     /// Stops every task and thread and waits for them.
     pub async fn shutdown(self) {
-        let Server { shared, tasks, threads } = self;
+        let Server { shared, tasks, threads, metrics } = self;
+        metrics.set_stopped();
         shared.stop.store(true, Ordering::SeqCst);
         for t in tasks {
             t.abort();
@@ -311,7 +322,15 @@ impl Served {
         let accepted = Mutex::new(model.meta().version);
         let status = reload::declare_status(session, &src.name).await?;
         let stats = Arc::new(PolicyStats::default());
-        let policy = batching::Policy { name: src.name.clone(), model, stats: stats.clone(), info: info.clone() };
+        let pm = cfg.metrics.policy(&src.name);
+        pm.set_version(model.meta().version);
+        let policy = batching::Policy {
+            name: src.name.clone(),
+            model,
+            stats: stats.clone(),
+            info: info.clone(),
+            metrics: pm.clone(),
+        };
         let (jobs, threads) = batching::spawn(session, cfg, policy).await?;
         let s = Served {
             name: src.name.clone(),
@@ -322,6 +341,7 @@ impl Served {
             info,
             status,
             path: src.path.clone(),
+            metrics: pm,
         };
         let version = s.info.lock().map(|i| i.version).unwrap_or(0);
         let detail = format!("serving {} version {version}", src.path.display());
@@ -366,14 +386,24 @@ pub async fn start(session: &zenoh::Session, cfg: ServerConfig) -> Result<Server
     if let Some(every) = cfg.watch {
         tasks.extend(reload::spawn_watchers(&shared, every, &cfg.options));
     }
-    Ok(Server { shared, tasks, threads })
+    cfg.metrics.set_serving();
+    Ok(Server { shared, tasks, threads, metrics: cfg.metrics })
 }
 
 /// Opens a session and serves until `stop` is asked for (awaits [`dynav_proto::stop::Stop::wait_async`]).
 pub async fn run(cfg: ServerConfig, stop: dynav_proto::stop::Stop) -> Result<(), ServerError> {
     let session = dynav_proto::bus::open(&cfg.bus).await?;
+    let metrics = cfg.metrics.clone();
+    metrics.session().set_open(true);
     let names: Vec<String> = cfg.models.iter().map(|m| m.name.clone()).collect();
-    let server = start(&session, cfg).await?;
+    let server = match start(&session, cfg).await {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = session.close().await;
+            metrics.session().set_open(false);
+            return Err(e);
+        }
+    };
     tracing::info!(policies = ?names, "dynav serve ready");
     stop.wait_async().await;
     for name in &names {
@@ -384,5 +414,6 @@ pub async fn run(cfg: ServerConfig, stop: dynav_proto::stop::Stop) -> Result<(),
     }
     server.shutdown().await;
     let _ = session.close().await;
+    metrics.session().set_open(false);
     Ok(())
 }

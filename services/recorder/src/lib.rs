@@ -30,6 +30,8 @@
 //! requests of the recorded exchanges) to a policy server by name or to an ONNX file, through
 //! `dynav-policy`'s client and server, and reports how the actions differ.
 //!
+//! Metrics and health of a recording ([`metrics`]) are exposed by `dynav record --metrics ADDR`.
+//!
 //! Entry points (each blocking; call from a plain thread, not from inside an async task):
 //! [`record::run`], [`replay::run`], [`against::run`], [`inspect::inspect`],
 //! [`recover::recover`], [`bench::run`].
@@ -39,6 +41,7 @@ pub mod bagmeta;
 pub mod bench;
 pub mod bus;
 pub mod inspect;
+pub mod metrics;
 pub mod reader;
 pub mod record;
 pub mod recover;

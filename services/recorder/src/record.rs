@@ -11,7 +11,10 @@
 //! policy server publishes a copy of each answered request with its reply on
 //! `dynav/policy/{name}/exchange` (`dynav_msgs/ActExchange`), which `dynav/**` records like any
 //! other key; replaying against a new policy ([`crate::replay`]) reads the observations from it.
+//!
+//! Metrics and health (the writer is OK) go to [`RecordConfig::metrics`] ([`crate::metrics`]).
 
+use crate::metrics::RecorderMetrics;
 use crate::summary::{ChannelStats, FileSummary};
 use crate::types::TypeOverride;
 use crate::writer::{McapSink, WriterOptions};
@@ -51,6 +54,9 @@ pub struct RecordConfig {
     pub extra_metadata: BTreeMap<String, String>,
     /// Live counters (messages and bytes written so far), for progress displays and tests.
     pub progress: Progress,
+    /// Where the recorder records its Prometheus metrics and health (register it to expose them;
+    /// the default is registered nowhere).
+    pub metrics: RecorderMetrics,
 }
 
 /// Counters a running recorder updates as it writes; clone it to watch a recording.
@@ -88,6 +94,7 @@ impl RecordConfig {
             duration: None,
             extra_metadata: BTreeMap::new(),
             progress: Progress::default(),
+            metrics: RecorderMetrics::default(),
         }
     }
 }
@@ -190,10 +197,11 @@ struct Queue {
     cap: usize,
     waits: AtomicU64,
     peak: AtomicU64,
+    metrics: RecorderMetrics,
 }
 
 impl Queue {
-    fn new(cap: usize) -> Self {
+    fn new(cap: usize, metrics: RecorderMetrics) -> Self {
         Queue {
             state: Mutex::new(QueueState::default()),
             not_empty: Condvar::new(),
@@ -201,6 +209,7 @@ impl Queue {
             cap,
             waits: AtomicU64::new(0),
             peak: AtomicU64::new(0),
+            metrics,
         }
     }
 
@@ -209,6 +218,7 @@ impl Queue {
         let Ok(mut st) = self.state.lock() else { return };
         if !st.closed && !st.items.is_empty() && st.bytes + size > self.cap {
             self.waits.fetch_add(1, Ordering::Relaxed);
+            self.metrics.waited();
             while !st.closed && !st.items.is_empty() && st.bytes + size > self.cap {
                 st = match self.not_full.wait(st) {
                     Ok(s) => s,
@@ -219,6 +229,7 @@ impl Queue {
         st.bytes += size;
         st.items.push_back(item);
         self.peak.fetch_max(st.bytes as u64, Ordering::Relaxed);
+        self.metrics.queued(st.bytes);
         drop(st);
         self.not_empty.notify_one();
     }
@@ -234,6 +245,7 @@ impl Queue {
         }
         std::mem::swap(&mut st.items, out);
         st.bytes = 0;
+        self.metrics.queued(0);
         drop(st);
         self.not_full.notify_all();
     }
@@ -338,6 +350,19 @@ fn session_metadata(cfg: &RecordConfig) -> BTreeMap<String, String> {
 /// output, [`RecorderError::Open`] if the session cannot be opened, [`RecorderError::Bus`] if a
 /// subscriber cannot be declared, I/O and MCAP errors of the output.
 pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError> {
+    let metrics = cfg.metrics.clone();
+    let result = record(cfg, stop);
+    match &result {
+        Ok(_) => metrics.finished(),
+        Err(e) => {
+            metrics.failed(e);
+            metrics.session().set_open(false);
+        }
+    }
+    result
+}
+
+fn record(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError> {
     if cfg.keys.is_empty() {
         return Err(RecorderError::Config("no key expression to record".into()));
     }
@@ -346,7 +371,8 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
     }
     let mut sink = McapSink::new(&cfg.out, cfg.writer.clone(), &cfg.types, session_metadata(&cfg))?;
     let session = crate::bus::open_session(&cfg.bus)?;
-    let queue = Arc::new(Queue::new(cfg.queue_bytes.max(1 << 20)));
+    cfg.metrics.session().set_open(true);
+    let queue = Arc::new(Queue::new(cfg.queue_bytes.max(1 << 20), cfg.metrics.clone()));
     let mut subscribers = Vec::new();
     let mut earlier: Vec<KeyExpr<'static>> = Vec::new();
     for k in &cfg.keys {
@@ -367,6 +393,7 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
         earlier.push(KeyExpr::try_from(k.clone()).map_err(RecorderError::key_expr("keys", k))?);
     }
     tracing::info!(keys = %cfg.keys.join(" "), out = %cfg.out.display(), "recording");
+    cfg.metrics.writing();
     let started = Instant::now();
     let mut report = RecordReport::default();
     let mut policies = PolicyWatch::default();
@@ -379,6 +406,7 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
         for item in batch.drain(..) {
             if item.sample.kind() == SampleKind::Delete {
                 report.deletes_ignored += 1;
+                cfg.metrics.delete_dropped();
                 continue;
             }
             let key = item.sample.key_expr().as_str();
@@ -390,6 +418,7 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
                 sink.write(key, item.log_ns, &payload, Some(&encoding))?;
             }
             cfg.progress.add(payload.len());
+            cfg.metrics.wrote(payload.len());
             if key.starts_with("dynav/policy/") {
                 policies.observe(key, &payload);
             }
@@ -423,6 +452,7 @@ pub fn run(cfg: RecordConfig, stop: Stop) -> Result<RecordReport, RecorderError>
     if let Err(e) = session.close().wait() {
         tracing::warn!("closing the zenoh session: {e}");
     }
+    cfg.metrics.session().set_open(false);
     report.bytes = channels.iter().map(|c| c.bytes).sum();
     report.unknown_keys = channels
         .iter()

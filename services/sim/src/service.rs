@@ -9,6 +9,10 @@
 //! config, one batched request for all agents per decision, or from the built-in
 //! [`GoalSeeker`] when none is named. A policy that does not answer in time makes the agents
 //! brake (the command opposes the velocity) for that decision, and the summary counts it.
+//!
+//! Its Prometheus metrics and health (stepping) are in [`metrics`] ([`ServiceConfig::metrics`]).
+
+pub mod metrics;
 
 use crate::config::SimConfig;
 use crate::controller::GoalSeeker;
@@ -30,6 +34,8 @@ use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
 use dynav_proto::msg::std_msgs::Header;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+pub use metrics::SimMetrics;
 
 /// Frame of odometry and goals.
 pub const WORLD_FRAME: &str = "world";
@@ -55,6 +61,9 @@ pub struct ServiceConfig {
     pub bus: BusConfig,
     /// Deadline of one policy query.
     pub policy_timeout: Duration,
+    /// Where the service records its metrics and health (register it to expose them; the default
+    /// is registered nowhere).
+    pub metrics: SimMetrics,
 }
 
 impl ServiceConfig {
@@ -70,6 +79,7 @@ impl ServiceConfig {
             rate: 1.0,
             bus: BusConfig::default(),
             policy_timeout: Duration::from_millis(500),
+            metrics: SimMetrics::default(),
         }
     }
 }
@@ -290,14 +300,32 @@ async fn ask_policy(client: &PolicyClient, batch: &crate::vec_env::Batch, stamp:
 
 /// Runs the service until `stop` or the episode budget. Returns what happened.
 pub async fn run(cfg: ServiceConfig, stop: Stop) -> Result<Summary, SimError> {
+    let metrics = cfg.metrics.clone();
     let session = open_session(&cfg.bus).await?;
+    metrics.session().set_open(true);
     let summary = run_on(&session, cfg, stop).await;
     let _ = session.close().await;
+    metrics.session().set_open(false);
     summary
 }
 
 /// Runs the service on an open session.
 pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Result<Summary, SimError> {
+    let metrics = cfg.metrics.clone();
+    let summary = serve(session, cfg, stop).await;
+    metrics.ended(summary.is_ok());
+    summary
+}
+
+/// The longest wall time between two steps of a healthy run: 5 s, plus the policy deadline (a
+/// decision waits for it), plus one decision period at `rate`.
+fn stall_limit(cfg: &ServiceConfig) -> Duration {
+    let period = if cfg.rate > 0.0 { 1.0 / (cfg.sim.timing.control_hz as f64 * cfg.rate) } else { 0.0 };
+    let period = if period.is_finite() { period.min(3600.0) } else { 0.0 };
+    Duration::from_secs(5) + cfg.policy_timeout + Duration::from_secs_f64(period)
+}
+
+async fn serve(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Result<Summary, SimError> {
     if cfg.agents == 0 {
         return Err(SimError::Config("agents must be at least 1".into()));
     }
@@ -337,6 +365,8 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) ->
     let mut stamp: u64 = 0;
     let started = Instant::now();
     let status_every = sim.timing.control_hz.round().max(1.0) as u64;
+    let metrics = &cfg.metrics;
+    metrics.running(n, stall_limit(&cfg));
 
     // Announce the first episode of every agent.
     for (i, p) in pubs.iter().enumerate() {
@@ -348,6 +378,7 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) ->
                 Ok(acc) => acc.iter().map(|a| [a[0] / a_max, a[1] / a_max]).collect(),
                 Err(e) => {
                     summary.policy_failures += 1;
+                    metrics.policy_failure();
                     tracing::warn!("policy query failed, braking this decision: {e}");
                     let b = venv.batch();
                     (0..n).map(|i| [-b.states[i * STATE_LEN] / a_max, -b.states[i * STATE_LEN + 1] / a_max]).collect()
@@ -369,7 +400,9 @@ pub async fn run_on(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) ->
         let finished = venv.step(&actions)?.finished.clone();
         stamp += dt_ns;
         summary.decisions += 1;
+        metrics.stepped(n);
         for (i, m) in finished {
+            metrics.episode(m.outcome);
             let event = match m.outcome {
                 Outcome::Success => AgentStatus::EVENT_SUCCESS,
                 Outcome::Collision => AgentStatus::EVENT_COLLISION,

@@ -74,7 +74,11 @@ async fn policy_loop(client: PolicyClient, cfg: BridgeConfig, sh: Arc<Shared>) {
         } else {
             sh.stats.policy_missed.fetch_add(1, Ordering::Relaxed);
         }
+        sh.metrics.policy_reply(answer.is_ok());
         if let Ok(mut g) = sh.inputs.lock() {
+            if answer.is_ok() {
+                g.policy_ok_at = Some(Instant::now());
+            }
             g.inflight = None;
             g.policy = Some((asked, answer));
         }

@@ -145,7 +145,7 @@ mod tests {
     use dynav_proto::msg::std_msgs::Header;
 
     fn shared() -> Arc<Shared> {
-        Shared::new(&BridgeConfig::default()).unwrap()
+        Shared::new(&BridgeConfig::default(), crate::bridge::BridgeMetrics::default()).unwrap()
     }
 
     fn goal(x: f64, y: f64) -> Vec<u8> {

@@ -7,6 +7,7 @@
 //! the companion heartbeat (1 Hz) and publishes `status` (on every transition and at 2 Hz),
 //! `accel_cmd` (the command actually sent, ENU) and `obs_map` (at the control rate).
 
+use super::metrics::Ages;
 use super::{BridgeError, Inputs, Shared};
 use crate::config::BridgeConfig;
 use crate::failsafe::{EngageGate, Failsafe, Mode, OdomSample, PolicyReply, Reason, Setpoint, Tick};
@@ -95,19 +96,29 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
         let now = Instant::now();
         let ms = |t: Instant| now.saturating_duration_since(t).as_millis() as u64;
         let v = sh.vehicle.lock().map(|v| *v).unwrap_or_default();
-        let tick = {
-            let Ok(g) = sh.inputs.lock() else { return };
-            Tick {
+        let (tick, policy_ok_at) = {
+            let Ok(g) = sh.inputs.lock() else { break };
+            let tick = Tick {
                 odom: g.odom.map(|o| OdomSample { age_ms: ms(o.at), position: o.pos, velocity: o.vel }),
                 lidar_age_ms: g.lidar_at.map(ms),
                 heartbeat_age_ms: v.heard_at.map(ms),
                 has_goal: g.goal.is_some(),
                 policy: g.policy.as_ref().map(|(asked, r)| PolicyReply { asked_ms: ms(*asked), answer: r.clone() }),
                 inflight_ms: g.inflight.map(ms),
-            }
+            };
+            (tick, g.policy_ok_at)
         };
         let heard = tick.heartbeat_age_ms.is_some_and(|a| a <= cfg.failsafe.heartbeat_timeout_ms);
         let (setpoint, change) = fs.decide(&tick);
+        sh.metrics.set_mode(Some(fs.mode()));
+        // Seconds; while nothing has arrived, the time since the bridge started.
+        let age_s = |age_ms: Option<u64>| age_ms.unwrap_or_else(|| ms(started)) as f64 / 1e3;
+        sh.metrics.set_ages(Ages {
+            odometry: age_s(tick.odom.as_ref().map(|o| o.age_ms)),
+            lidar: age_s(tick.lidar_age_ms),
+            policy: age_s(policy_ok_at.map(ms)),
+            heartbeat: age_s(tick.heartbeat_age_ms),
+        });
         let engaged = heard && v.armed && mav::px4_main_mode(v.custom_mode) == mav::PX4_MAIN_OFFBOARD;
         let t_ms = started.elapsed().as_millis() as u32;
         let (msg, h) = match setpoint {
@@ -120,6 +131,7 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
         let streamed = match link.send(&msg) {
             Ok(()) => {
                 st.setpoints.fetch_add(1, Ordering::Relaxed);
+                sh.metrics.setpoint_sent();
                 true
             }
             Err(e) => {
@@ -143,6 +155,7 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
         if let Some(c) = &change {
             if matches!(c.from, Mode::Nominal) {
                 st.engagements.fetch_add(1, Ordering::Relaxed);
+                sh.metrics.engaged();
             }
             let detail = detail_of(&c.to);
             tracing::info!(from = ?c.from, to = ?c.to, "{detail}");
@@ -171,6 +184,7 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
             next = now;
         }
     }
+    sh.metrics.set_mode(None);
 }
 
 /// The status `detail` of a mode.

@@ -34,6 +34,7 @@ async fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
     let received = Instant::now();
     let refuse = |status: u8, msg: String| {
         s.stats.errors.fetch_add(1, Ordering::Relaxed);
+        s.metrics.error(status);
         error_reply(&s.name, status, msg)
     };
     let bytes = match query.payload() {
@@ -52,11 +53,14 @@ async fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
             return;
         }
     };
+    // Counted as queued before it is sent, so that the inference thread never takes it out first.
+    s.metrics.queue_depth.inc();
     let (status, msg, work) = match s.jobs.try_send(Work::Job(Job { query, request, received })) {
         Ok(()) => return,
         Err(TrySendError::Full(w)) => (ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later", w),
         Err(TrySendError::Disconnected(w)) => (ActReply::STATUS_INTERNAL, "the server is shutting down", w),
     };
+    s.metrics.queue_depth.dec();
     if let Work::Job(job) = work {
         let r = refuse(status, msg.into());
         let _ = job.query.reply(job.query.key_expr().clone(), r).await;

@@ -9,6 +9,7 @@
 //! models are only swapped between batches and a batch never mixes two versions.
 
 use super::info::info_of;
+use super::metrics::PolicyMetrics;
 use super::{encode, Job, PolicyStats, ServerConfig, ServerError, Work};
 use crate::model::{Outputs, PolicyModel};
 use crate::sampling;
@@ -32,6 +33,8 @@ pub(super) struct Policy {
     pub(super) stats: Arc<PolicyStats>,
     /// What `info` reports; the inference thread rewrites it on every swap.
     pub(super) info: Arc<Mutex<PolicyInfo>>,
+    /// Its Prometheus metrics.
+    pub(super) metrics: PolicyMetrics,
 }
 
 /// Declares the exchange publisher of `policy` and starts its replier and inference threads (in
@@ -50,13 +53,20 @@ pub(super) async fn spawn(
     let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
     let (done_tx, done_rx) = mpsc::channel();
     let name = policy.name.clone();
-    let replier = Replier { name: name.clone(), done: done_rx, stats: policy.stats.clone(), exchange };
+    let replier = Replier {
+        name: name.clone(),
+        done: done_rx,
+        stats: policy.stats.clone(),
+        metrics: policy.metrics.clone(),
+        exchange,
+    };
     let worker = Worker {
         name: policy.name,
         model: policy.model,
         jobs: jobs_rx,
         stats: policy.stats,
         info: policy.info,
+        metrics: policy.metrics,
         done: done_tx,
         max_batch: cfg.max_batch,
         max_wait: cfg.max_wait,
@@ -88,6 +98,7 @@ struct Worker {
     jobs: Receiver<Work>,
     stats: Arc<PolicyStats>,
     info: Arc<Mutex<PolicyInfo>>,
+    metrics: PolicyMetrics,
     done: mpsc::Sender<Done>,
     max_batch: usize,
     max_wait: Duration,
@@ -127,6 +138,7 @@ struct Replier {
     name: String,
     done: Receiver<Done>,
     stats: Arc<PolicyStats>,
+    metrics: PolicyMetrics,
     exchange: zenoh::pubsub::Publisher<'static>,
 }
 
@@ -146,12 +158,16 @@ impl Replier {
                     Ok(out) => {
                         self.stats.requests.fetch_add(1, Ordering::Relaxed);
                         self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
+                        self.metrics.requests.inc();
+                        self.metrics.observations.inc_by(k as u64);
                         let r = reply_for(&self.name, &d.ran, &job, out, offset);
+                        self.metrics.queue_wait.observe(r.queue_ns as f64 * 1e-9);
                         offset += k;
                         r
                     }
                     Err(e) => {
                         self.stats.errors.fetch_add(1, Ordering::Relaxed);
+                        self.metrics.error(ActReply::STATUS_INTERNAL);
                         ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.clone())
                     }
                 };
@@ -239,11 +255,15 @@ impl Worker {
         }
         self.model = m;
         self.stats.swaps.fetch_add(1, Ordering::Relaxed);
+        self.metrics.swaps.inc();
+        self.metrics.set_version(version);
         tracing::debug!(policy = %self.name, version, "swapped in");
     }
 
     /// Runs the `n` observations of `batch` as one inference and hands the result to the replier.
     fn serve(&mut self, batch: Vec<Job>, n: usize) {
+        // These requests leave the queue (a carried one was counted there until now).
+        self.metrics.queue_depth.dec_by(batch.len() as i64);
         self.maps.clear();
         self.states.clear();
         self.commands.clear();
@@ -257,6 +277,8 @@ impl Worker {
         let inference_ns = started.elapsed().as_nanos() as u64;
         let meta = self.model.meta();
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
+        self.metrics.inference.observe(inference_ns as f64 * 1e-9);
+        self.metrics.batch.observe(n as f64);
         let ran = Ran { version: meta.version, a_max: meta.a_max, started, inference_ns };
         let _ = self.done.send(Done { jobs: batch, result, ran });
     }

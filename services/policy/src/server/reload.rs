@@ -156,6 +156,7 @@ fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: 
         Ok(m) => m,
         Err(e) => {
             s.stats.refused.fetch_add(1, Ordering::Relaxed);
+            s.metrics.refused.inc();
             publish_status(
                 s,
                 PolicyStatus::EVENT_REFUSED,
@@ -170,6 +171,7 @@ fn apply_candidate(s: &Served, model: Result<PolicyModel, ModelError>, claimed: 
     let Ok(mut accepted) = s.accepted.lock() else { return };
     if let Err(e) = check_swap(&current, *accepted, s.max_version_step, &model, claimed) {
         s.stats.refused.fetch_add(1, Ordering::Relaxed);
+        s.metrics.refused.inc();
         publish_status(
             s,
             PolicyStatus::EVENT_REFUSED,
@@ -194,6 +196,7 @@ fn apply_update(s: &Served, payload: &[u8], opts: &ModelOptions) {
         Ok(u) => u,
         Err(e) => {
             s.stats.refused.fetch_add(1, Ordering::Relaxed);
+            s.metrics.refused.inc();
             publish_status(s, PolicyStatus::EVENT_REFUSED, 0, format!("refused an update: not a PolicyUpdate: {e}"));
             return;
         }
@@ -202,6 +205,7 @@ fn apply_update(s: &Served, payload: &[u8], opts: &ModelOptions) {
     let digest = crate::runtime::sha256_bytes(&update.onnx);
     if !update.sha256.is_empty() && !update.sha256.eq_ignore_ascii_case(&digest) {
         s.stats.refused.fetch_add(1, Ordering::Relaxed);
+        s.metrics.refused.inc();
         publish_status(
             s,
             PolicyStatus::EVENT_REFUSED,
