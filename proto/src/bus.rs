@@ -10,8 +10,17 @@
 //! With the `zenoh` feature it also opens sessions ([`open`], [`zenoh_config`]) and gives the
 //! services one error type for a failed Zenoh call, [`ZenohError`], which keeps Zenoh's own error
 //! as its [`source`](std::error::Error::source) (see [`ZenohContext`]).
+//!
+//! **TLS.** Links that leave the machine use `tls/HOST:PORT` endpoints with mutual
+//! authentication: [`BusConfig::tls`] names the CA certificate that signs every dynav process's
+//! certificate, this process's certificate and its private key (PEM files). The same pair is
+//! shown when listening and when connecting, and a peer without a certificate of that CA is
+//! refused. The certificate's common name (CN) is the process's identity for access control:
+//! [`BusConfig::acl`] names a dynav ACL file ([`crate::acl::AclSpec`]) that the listening process
+//! enforces with Zenoh's `access_control`.
 
 use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
 
 /// Errors of a bus configuration.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -25,6 +34,114 @@ pub enum BusError {
     /// A client without anything to connect to.
     #[error("client mode needs at least one connect endpoint (a zenohd router)")]
     ClientWithoutConnect,
+    /// A `tls/` endpoint without the certificates to use on it.
+    #[error("the endpoint {0:?} is TLS but no certificates are given (--tls-ca, --tls-cert, --tls-key)")]
+    TlsWithoutCertificates(String),
+    /// An ACL in a process that does not listen (the ACL is enforced on the links a process accepts).
+    #[error("an ACL needs a listen endpoint: it is enforced by the process that others connect to")]
+    AclWithoutListen,
+    /// An ACL without TLS: its identities are the CNs of the TLS certificates.
+    #[error("an ACL needs TLS: its identities are the common names of the peers' TLS certificates")]
+    AclWithoutTls,
+    /// A path that is not UTF-8 (Zenoh's config takes strings).
+    #[error("the path {} is not valid UTF-8", .0.display())]
+    NonUtf8Path(PathBuf),
+}
+
+/// The TLS files of a process: the CA certificate that signs every peer's certificate, this
+/// process's certificate and its private key, all PEM. Mutual authentication is always on: the
+/// certificate is shown both when listening and when connecting, and peers must show one signed
+/// by the CA.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    /// The CA certificate (PEM) that peers' certificates must be signed by.
+    pub ca: PathBuf,
+    /// This process's certificate (PEM); its common name is this process's identity.
+    pub cert: PathBuf,
+    /// The private key (PEM) of that certificate.
+    pub key: PathBuf,
+    /// Check, when connecting, that the listener's certificate names the host of the endpoint
+    /// (a subjectAltName DNS name or IP address). Default: on.
+    #[serde(default = "yes")]
+    pub verify_name_on_connect: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// A TLS file that is missing, unreadable or not PEM.
+#[derive(Debug, thiserror::Error)]
+pub enum TlsError {
+    /// The file cannot be read.
+    #[error("cannot read the TLS {what} file {}", path.display())]
+    Unreadable {
+        /// Which file (`CA certificate`, `certificate`, `private key`).
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file holds no PEM block of the expected kind.
+    #[error("the TLS {what} file {} holds no PEM {expected}", path.display())]
+    NotPem {
+        /// Which file.
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// What was looked for (`CERTIFICATE`, `PRIVATE KEY`).
+        expected: &'static str,
+    },
+}
+
+impl TlsConfig {
+    /// The three files, with the listener's name verified on connect.
+    pub fn new(ca: impl Into<PathBuf>, cert: impl Into<PathBuf>, key: impl Into<PathBuf>) -> Self {
+        Self { ca: ca.into(), cert: cert.into(), key: key.into(), verify_name_on_connect: true }
+    }
+
+    /// Reads each file and checks that it holds PEM of the right kind, so that a wrong path is
+    /// reported with its name (Zenoh's own errors do not name the file).
+    ///
+    /// # Errors
+    /// A [`TlsError`] naming the first bad file.
+    pub fn check_files(&self) -> Result<(), TlsError> {
+        let check = |what: &'static str, path: &Path, expected: &'static str| {
+            let text =
+                std::fs::read(path).map_err(|source| TlsError::Unreadable { what, path: path.into(), source })?;
+            let text = String::from_utf8_lossy(&text);
+            let found = text.lines().any(|l| {
+                let l = l.trim();
+                l.starts_with("-----BEGIN ") && l.ends_with(&format!("{expected}-----"))
+            });
+            if found {
+                Ok(())
+            } else {
+                Err(TlsError::NotPem { what, path: path.into(), expected })
+            }
+        };
+        check("CA certificate", &self.ca, "CERTIFICATE")?;
+        check("certificate", &self.cert, "CERTIFICATE")?;
+        check("private key", &self.key, "PRIVATE KEY")
+    }
+
+    fn json5_entries(&self) -> Result<Vec<(&'static str, String)>, BusError> {
+        let path = |p: &Path| {
+            p.to_str().map(|s| serde_json::Value::from(s).to_string()).ok_or_else(|| BusError::NonUtf8Path(p.into()))
+        };
+        Ok(vec![
+            ("transport/link/tls/root_ca_certificate", path(&self.ca)?),
+            ("transport/link/tls/listen_certificate", path(&self.cert)?),
+            ("transport/link/tls/listen_private_key", path(&self.key)?),
+            ("transport/link/tls/connect_certificate", path(&self.cert)?),
+            ("transport/link/tls/connect_private_key", path(&self.key)?),
+            ("transport/link/tls/enable_mtls", "true".into()),
+            ("transport/link/tls/verify_name_on_connect", self.verify_name_on_connect.to_string()),
+        ])
+    }
 }
 
 /// How a service joins the bus.
@@ -37,6 +154,13 @@ pub struct BusConfig {
     pub listen: Vec<String>,
     /// Endpoints to connect to (peers or routers).
     pub connect: Vec<String>,
+    /// TLS certificates for `tls/` endpoints (mutual authentication).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls: Option<TlsConfig>,
+    /// A dynav ACL file (TOML, [`crate::acl::AclSpec`]) enforced on the links this process
+    /// accepts; needs `tls` and a listen endpoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub acl: Option<PathBuf>,
 }
 
 impl Default for BusConfig {
@@ -48,12 +172,12 @@ impl Default for BusConfig {
 impl BusConfig {
     /// A peer on a free loopback port, connecting to nothing.
     pub fn loopback_peer() -> Self {
-        Self { mode: "peer".into(), listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![] }
+        Self::peer(vec!["tcp/127.0.0.1:0".into()], vec![])
     }
 
     /// A peer listening on `listen` and connecting to `connect`.
     pub fn peer(listen: Vec<String>, connect: Vec<String>) -> Self {
-        Self { mode: "peer".into(), listen, connect }
+        Self { mode: "peer".into(), listen, connect, tls: None, acl: None }
     }
 
     /// Checks the mode and the endpoints' syntax.
@@ -74,10 +198,24 @@ impl BusConfig {
         if self.mode == "client" && self.connect.is_empty() {
             return Err(BusError::ClientWithoutConnect);
         }
+        if self.tls.is_none() {
+            if let Some(e) = self.listen.iter().chain(&self.connect).find(|e| e.starts_with("tls/")) {
+                return Err(BusError::TlsWithoutCertificates(e.clone()));
+            }
+        }
+        if self.acl.is_some() {
+            if self.listen.is_empty() {
+                return Err(BusError::AclWithoutListen);
+            }
+            if self.tls.is_none() {
+                return Err(BusError::AclWithoutTls);
+            }
+        }
         Ok(())
     }
 
-    /// `(key, json5 value)` pairs for `zenoh::Config::insert_json5`, scouting off.
+    /// `(key, json5 value)` pairs for `zenoh::Config::insert_json5`, scouting off, and the TLS
+    /// settings when there are certificates (the ACL file is read by [`zenoh_config`]).
     pub fn json5_entries(&self) -> Result<Vec<(&'static str, String)>, BusError> {
         self.validate()?;
         let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
@@ -88,6 +226,9 @@ impl BusConfig {
         ];
         if self.mode == "peer" || !self.listen.is_empty() {
             out.push(("listen/endpoints", list(&self.listen)));
+        }
+        if let Some(tls) = &self.tls {
+            out.extend(tls.json5_entries()?);
         }
         Ok(out)
     }
@@ -163,14 +304,30 @@ pub enum OpenError {
     /// No free loopback TCP port for [`loopback_pair`].
     #[error("no free loopback TCP port")]
     NoFreePort(#[source] std::io::Error),
+    /// A TLS file is missing, unreadable or not PEM.
+    #[error(transparent)]
+    Tls(#[from] TlsError),
+    /// The ACL file is unreadable or invalid.
+    #[error(transparent)]
+    Acl(#[from] crate::acl::AclError),
 }
 
-/// The `zenoh::Config` of these settings (dynav's defaults, scouting off).
+/// The `zenoh::Config` of these settings (dynav's defaults, scouting off), with TLS and the
+/// access control of [`BusConfig::acl`] when given. The TLS files and the ACL file are read
+/// here, so that a bad one is reported by name before Zenoh starts.
 #[cfg(feature = "zenoh")]
 pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
     let mut config = zenoh::Config::default();
     for (key, value) in bus.json5_entries()? {
         config.insert_json5(key, &value).map_err(|source| OpenError::Insert { key, value: value.clone(), source })?;
+    }
+    if let Some(tls) = &bus.tls {
+        tls.check_files()?;
+    }
+    if let Some(file) = &bus.acl {
+        let value = crate::acl::AclSpec::from_file(file)?.to_json5()?;
+        let key = "access_control";
+        config.insert_json5(key, &value).map_err(|source| OpenError::Insert { key, value, source })?;
     }
     Ok(config)
 }
@@ -227,11 +384,131 @@ mod tests {
         );
         assert!(BusConfig::peer(vec!["127.0.0.1:7447".into()], vec![]).validate().is_err());
         assert!(BusConfig::peer(vec![], vec!["tcp/localhost:99999".into()]).validate().is_err());
-        let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec![] };
+        let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec![], ..Default::default() };
         assert_eq!(c.validate(), Err(BusError::ClientWithoutConnect));
-        let c = BusConfig { mode: "client".into(), listen: vec![], connect: vec!["tcp/127.0.0.1:7447".into()] };
+        let c = BusConfig {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..Default::default()
+        };
         assert!(c.validate().is_ok());
         assert!(!c.json5_entries().expect("valid").iter().any(|(k, _)| *k == "listen/endpoints"));
+    }
+
+    fn tls_files() -> TlsConfig {
+        TlsConfig::new("/etc/dynav/tls/ca.pem", "/etc/dynav/tls/bridge-1.pem", "/etc/dynav/tls/bridge-1.key")
+    }
+
+    #[test]
+    fn tls_settings_turn_on_mutual_authentication_with_one_certificate() {
+        let bus = BusConfig {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec!["tls/10.0.0.1:7447".into()],
+            tls: Some(tls_files()),
+            acl: None,
+        };
+        let e = bus.json5_entries().expect("valid");
+        let get = |k: &str| e.iter().find(|(key, _)| *key == k).map(|(_, v)| v.as_str());
+        assert_eq!(get("transport/link/tls/root_ca_certificate"), Some("\"/etc/dynav/tls/ca.pem\""));
+        for k in ["listen_certificate", "connect_certificate"] {
+            assert_eq!(get(&format!("transport/link/tls/{k}")), Some("\"/etc/dynav/tls/bridge-1.pem\""), "{k}");
+        }
+        for k in ["listen_private_key", "connect_private_key"] {
+            assert_eq!(get(&format!("transport/link/tls/{k}")), Some("\"/etc/dynav/tls/bridge-1.key\""), "{k}");
+        }
+        assert_eq!(get("transport/link/tls/enable_mtls"), Some("true"));
+        assert_eq!(get("transport/link/tls/verify_name_on_connect"), Some("true"));
+        let mut lax = bus.clone();
+        lax.tls.as_mut().expect("tls").verify_name_on_connect = false;
+        let e = lax.json5_entries().expect("valid");
+        assert!(e.contains(&("transport/link/tls/verify_name_on_connect", "false".into())));
+        // No certificates, no TLS settings.
+        assert!(!BusConfig::default().json5_entries().expect("valid").iter().any(|(k, _)| k.contains("tls")));
+    }
+
+    #[test]
+    fn tls_endpoints_and_acls_need_their_settings() {
+        let bus = BusConfig::peer(vec!["tls/127.0.0.1:7447".into()], vec![]);
+        assert_eq!(bus.validate(), Err(BusError::TlsWithoutCertificates("tls/127.0.0.1:7447".into())));
+        let msg = bus.validate().expect_err("no certificates").to_string();
+        assert!(msg.contains("--tls-ca"), "{msg}");
+        let tls = BusConfig { tls: Some(tls_files()), ..bus.clone() };
+        assert_eq!(tls.validate(), Ok(()));
+        let acl = BusConfig { acl: Some("acl.toml".into()), ..tls.clone() };
+        assert_eq!(acl.validate(), Ok(()));
+        assert_eq!(
+            BusConfig { acl: Some("acl.toml".into()), ..bus }.validate(),
+            Err(BusError::TlsWithoutCertificates("tls/127.0.0.1:7447".into()))
+        );
+        let plain = BusConfig { acl: Some("acl.toml".into()), ..BusConfig::default() };
+        assert_eq!(plain.validate(), Err(BusError::AclWithoutTls));
+        let client = BusConfig {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec!["tls/127.0.0.1:7447".into()],
+            tls: Some(tls_files()),
+            acl: Some("acl.toml".into()),
+        };
+        assert_eq!(client.validate(), Err(BusError::AclWithoutListen));
+    }
+
+    #[test]
+    fn missing_or_wrong_tls_files_are_named() {
+        let dir = std::env::temp_dir().join(format!("dynav-bus-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let cert = "-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n";
+        std::fs::write(dir.join("ca.pem"), cert).expect("write");
+        std::fs::write(dir.join("me.pem"), cert).expect("write");
+        std::fs::write(dir.join("me.key"), "-----BEGIN PRIVATE KEY-----\nMIIE\n-----END PRIVATE KEY-----\n")
+            .expect("write");
+        std::fs::write(dir.join("ec.key"), "-----BEGIN EC PRIVATE KEY-----\nMHc\n-----END EC PRIVATE KEY-----\n")
+            .expect("write");
+        let good = TlsConfig::new(dir.join("ca.pem"), dir.join("me.pem"), dir.join("me.key"));
+        good.check_files().expect("PEM files");
+        TlsConfig { key: dir.join("ec.key"), ..good.clone() }.check_files().expect("an EC key");
+
+        let e = TlsConfig { key: dir.join("nope.key"), ..good.clone() }.check_files().expect_err("missing").to_string();
+        assert_eq!(e, format!("cannot read the TLS private key file {}", dir.join("nope.key").display()));
+        let e = TlsConfig { ca: dir.join("nope.pem"), ..good.clone() }.check_files().expect_err("missing").to_string();
+        assert!(e.starts_with("cannot read the TLS CA certificate file") && e.contains("nope.pem"), "{e}");
+        // A key where the certificate should be, and the other way round.
+        let e =
+            TlsConfig { cert: dir.join("me.key"), ..good.clone() }.check_files().expect_err("not a cert").to_string();
+        assert_eq!(e, format!("the TLS certificate file {} holds no PEM CERTIFICATE", dir.join("me.key").display()));
+        let e = TlsConfig { key: dir.join("me.pem"), ..good }.check_files().expect_err("not a key").to_string();
+        assert!(e.contains("holds no PEM PRIVATE KEY"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[cfg(feature = "zenoh")]
+    #[test]
+    fn opening_reports_a_bad_tls_or_acl_file_by_name() {
+        let dir = std::env::temp_dir().join(format!("dynav-bus-open-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let bus = BusConfig {
+            tls: Some(TlsConfig::new(dir.join("ca.pem"), dir.join("me.pem"), dir.join("me.key"))),
+            ..BusConfig::peer(vec!["tls/127.0.0.1:0".into()], vec![])
+        };
+        let e = zenoh_config(&bus).expect_err("no files").to_string();
+        assert!(e.contains("CA certificate") && e.contains("ca.pem"), "{e}");
+
+        let cert = "-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n";
+        std::fs::write(dir.join("ca.pem"), cert).expect("write");
+        std::fs::write(dir.join("me.pem"), cert).expect("write");
+        std::fs::write(dir.join("me.key"), "-----BEGIN PRIVATE KEY-----\nMIIE\n-----END PRIVATE KEY-----\n")
+            .expect("write");
+        let with_acl = BusConfig { acl: Some(dir.join("acl.toml")), ..bus.clone() };
+        let e = zenoh_config(&with_acl).expect_err("no ACL file").to_string();
+        assert!(e.contains("acl.toml"), "{e}");
+        std::fs::write(dir.join("acl.toml"), "learners = [\"learner\"]\n").expect("write");
+        let config = zenoh_config(&with_acl).expect("config");
+        let json = serde_json::to_value(&config).expect("config as JSON");
+        assert_eq!(json["access_control"]["enabled"], true);
+        assert_eq!(json["access_control"]["default_permission"], "deny");
+        assert_eq!(json["transport"]["link"]["tls"]["enable_mtls"], true);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[cfg(feature = "zenoh")]

@@ -13,6 +13,9 @@
 //!   `dynav/train/...`), its validation, and the map from a key to its message type.
 //! * [`encoder`]: the lidar obstacle-map encoder shared by the simulator and the drone bridge.
 //! * [`stop`]: [`stop::Stop`], the cooperative stop request every service entry point takes.
+//! * [`bus`] and [`acl`]: how a service joins the bus (endpoints, TLS with mutual
+//!   authentication) and who may do what on the key space (Zenoh access control by certificate
+//!   common name).
 //!
 //! ## Conventions (DESIGN §3)
 //!
@@ -37,6 +40,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod acl;
 pub mod bus;
 pub mod cdr;
 pub mod encoder;

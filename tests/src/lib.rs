@@ -12,6 +12,8 @@
 //! * [`prometheus`]: a real Prometheus server (Debian's package, installed by
 //!   `tests/setup/debian-packages.sh`) scraping the services, its HTTP API, and a child-process
 //!   guard that kills what a test started.
+//! * [`pki`]: a test CA and leaf certificates by common name (the `openssl` command line), for
+//!   TLS with mutual authentication and access control.
 //!
 //! Helpers here may panic: they run only inside tests, where a panic is a clear failure.
 
@@ -24,6 +26,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 pub mod deploy;
 pub mod netem;
+pub mod pki;
 pub mod prometheus;
 
 /// The workspace root (the directory holding the workspace `Cargo.toml`).

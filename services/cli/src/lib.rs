@@ -1,7 +1,9 @@
 //! dynav-cli: the command-line pieces that both dynav binaries share — the full `dynav` CLI
 //! (services/dynav) and the thin drone binary `dynav-bridge` (this crate's `src/bin`).
 //!
-//! * [`ZenohArgs`]: the `--listen`, `--connect` and `--mode` flags of every service command.
+//! * [`ZenohArgs`]: the `--listen`, `--connect` and `--mode` flags of every service command, with
+//!   TLS (`--tls-ca`, `--tls-cert`, `--tls-key`, `--tls-no-verify-name`) and access control
+//!   (`--acl`).
 //! * [`MetricsArgs`] ([`metrics`]): the `--metrics ADDR` flag of every long-running service, which
 //!   serves its Prometheus metrics and health check over HTTP.
 //! * [`signals`]: SIGINT and SIGTERM turned into a [`dynav_proto::stop::Stop`].
@@ -15,6 +17,7 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
+use std::path::PathBuf;
 
 pub mod bridge_cmd;
 pub mod metrics;
@@ -70,6 +73,23 @@ pub struct ZenohArgs {
     /// Zenoh session mode.
     #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
     mode: String,
+    /// CA certificate (PEM) that signs every peer's certificate: turns on TLS with mutual
+    /// authentication for `tls/HOST:PORT` endpoints (with --tls-cert and --tls-key).
+    #[arg(long, value_name = "FILE", requires_all = ["tls_cert", "tls_key"])]
+    tls_ca: Option<PathBuf>,
+    /// This process's certificate (PEM); its common name (CN) is its identity for access control.
+    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_key"])]
+    tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_cert"])]
+    tls_key: Option<PathBuf>,
+    /// Do not check that a listener's certificate names the host of the connect endpoint.
+    #[arg(long, requires = "tls_ca")]
+    tls_no_verify_name: bool,
+    /// Access control for the links this process accepts: a dynav ACL file (TOML: roles ->
+    /// certificate common names, see deploy/zenoh/acl.toml). Needs TLS and --listen.
+    #[arg(long, value_name = "FILE", requires = "tls_ca")]
+    acl: Option<PathBuf>,
 }
 
 impl ZenohArgs {
@@ -84,14 +104,28 @@ impl ZenohArgs {
                 self.listen.clone()
             },
             connect: self.connect.clone(),
+            tls: match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+                (Some(ca), Some(cert), Some(key)) => Some(dynav_proto::bus::TlsConfig {
+                    verify_name_on_connect: !self.tls_no_verify_name,
+                    ..dynav_proto::bus::TlsConfig::new(ca, cert, key)
+                }),
+                _ => None,
+            },
+            acl: self.acl.clone(),
         }
     }
 }
 
-/// Logs to stderr: `RUST_LOG` if set, else `info,zenoh=warn`. Call it once, at start.
+/// The log filter without `RUST_LOG`: Zenoh's warnings (a refused TLS handshake among them),
+/// and its access control's info lines (a link whose certificate matches no ACL subject). Each
+/// ACL decision is logged at trace level:
+/// `RUST_LOG=info,zenoh=warn,zenoh::net::routing::interceptor::access_control=trace`.
+pub const DEFAULT_LOG_FILTER: &str = "info,zenoh=warn,zenoh::net::routing::interceptor::access_control=info";
+
+/// Logs to stderr: `RUST_LOG` if set, else [`DEFAULT_LOG_FILTER`]. Call it once, at start.
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 
@@ -130,5 +164,39 @@ mod tests {
             ("client", vec![], vec!["tcp/10.0.0.1:7447".to_string()])
         );
         assert!(Cli::try_parse_from(["x", "--mode", "router"]).is_err());
+    }
+
+    #[test]
+    fn tls_flags_come_as_a_set_and_fill_the_bus_settings() {
+        let tls = ["--tls-ca", "ca.pem", "--tls-cert", "me.pem", "--tls-key", "me.key"];
+        let args = |extra: &[&str]| {
+            let mut v = vec!["x", "--mode", "client", "--connect", "tls/10.0.0.1:7447"];
+            v.extend_from_slice(extra);
+            Cli::try_parse_from(v)
+        };
+        let bus = args(&tls).unwrap().zenoh.to_bus();
+        let t = bus.tls.clone().expect("tls");
+        assert_eq!((t.ca, t.cert, t.key), ("ca.pem".into(), "me.pem".into(), "me.key".into()));
+        assert!(t.verify_name_on_connect);
+        assert_eq!(bus.acl, None);
+        assert_eq!(bus.validate(), Ok(()));
+        let mut lax = tls.to_vec();
+        lax.push("--tls-no-verify-name");
+        assert!(!args(&lax).unwrap().zenoh.to_bus().tls.expect("tls").verify_name_on_connect);
+        // One file alone is refused by the parser.
+        for i in [0, 2, 4] {
+            let e = args(&tls[i..i + 2]).expect_err("a lone TLS file").to_string();
+            assert!(e.contains("required"), "{e}");
+        }
+        // --acl needs TLS; with it, the file is passed on.
+        assert!(args(&["--acl", "acl.toml"]).is_err());
+        let mut with_acl = vec!["x", "--listen", "tls/10.0.0.1:7447", "--acl", "acl.toml"];
+        with_acl.extend_from_slice(&tls);
+        let bus = Cli::try_parse_from(with_acl).unwrap().zenoh.to_bus();
+        assert_eq!(bus.acl, Some("acl.toml".into()));
+        assert_eq!(bus.validate(), Ok(()));
+        // A TLS endpoint without certificates is caught before Zenoh is asked.
+        let bus = Cli::try_parse_from(["x", "--listen", "tls/10.0.0.1:7447"]).unwrap().zenoh.to_bus();
+        assert!(bus.validate().expect_err("no certificates").to_string().contains("--tls-cert"));
     }
 }

@@ -527,7 +527,7 @@ pub fn run(cfg: AgainstConfig, stop: Stop) -> Result<AgainstReport, RecorderErro
     let (session, served, name) = match &cfg.against {
         Against::Server(name) => (crate::bus::open_session(&cfg.bus)?, None, name.clone()),
         Against::Onnx(path) => {
-            let private = BusConfig { mode: "peer".into(), listen: vec![], connect: vec![] };
+            let private = BusConfig::peer(vec![], vec![]);
             let session = crate::bus::open_session(&private)?;
             // Served under the name the model was made for (its metadata), so that the report
             // names it; no other server can answer on this private session anyway.
