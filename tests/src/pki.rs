@@ -14,6 +14,9 @@ fn openssl() -> String {
     std::env::var("DYNAV_OPENSSL").unwrap_or_else(|_| "openssl".into())
 }
 
+/// `openssl req` arguments for a new P-256 key, unencrypted (every CA and leaf here).
+const NEW_EC_KEY: [&str; 5] = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+
 fn run(args: &[&str], dir: &Path) {
     let out = Command::new(openssl())
         .args(args)
@@ -57,24 +60,11 @@ impl TestCa {
         let (pem, key) = (format!("{name}-ca.pem"), format!("{name}-ca.key"));
         run(
             &[
-                "req",
-                "-x509",
-                "-newkey",
-                "ec",
-                "-pkeyopt",
-                "ec_paramgen_curve:prime256v1",
-                "-nodes",
-                "-keyout",
-                &key,
-                "-out",
-                &pem,
-                "-days",
-                "2",
-                "-config",
-                "ca.cnf",
-                "-extensions",
-                "v3_ca",
-            ],
+                &["req", "-x509"][..],
+                &NEW_EC_KEY,
+                &["-keyout", &key, "-out", &pem, "-days", "2", "-config", "ca.cnf", "-extensions", "v3_ca"],
+            ]
+            .concat(),
             dir.path(),
         );
         Self { dir, name: name.into() }
@@ -94,21 +84,8 @@ impl TestCa {
         let d = self.dir.path();
         let (key, csr, pem) = (format!("{cn}.key"), format!("{cn}.csr"), format!("{cn}.pem"));
         run(
-            &[
-                "req",
-                "-new",
-                "-newkey",
-                "ec",
-                "-pkeyopt",
-                "ec_paramgen_curve:prime256v1",
-                "-nodes",
-                "-keyout",
-                &key,
-                "-out",
-                &csr,
-                "-subj",
-                &format!("/CN={cn}"),
-            ],
+            &[&["req", "-new"][..], &NEW_EC_KEY, &["-keyout", &key, "-out", &csr, "-subj", &format!("/CN={cn}")]]
+                .concat(),
             d,
         );
         let ca_key = format!("{}-ca.key", self.name);

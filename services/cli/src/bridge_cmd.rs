@@ -75,13 +75,7 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.validate()?;
     let stop = stop_on_signals("stopping", Repeat::Ignore);
     let metrics = bridge::BridgeMetrics::default();
-    let mut registry = dynav_metrics::Registry::new();
-    metrics.register(&mut registry);
-    let health = {
-        let m = metrics.clone();
-        move || m.health()
-    };
-    let _endpoint = args.metrics.serve(registry, health, &stop)?;
+    let _endpoint = args.metrics.serve_service(&metrics, &stop)?;
     rt.block_on(async {
         let session = bus::open(&args.zenoh.to_bus()).await?;
         metrics.session().set_open(true);

@@ -10,7 +10,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use dynav_metrics::http::Endpoint;
-use dynav_metrics::Registry;
+use dynav_metrics::{Registry, ServiceMetrics};
 use dynav_proto::stop::Stop;
 use std::net::SocketAddr;
 
@@ -48,6 +48,17 @@ impl Drop for MetricsServer {
 }
 
 impl MetricsArgs {
+    /// [`Self::serve`] for a service's metrics: a registry holding them, and their health.
+    ///
+    /// # Errors
+    /// As [`Self::serve`].
+    pub fn serve_service(&self, metrics: &impl ServiceMetrics, stop: &Stop) -> Result<Option<MetricsServer>> {
+        let mut registry = Registry::new();
+        metrics.register(&mut registry);
+        let m = metrics.clone();
+        self.serve(registry, move || m.health(), stop)
+    }
+
     /// With `--metrics ADDR`: serves `registry` and `health` on ADDR until `stop` is asked for
     /// (or the returned server is dropped); without it, nothing (`None`). It returns once the
     /// address is bound, so a scraper can connect as soon as this returns.

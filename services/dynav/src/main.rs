@@ -272,13 +272,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
     };
     let rt = runtime()?;
     let stop = signals::stop_on_signals("finishing", signals::Repeat::Ignore);
-    let mut registry = dynav_metrics::Registry::new();
-    service.metrics.register(&mut registry);
-    let health = {
-        let m = service.metrics.clone();
-        move || m.health()
-    };
-    let _endpoint = args.metrics.serve(registry, health, &stop)?;
+    let _endpoint = args.metrics.serve_service(&service.metrics, &stop)?;
     rt.block_on(async move {
         let summary = dynav_sim::service::run(service, stop).await?;
         out!("{}", summary.format_table());

@@ -199,13 +199,7 @@ pub fn record(args: RecordArgs) -> Result<()> {
     cfg.duration = args.duration.as_deref().map(dynav_recorder::parse_duration).transpose().context("--duration")?;
     cfg.extra_metadata.insert("command".into(), std::env::args().collect::<Vec<_>>().join(" "));
     let stop = stop_on_signals("finishing", Repeat::Ignore);
-    let mut registry = dynav_metrics::Registry::new();
-    cfg.metrics.register(&mut registry);
-    let health = {
-        let m = cfg.metrics.clone();
-        move || m.health()
-    };
-    let endpoint = args.metrics.serve(registry, health, &stop)?;
+    let endpoint = args.metrics.serve_service(&cfg.metrics, &stop)?;
     eprintln!("dynav record: {} -> {} (Ctrl-C or SIGTERM finishes the file)", cfg.keys.join(" "), cfg.out.display());
     // A progress line every 10 s while recording.
     let (progress, done) = (cfg.progress.clone(), Stop::new());

@@ -83,13 +83,7 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
     cfg.max_version_step = args.max_version_step;
     let stop = dynav_cli::signals::stop_on_signals("stopping", dynav_cli::signals::Repeat::Ignore);
-    let mut registry = dynav_metrics::Registry::new();
-    cfg.metrics.register(&mut registry);
-    let health = {
-        let m = cfg.metrics.clone();
-        move || m.health()
-    };
-    let _endpoint = args.metrics.serve(registry, health, &stop)?;
+    let _endpoint = args.metrics.serve_service(&cfg.metrics, &stop)?;
     rt.block_on(server::run(cfg, stop))?;
     Ok(())
 }

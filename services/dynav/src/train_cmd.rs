@@ -366,22 +366,6 @@ fn distill(args: DistillArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     Ok(())
 }
 
-/// Serves `m`'s metrics and health with `--metrics` (the learner's session counts as open
-/// while the endpoint runs).
-fn serve_learner_metrics(
-    args: &dynav_cli::MetricsArgs,
-    m: &dynav_learner::metrics::LearnerMetrics,
-    stop: &Stop,
-) -> Result<Option<dynav_cli::metrics::MetricsServer>> {
-    let mut registry = dynav_metrics::Registry::new();
-    m.register(&mut registry);
-    let health = {
-        let m = m.clone();
-        move || m.health()
-    };
-    args.serve(registry, health, stop)
-}
-
 fn in_process(
     args: RunArgs,
     workers: Option<usize>,
@@ -393,7 +377,7 @@ fn in_process(
     let run_dir = learner.run_dir().clone();
     let stop = stop_on_signals_checkpointing();
     let m = learner.metrics().clone();
-    let _endpoint = serve_learner_metrics(metrics, &m, &stop)?;
+    let _endpoint = metrics.serve_service(&m, &stop)?;
     m.session.set_open(true);
     let summary = run_local(learner, sim, n_workers, stop, &rt, |setup| {
         eprintln!("dynav train: {setup} (Ctrl-C checkpoints and stops; --resume goes on)")
@@ -423,7 +407,7 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let stop = stop_on_signals_checkpointing();
     let run_dir = learner.run_dir().clone();
     let m = learner.metrics().clone();
-    let _endpoint = serve_learner_metrics(&args.metrics, &m, &stop)?;
+    let _endpoint = args.metrics.serve_service(&m, &stop)?;
     m.session.set_open(true);
     let result = learner.run(&session, &stop, rt.handle());
     rt.block_on(async {
@@ -457,13 +441,7 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     }
     let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
     let stop = stop_on_signals_checkpointing();
-    let mut registry = dynav_metrics::Registry::new();
-    spec.metrics.register(&mut registry);
-    let health = {
-        let m = spec.metrics.clone();
-        move || m.health()
-    };
-    let _endpoint = args.metrics.serve(registry, health, &stop)?;
+    let _endpoint = args.metrics.serve_service(&spec.metrics, &stop)?;
     spec.metrics.session.set_open(true);
     eprintln!(
         "dynav train worker {}: {} envs on {}, asking policy {:?}",

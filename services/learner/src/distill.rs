@@ -24,7 +24,7 @@
 //! asks for it, the deterministic evaluation of the student.
 
 use crate::checkpoint::{Checkpoint, CheckpointMeta, RunCounters};
-use crate::net::PolicyNet;
+use crate::net::{NetError, PolicyNet};
 use crate::ppo::{
     explained_variance, flatten_params, gradient_step, load_params, observation_tensors, Adam, ValueNorm,
 };
@@ -378,20 +378,16 @@ pub struct FitStats {
 pub fn action_mse(net: &PolicyNet, data: &Dataset, idx: &[usize], device: &Device) -> Result<f64, TrainError> {
     let mut sum = 0.0f64;
     for chunk in idx.chunks(1024) {
-        let (m, s, c) = gather(data, chunk);
-        let out = net.forward_host(chunk.len(), &m, &s, &c, device)?;
+        let (m, s, c) = observation_tensors(&data.maps, &data.states, &data.commands, chunk, device);
+        let (mu, _, _) = net.forward_heads(m, s, c);
+        let mean = mu.tanh().into_data().try_into_vec::<f32>().map_err(|e| NetError::Read(format!("{e:?}")))?;
         for (j, &i) in chunk.iter().enumerate() {
-            let dx = (out.accel_mean[2 * j] - data.labels[2 * i]) as f64;
-            let dy = (out.accel_mean[2 * j + 1] - data.labels[2 * i + 1]) as f64;
+            let dx = (mean[2 * j] - data.labels[2 * i]) as f64;
+            let dy = (mean[2 * j + 1] - data.labels[2 * i + 1]) as f64;
             sum += dx * dx + dy * dy;
         }
     }
     Ok(sum / idx.len().max(1) as f64)
-}
-
-fn gather(data: &Dataset, idx: &[usize]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let rows = |v: &[f32], w: usize| idx.iter().flat_map(|&i| v[i * w..(i + 1) * w].iter().copied()).collect();
-    (rows(&data.maps, OBS_MAP_LEN), rows(&data.states, STATE_LEN), rows(&data.commands, COMMAND_LEN))
 }
 
 /// The student and its optimiser.

@@ -359,7 +359,7 @@ impl Learner {
         let total = self.cfg.run.total_env_steps;
         let ppo = self.cfg.ppo.clone();
         let metrics = self.metrics.clone();
-        let _running = crate::metrics::Running::learner(&metrics);
+        let _running = metrics.running();
         let privileged_critic = !self.cfg.net.privileged_critic.is_empty();
         let mut buf = RolloutBuffer::default();
         let mut since = Instant::now();

@@ -22,7 +22,7 @@
 //! [`LearnerMetrics::STALL`]; a worker while it runs and has published a chunk (or started)
 //! within [`WorkerMetrics::STALL`].
 
-use dynav_metrics::{Counter, Gauge, GaugeF64, Registry, SessionGauge, Unit};
+use dynav_metrics::{Counter, Gauge, GaugeF64, Registry, ServiceMetrics, SessionGauge, Unit};
 use dynav_proto::msg::dynav_msgs::TrainStats;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -44,6 +44,11 @@ impl Default for Pulse {
 }
 
 impl Pulse {
+    fn set_running(&self, on: bool) {
+        self.running.store(on, Ordering::Relaxed);
+        self.beat();
+    }
+
     fn beat(&self) {
         self.last_ms.store(self.epoch.elapsed().as_millis() as u64, Ordering::Relaxed);
     }
@@ -82,8 +87,29 @@ impl LearnerMetrics {
     /// recipe takes 10-30 s on 2 cores; evaluations and checkpoints add to it).
     pub const STALL: Duration = Duration::from_secs(600);
 
+    /// The learner runs until the returned guard is dropped.
+    pub fn running(&self) -> Running {
+        Running::new(&self.pulse)
+    }
+
+    /// One update's statistics.
+    pub fn observe(&self, s: &TrainStats) {
+        self.updates.inc();
+        self.env_steps.set(s.env_steps as i64);
+        self.steps_per_s.set(s.env_steps_per_s as f64);
+        self.version.set(s.policy_version as i64);
+        self.success.set(s.success_rate as f64);
+        self.collision.set(s.collision_rate as f64);
+        self.mean_return.set(s.mean_return as f64);
+        let before = self.dropped_seen.swap(s.chunks_dropped, Ordering::Relaxed);
+        self.chunks_dropped.inc_by(s.chunks_dropped.saturating_sub(before));
+        self.pulse.beat();
+    }
+}
+
+impl ServiceMetrics for LearnerMetrics {
     /// Adds every metric to `r`.
-    pub fn register(&self, r: &mut Registry) {
+    fn register(&self, r: &mut Registry) {
         r.register("learner_updates", "PPO updates done in this process", None, self.updates.clone());
         r.register("learner_env_steps", "Env steps learned from over the run", None, self.env_steps.clone());
         r.register(
@@ -115,31 +141,11 @@ impl LearnerMetrics {
         self.session.register(r);
     }
 
-    /// The learner starts (`true`) or ends (`false`).
-    pub fn set_running(&self, on: bool) {
-        self.pulse.running.store(on, Ordering::Relaxed);
-        self.pulse.beat();
-    }
-
-    /// One update's statistics.
-    pub fn observe(&self, s: &TrainStats) {
-        self.updates.inc();
-        self.env_steps.set(s.env_steps as i64);
-        self.steps_per_s.set(s.env_steps_per_s as f64);
-        self.version.set(s.policy_version as i64);
-        self.success.set(s.success_rate as f64);
-        self.collision.set(s.collision_rate as f64);
-        self.mean_return.set(s.mean_return as f64);
-        let before = self.dropped_seen.swap(s.chunks_dropped, Ordering::Relaxed);
-        self.chunks_dropped.inc_by(s.chunks_dropped.saturating_sub(before));
-        self.pulse.beat();
-    }
-
     /// Healthy (`Ok`) while running and updating; else why not.
     ///
     /// # Errors
     /// A one-line reason.
-    pub fn health(&self) -> Result<(), String> {
+    fn health(&self) -> Result<(), String> {
         self.pulse.health("learner", Self::STALL)
     }
 }
@@ -162,20 +168,9 @@ impl WorkerMetrics {
     /// up to `VERSION_WAIT` for the learner's next version).
     pub const STALL: Duration = Duration::from_secs(120);
 
-    /// Adds every metric to `r`.
-    pub fn register(&self, r: &mut Registry) {
-        r.register("worker_env_steps", "Env steps taken", None, self.env_steps.clone());
-        r.register("worker_chunks", "Rollout chunks published", None, self.chunks.clone());
-        r.register("worker_episodes", "Episodes finished", None, self.episodes.clone());
-        r.register("worker_successes", "Episodes that reached the goal", None, self.successes.clone());
-        r.register("worker_act_retries", "Act queries that failed and were retried", None, self.act_retries.clone());
-        self.session.register(r);
-    }
-
-    /// The worker starts (`true`) or ends (`false`).
-    pub fn set_running(&self, on: bool) {
-        self.pulse.running.store(on, Ordering::Relaxed);
-        self.pulse.beat();
+    /// The worker runs until the returned guard is dropped.
+    pub fn running(&self) -> Running {
+        Running::new(&self.pulse)
     }
 
     /// A chunk of `steps` env steps was published, with `episodes` finished episodes of which
@@ -192,47 +187,43 @@ impl WorkerMetrics {
     pub fn act_retries(&self, n: u64) {
         self.act_retries.inc_by(n);
     }
+}
+
+impl ServiceMetrics for WorkerMetrics {
+    /// Adds every metric to `r`.
+    fn register(&self, r: &mut Registry) {
+        r.register("worker_env_steps", "Env steps taken", None, self.env_steps.clone());
+        r.register("worker_chunks", "Rollout chunks published", None, self.chunks.clone());
+        r.register("worker_episodes", "Episodes finished", None, self.episodes.clone());
+        r.register("worker_successes", "Episodes that reached the goal", None, self.successes.clone());
+        r.register("worker_act_retries", "Act queries that failed and were retried", None, self.act_retries.clone());
+        self.session.register(r);
+    }
 
     /// Healthy (`Ok`) while running and publishing; else why not.
     ///
     /// # Errors
     /// A one-line reason.
-    pub fn health(&self) -> Result<(), String> {
+    fn health(&self) -> Result<(), String> {
         self.pulse.health("worker", Self::STALL)
     }
 }
 
-/// Marks a service running for as long as it lives (health), and stopped when dropped, however
-/// its loop ends.
+/// Marks a service running (for its health) for as long as it lives, and stopped when dropped,
+/// however the service's loop ends.
 #[derive(Debug)]
-pub struct Running<'a>(RunningOf<'a>);
+pub struct Running(Arc<Pulse>);
 
-#[derive(Debug)]
-enum RunningOf<'a> {
-    Learner(&'a LearnerMetrics),
-    Worker(&'a WorkerMetrics),
-}
-
-impl<'a> Running<'a> {
-    /// The learner runs.
-    pub fn learner(m: &'a LearnerMetrics) -> Self {
-        m.set_running(true);
-        Self(RunningOf::Learner(m))
-    }
-
-    /// A worker runs.
-    pub fn worker(m: &'a WorkerMetrics) -> Self {
-        m.set_running(true);
-        Self(RunningOf::Worker(m))
+impl Running {
+    fn new(pulse: &Arc<Pulse>) -> Self {
+        pulse.set_running(true);
+        Self(pulse.clone())
     }
 }
 
-impl Drop for Running<'_> {
+impl Drop for Running {
     fn drop(&mut self) {
-        match self.0 {
-            RunningOf::Learner(m) => m.set_running(false),
-            RunningOf::Worker(m) => m.set_running(false),
-        }
+        self.0.set_running(false);
     }
 }
 
@@ -257,7 +248,7 @@ mod tests {
         let mut r = Registry::new();
         m.register(&mut r);
         assert!(m.health().unwrap_err().contains("not running"));
-        m.set_running(true);
+        let running = m.running();
         assert!(m.health().is_ok());
         let mut s = TrainStats { header: Header::new(0, "learner"), ..TrainStats::default() };
         (s.env_steps, s.policy_version, s.success_rate, s.chunks_dropped) = (20480, 3, 0.25, 2);
@@ -270,7 +261,7 @@ mod tests {
         assert_eq!(value(&text, "dynav_learner_policy_version"), 3.0);
         assert_eq!(value(&text, "dynav_learner_success_ratio"), 0.25);
         assert_eq!(value(&text, "dynav_learner_chunks_dropped_total"), 5.0, "the run's count, not a sum of counts");
-        m.set_running(false);
+        drop(running);
         assert!(m.health().is_err());
     }
 
@@ -279,7 +270,7 @@ mod tests {
         let m = WorkerMetrics::default();
         let mut r = Registry::new();
         m.register(&mut r);
-        m.set_running(true);
+        let _running = m.running();
         m.chunk(1024, 3, 2);
         m.chunk(1024, 1, 0);
         m.act_retries(1);

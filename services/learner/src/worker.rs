@@ -191,7 +191,7 @@ pub fn run_worker(
     };
     let (mut version, mut at_version) = (0u64, 0u64);
     tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
-    let _running = crate::metrics::Running::worker(&spec.metrics);
+    let _running = spec.metrics.running();
     while !stop.is_stopped() && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
         if let Some(cap) = spec.chunks_per_version {
             if at_version >= cap {

@@ -111,6 +111,20 @@ impl Format {
     }
 }
 
+/// What every service's metrics do for its endpoint: put themselves into a [`Registry`], and
+/// judge the service's health for `/healthz` (`Ok`, or a one-line reason). Clones share the
+/// values, so the endpoint's clone reads what the service updates.
+pub trait ServiceMetrics: Clone + Send + Sync + 'static {
+    /// Adds every metric to `r`.
+    fn register(&self, r: &mut Registry);
+
+    /// Healthy (`Ok`), or why not in one line.
+    ///
+    /// # Errors
+    /// The reason the service is not healthy.
+    fn health(&self) -> Result<(), String>;
+}
+
 /// A service's metrics, named `dynav_<name>[_<unit>]`.
 ///
 /// Fill it before it is served: the endpoint takes it by value and only reads it. The metric

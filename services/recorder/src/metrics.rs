@@ -15,7 +15,7 @@
 //! file is open while every write succeeds, until the file is finished; a failed write makes it
 //! unhealthy with the error.
 
-use dynav_metrics::{Counter, Family, FamilyOf, Gauge, Labels, Registry, SessionGauge, Unit};
+use dynav_metrics::{Counter, Family, FamilyOf, Gauge, Labels, Registry, ServiceMetrics, SessionGauge, Unit};
 use std::sync::{Arc, Mutex};
 
 /// What the writer is doing.
@@ -60,50 +60,6 @@ impl Default for RecorderMetrics {
 }
 
 impl RecorderMetrics {
-    /// Registers every metric of the table above.
-    pub fn register(&self, r: &mut Registry) {
-        r.register("recorder_messages_written", "Messages written to the recording", None, self.messages.clone());
-        r.register(
-            "recorder_written",
-            "Payload bytes written to the recording (before chunk compression)",
-            Some(Unit::Bytes),
-            self.bytes.clone(),
-        );
-        r.register(
-            "recorder_dropped_samples",
-            "Samples received but not written, by reason (delete: Zenoh delete samples carry no payload)",
-            None,
-            self.dropped.clone(),
-        );
-        r.register(
-            "recorder_backpressure_waits",
-            "Times the Zenoh callback waited for the writer because the queue was full",
-            None,
-            self.waits.clone(),
-        );
-        r.register(
-            "recorder_queue",
-            "Payload bytes queued between Zenoh and the writer",
-            Some(Unit::Bytes),
-            self.queue.clone(),
-        );
-        self.session.register(r);
-    }
-
-    /// Healthy (`Ok`) while the writer is OK; else why not.
-    ///
-    /// # Errors
-    /// A one-line reason: the output is not open yet, the recording is finished, or a write
-    /// failed (with the error).
-    pub fn health(&self) -> Result<(), String> {
-        match &*self.writer.lock().unwrap_or_else(|e| e.into_inner()) {
-            Writer::Writing => Ok(()),
-            Writer::Opening => Err("not recording yet: opening the output".into()),
-            Writer::Finished => Err("not recording: the recording is finished".into()),
-            Writer::Failed(e) => Err(format!("writer failed: {e}")),
-        }
-    }
-
     fn set(&self, w: Writer) {
         *self.writer.lock().unwrap_or_else(|e| e.into_inner()) = w;
     }
@@ -151,6 +107,52 @@ impl RecorderMetrics {
     /// Payload bytes queued now.
     pub(crate) fn queued(&self, bytes: usize) {
         self.queue.set(i64::try_from(bytes).unwrap_or(i64::MAX));
+    }
+}
+
+impl ServiceMetrics for RecorderMetrics {
+    /// Registers every metric of the table above.
+    fn register(&self, r: &mut Registry) {
+        r.register("recorder_messages_written", "Messages written to the recording", None, self.messages.clone());
+        r.register(
+            "recorder_written",
+            "Payload bytes written to the recording (before chunk compression)",
+            Some(Unit::Bytes),
+            self.bytes.clone(),
+        );
+        r.register(
+            "recorder_dropped_samples",
+            "Samples received but not written, by reason (delete: Zenoh delete samples carry no payload)",
+            None,
+            self.dropped.clone(),
+        );
+        r.register(
+            "recorder_backpressure_waits",
+            "Times the Zenoh callback waited for the writer because the queue was full",
+            None,
+            self.waits.clone(),
+        );
+        r.register(
+            "recorder_queue",
+            "Payload bytes queued between Zenoh and the writer",
+            Some(Unit::Bytes),
+            self.queue.clone(),
+        );
+        self.session.register(r);
+    }
+
+    /// Healthy (`Ok`) while the writer is OK; else why not.
+    ///
+    /// # Errors
+    /// A one-line reason: the output is not open yet, the recording is finished, or a write
+    /// failed (with the error).
+    fn health(&self) -> Result<(), String> {
+        match &*self.writer.lock().unwrap_or_else(|e| e.into_inner()) {
+            Writer::Writing => Ok(()),
+            Writer::Opening => Err("not recording yet: opening the output".into()),
+            Writer::Finished => Err("not recording: the recording is finished".into()),
+            Writer::Failed(e) => Err(format!("writer failed: {e}")),
+        }
     }
 }
 

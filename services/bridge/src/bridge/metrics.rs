@@ -19,7 +19,7 @@
 //! policy commands (state 0); the reason of the failsafe otherwise.
 
 use crate::failsafe::{Mode, Reason};
-use dynav_metrics::{Counter, Family, FamilyOf, Gauge, GaugeF64, Labels, Registry, SessionGauge, Unit};
+use dynav_metrics::{Counter, Family, FamilyOf, Gauge, GaugeF64, Labels, Registry, ServiceMetrics, SessionGauge, Unit};
 
 /// Every value of `dynav_bridge_failsafe_state`, with its meaning.
 pub const FAILSAFE_STATES: [(i64, &str); 10] = [
@@ -104,8 +104,43 @@ impl Default for BridgeMetrics {
 }
 
 impl BridgeMetrics {
+    /// The Zenoh session gauge (the code that opens the bridge's session sets it).
+    pub fn session(&self) -> &SessionGauge {
+        &self.session
+    }
+
+    /// The failsafe state now (`None`: not running).
+    pub(super) fn set_mode(&self, mode: Option<&Mode>) {
+        self.state.set(mode.map_or(-1, state_code));
+    }
+
+    pub(super) fn set_ages(&self, a: Ages) {
+        self.odometry_age.set(a.odometry);
+        self.lidar_age.set(a.lidar);
+        self.policy_age.set(a.policy);
+        self.heartbeat_age.set(a.heartbeat);
+    }
+
+    pub(super) fn setpoint_sent(&self) {
+        self.setpoints.inc();
+    }
+
+    pub(super) fn policy_reply(&self, ok: bool) {
+        if ok {
+            self.replies_ok.inc();
+        } else {
+            self.replies_missed.inc();
+        }
+    }
+
+    pub(super) fn engaged(&self) {
+        self.engagements.inc();
+    }
+}
+
+impl ServiceMetrics for BridgeMetrics {
     /// Registers every metric of the table above.
-    pub fn register(&self, r: &mut Registry) {
+    fn register(&self, r: &mut Registry) {
         r.register(
             "bridge_failsafe_state",
             "Failsafe state: -1 not running, 0 nominal, 1 stale odometry, 2 no autopilot heartbeat, 3 outside the \
@@ -140,46 +175,13 @@ impl BridgeMetrics {
     ///
     /// # Errors
     /// The meaning of the current failsafe state (see [`FAILSAFE_STATES`]).
-    pub fn health(&self) -> Result<(), String> {
+    fn health(&self) -> Result<(), String> {
         let code = self.state.get();
         if code == 0 {
             return Ok(());
         }
         let what = FAILSAFE_STATES.iter().find(|(c, _)| *c == code).map_or("unknown failsafe state", |(_, w)| w);
         Err(format!("{what} (dynav_bridge_failsafe_state {code})"))
-    }
-
-    /// The Zenoh session gauge (the code that opens the bridge's session sets it).
-    pub fn session(&self) -> &SessionGauge {
-        &self.session
-    }
-
-    /// The failsafe state now (`None`: not running).
-    pub(super) fn set_mode(&self, mode: Option<&Mode>) {
-        self.state.set(mode.map_or(-1, state_code));
-    }
-
-    pub(super) fn set_ages(&self, a: Ages) {
-        self.odometry_age.set(a.odometry);
-        self.lidar_age.set(a.lidar);
-        self.policy_age.set(a.policy);
-        self.heartbeat_age.set(a.heartbeat);
-    }
-
-    pub(super) fn setpoint_sent(&self) {
-        self.setpoints.inc();
-    }
-
-    pub(super) fn policy_reply(&self, ok: bool) {
-        if ok {
-            self.replies_ok.inc();
-        } else {
-            self.replies_missed.inc();
-        }
-    }
-
-    pub(super) fn engaged(&self) {
-        self.engagements.inc();
     }
 }
 

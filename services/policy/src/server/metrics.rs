@@ -19,7 +19,9 @@
 //! Health ([`ServerMetrics::health`]): healthy once [`super::start`] has loaded every model and
 //! serves them, until [`super::Server::shutdown`].
 
-use dynav_metrics::{exponential_buckets, Counter, Family, FamilyOf, Gauge, Histogram, Labels, Registry, Unit};
+use dynav_metrics::{
+    exponential_buckets, Counter, Family, FamilyOf, Gauge, Histogram, Labels, Registry, ServiceMetrics, Unit,
+};
 use dynav_proto::msg::dynav_msgs::ActReply;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
@@ -89,8 +91,42 @@ impl Default for ServerMetrics {
 }
 
 impl ServerMetrics {
+    pub(super) fn set_serving(&self) {
+        self.state.store(SERVING, Ordering::SeqCst);
+    }
+
+    pub(super) fn set_stopped(&self) {
+        self.state.store(STOPPED, Ordering::SeqCst);
+    }
+
+    pub(super) fn session(&self) -> &dynav_metrics::SessionGauge {
+        &self.session
+    }
+
+    /// The handles of policy `name`, every series created (so that each is exposed from the start).
+    pub(super) fn policy(&self, name: &str) -> PolicyMetrics {
+        let l = || -> Labels { vec![("policy", name.to_owned())] };
+        let status = |s: &str| -> Labels { vec![("policy", name.to_owned()), ("status", s.to_owned())] };
+        PolicyMetrics {
+            inference: self.inference.get_or_create_owned(&l()),
+            batch: self.batch.get_or_create_owned(&l()),
+            queue_wait: self.queue_wait.get_or_create_owned(&l()),
+            queue_depth: self.queue_depth.get_or_create_owned(&l()),
+            requests: self.requests.get_or_create_owned(&l()),
+            observations: self.observations.get_or_create_owned(&l()),
+            bad_request: self.errors.get_or_create_owned(&status("bad_request")),
+            overloaded: self.errors.get_or_create_owned(&status("overloaded")),
+            internal: self.errors.get_or_create_owned(&status("internal")),
+            version: self.version.get_or_create_owned(&l()),
+            swaps: self.swaps.get_or_create_owned(&l()),
+            refused: self.refused.get_or_create_owned(&l()),
+        }
+    }
+}
+
+impl ServiceMetrics for ServerMetrics {
     /// Registers every metric of the table above.
-    pub fn register(&self, r: &mut Registry) {
+    fn register(&self, r: &mut Registry) {
         let requests = || Some(Unit::Other("requests".into()));
         let observations = || Some(Unit::Other("observations".into()));
         r.register(
@@ -130,43 +166,11 @@ impl ServerMetrics {
     ///
     /// # Errors
     /// A one-line reason: the models are still loading, or the server stopped.
-    pub fn health(&self) -> Result<(), String> {
+    fn health(&self) -> Result<(), String> {
         match self.state.load(Ordering::SeqCst) {
             SERVING => Ok(()),
             STARTING => Err("not serving yet: loading the models".into()),
             _ => Err("stopped".into()),
-        }
-    }
-
-    pub(super) fn set_serving(&self) {
-        self.state.store(SERVING, Ordering::SeqCst);
-    }
-
-    pub(super) fn set_stopped(&self) {
-        self.state.store(STOPPED, Ordering::SeqCst);
-    }
-
-    pub(super) fn session(&self) -> &dynav_metrics::SessionGauge {
-        &self.session
-    }
-
-    /// The handles of policy `name`, every series created (so that each is exposed from the start).
-    pub(super) fn policy(&self, name: &str) -> PolicyMetrics {
-        let l = || -> Labels { vec![("policy", name.to_owned())] };
-        let status = |s: &str| -> Labels { vec![("policy", name.to_owned()), ("status", s.to_owned())] };
-        PolicyMetrics {
-            inference: self.inference.get_or_create_owned(&l()),
-            batch: self.batch.get_or_create_owned(&l()),
-            queue_wait: self.queue_wait.get_or_create_owned(&l()),
-            queue_depth: self.queue_depth.get_or_create_owned(&l()),
-            requests: self.requests.get_or_create_owned(&l()),
-            observations: self.observations.get_or_create_owned(&l()),
-            bad_request: self.errors.get_or_create_owned(&status("bad_request")),
-            overloaded: self.errors.get_or_create_owned(&status("overloaded")),
-            internal: self.errors.get_or_create_owned(&status("internal")),
-            version: self.version.get_or_create_owned(&l()),
-            swaps: self.swaps.get_or_create_owned(&l()),
-            refused: self.refused.get_or_create_owned(&l()),
         }
     }
 }

@@ -14,7 +14,7 @@
 //! of wall time at the configured rate).
 
 use crate::env::Outcome;
-use dynav_metrics::{Counter, Family, FamilyOf, Gauge, GaugeF64, Labels, Registry, SessionGauge, Unit};
+use dynav_metrics::{Counter, Family, FamilyOf, Gauge, GaugeF64, Labels, Registry, ServiceMetrics, SessionGauge, Unit};
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -79,54 +79,6 @@ impl Default for SimMetrics {
 }
 
 impl SimMetrics {
-    /// Registers every metric of the table above.
-    pub fn register(&self, r: &mut Registry) {
-        r.register("sim_env_steps", "Agent steps simulated (one per agent per decision)", None, self.steps.clone());
-        r.register("sim_episodes", "Finished episodes, by outcome", None, self.episodes.clone());
-        r.register(
-            "sim_success",
-            "Fraction of the finished episodes that succeeded (0 until one finishes)",
-            Some(Unit::Other("ratio".into())),
-            self.success_ratio.clone(),
-        );
-        r.register(
-            "sim_policy_failures",
-            "Decisions whose policy query failed or timed out (the agents braked)",
-            None,
-            self.policy_failures.clone(),
-        );
-        r.register("sim_agents", "Agents simulated", None, self.agents.clone());
-        self.session.register(r);
-    }
-
-    /// Healthy (`Ok`) while stepping; else why not.
-    ///
-    /// # Errors
-    /// A one-line reason: not started yet, stalled (no step within the stall limit), finished or
-    /// failed.
-    pub fn health(&self) -> Result<(), String> {
-        let p = &self.pulse;
-        match p.state.load(Ordering::SeqCst) {
-            STARTING => Err("not stepping yet: starting".into()),
-            RUNNING => {
-                let now = p.epoch.elapsed().as_millis() as u64;
-                let since = now.saturating_sub(p.last_step_ms.load(Ordering::SeqCst));
-                let limit = p.stall_ms.load(Ordering::SeqCst);
-                if since <= limit {
-                    Ok(())
-                } else {
-                    Err(format!(
-                        "stalled: no env step for {:.1} s (limit {:.1} s)",
-                        since as f64 / 1e3,
-                        limit as f64 / 1e3
-                    ))
-                }
-            }
-            FINISHED => Err("not stepping: the run finished".into()),
-            _ => Err("not stepping: the run failed".into()),
-        }
-    }
-
     pub(super) fn session(&self) -> &SessionGauge {
         &self.session
     }
@@ -171,6 +123,56 @@ impl SimMetrics {
     /// The run ended (`ok`: by its budget or a stop; else with an error).
     pub(super) fn ended(&self, ok: bool) {
         self.pulse.state.store(if ok { FINISHED } else { FAILED }, Ordering::SeqCst);
+    }
+}
+
+impl ServiceMetrics for SimMetrics {
+    /// Registers every metric of the table above.
+    fn register(&self, r: &mut Registry) {
+        r.register("sim_env_steps", "Agent steps simulated (one per agent per decision)", None, self.steps.clone());
+        r.register("sim_episodes", "Finished episodes, by outcome", None, self.episodes.clone());
+        r.register(
+            "sim_success",
+            "Fraction of the finished episodes that succeeded (0 until one finishes)",
+            Some(Unit::Other("ratio".into())),
+            self.success_ratio.clone(),
+        );
+        r.register(
+            "sim_policy_failures",
+            "Decisions whose policy query failed or timed out (the agents braked)",
+            None,
+            self.policy_failures.clone(),
+        );
+        r.register("sim_agents", "Agents simulated", None, self.agents.clone());
+        self.session.register(r);
+    }
+
+    /// Healthy (`Ok`) while stepping; else why not.
+    ///
+    /// # Errors
+    /// A one-line reason: not started yet, stalled (no step within the stall limit), finished or
+    /// failed.
+    fn health(&self) -> Result<(), String> {
+        let p = &self.pulse;
+        match p.state.load(Ordering::SeqCst) {
+            STARTING => Err("not stepping yet: starting".into()),
+            RUNNING => {
+                let now = p.epoch.elapsed().as_millis() as u64;
+                let since = now.saturating_sub(p.last_step_ms.load(Ordering::SeqCst));
+                let limit = p.stall_ms.load(Ordering::SeqCst);
+                if since <= limit {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "stalled: no env step for {:.1} s (limit {:.1} s)",
+                        since as f64 / 1e3,
+                        limit as f64 / 1e3
+                    ))
+                }
+            }
+            FINISHED => Err("not stepping: the run finished".into()),
+            _ => Err("not stepping: the run failed".into()),
+        }
     }
 }
 
