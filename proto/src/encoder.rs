@@ -83,6 +83,12 @@ impl EncoderConfig {
     pub fn map_len(&self) -> usize {
         self.sectors * self.history
     }
+
+    /// Horizontal distance in metres to the nearest return that the newest column of `map` (a
+    /// map of this encoder) counts: `d_max * min_s D_s(k)`, `d_max` when it counts none.
+    pub fn nearest_return(&self, map: &[f32]) -> f32 {
+        map.iter().step_by(self.history.max(1)).take(self.sectors).fold(1.0f32, |m, &d| m.min(d)) * self.d_max
+    }
 }
 
 /// One sub-scan kept in the window, already rotated into H.
@@ -452,6 +458,19 @@ mod tests {
 
     fn enc() -> ObstacleEncoder {
         ObstacleEncoder::new(EncoderConfig::default()).unwrap()
+    }
+
+    #[test]
+    fn nearest_return_reads_the_newest_column_only() {
+        // 3 sectors x 2 ages, d_max 10: newest column (age 0) is 0.8, 0.35, 1.0 -> 3.5 m; the
+        // older column's 0.1 does not count.
+        let cfg = EncoderConfig { sectors: 3, history: 2, d_max: 10.0, ..EncoderConfig::default() };
+        let map = [0.8, 0.1, 0.35, 1.0, 1.0, 1.0];
+        assert!((cfg.nearest_return(&map) - 3.5).abs() < 1e-6);
+        assert_eq!(cfg.nearest_return(&[1.0; 6]), 10.0);
+        let mut e = enc();
+        e.push(&[at(4.2, 10.0, 0.0), at(7.0, 200.0, 0.3)], &level(), &Vector3::zeros());
+        assert!((e.config().nearest_return(e.map()) - 4.2).abs() < 1e-4);
     }
 
     #[test]

@@ -8,6 +8,8 @@
 //! dynav/agent/{id}/obs_map       sensor_msgs/Image           obstacle map, for viewing
 //! dynav/agent/{id}/accel_cmd     geometry_msgs/AccelStamped  the command actually applied
 //! dynav/agent/{id}/status        dynav_msgs/AgentStatus      episode events, failsafe state
+//! dynav/agent/{id}/scene         visualization_msgs/MarkerArray  3-D scene: drone, goal, obstacles
+//! dynav/agent/{id}/flight        dynav_msgs/FlightState      speed, command, nearest obstacle
 //! dynav/policy/{name}/act        queryable: ActRequest -> ActReply
 //! dynav/policy/{name}/info       queryable: (no payload) -> PolicyInfo
 //! dynav/policy/{name}/update     dynav_msgs/PolicyUpdate     ONNX bytes + version, learner -> servers
@@ -28,7 +30,7 @@
 //! otherwise; [`Key::parse`] turns a concrete key (e.g. one a recorder received) back into a
 //! [`Key`], whose [`Key::ros_type`] names the message type of its payload.
 
-use crate::msg::{dynav_msgs, geometry_msgs, nav_msgs, sensor_msgs, RosMessage};
+use crate::msg::{dynav_msgs, geometry_msgs, nav_msgs, sensor_msgs, visualization_msgs, RosMessage};
 use std::fmt;
 use std::str::FromStr;
 
@@ -106,17 +108,24 @@ pub enum AgentTopic {
     AccelCmd,
     /// `status`: episode events and failsafe state, `dynav_msgs/AgentStatus`.
     Status,
+    /// `scene`: the 3-D scene for viewers (drone, goal and, in simulation, the obstacles),
+    /// `visualization_msgs/MarkerArray`.
+    Scene,
+    /// `flight`: speed, command and nearest obstacle for live plots, `dynav_msgs/FlightState`.
+    Flight,
 }
 
 impl AgentTopic {
     /// Every agent topic.
-    pub const ALL: [AgentTopic; 6] = [
+    pub const ALL: [AgentTopic; 8] = [
         AgentTopic::Points,
         AgentTopic::Odom,
         AgentTopic::Goal,
         AgentTopic::ObsMap,
         AgentTopic::AccelCmd,
         AgentTopic::Status,
+        AgentTopic::Scene,
+        AgentTopic::Flight,
     ];
 
     /// The key chunk (`"points"`, `"accel_cmd"`, ...).
@@ -128,6 +137,8 @@ impl AgentTopic {
             AgentTopic::ObsMap => "obs_map",
             AgentTopic::AccelCmd => "accel_cmd",
             AgentTopic::Status => "status",
+            AgentTopic::Scene => "scene",
+            AgentTopic::Flight => "flight",
         }
     }
 
@@ -145,6 +156,8 @@ impl AgentTopic {
             AgentTopic::ObsMap => sensor_msgs::Image::TYPE_NAME,
             AgentTopic::AccelCmd => geometry_msgs::AccelStamped::TYPE_NAME,
             AgentTopic::Status => dynav_msgs::AgentStatus::TYPE_NAME,
+            AgentTopic::Scene => visualization_msgs::MarkerArray::TYPE_NAME,
+            AgentTopic::Flight => dynav_msgs::FlightState::TYPE_NAME,
         }
     }
 }
@@ -414,6 +427,22 @@ pub fn agent_status(id: impl fmt::Display) -> Result<String, KeyError> {
     agent(id, AgentTopic::Status)
 }
 
+/// `dynav/agent/{id}/scene`.
+///
+/// # Errors
+/// [`KeyError`] if `id` is not a valid chunk.
+pub fn agent_scene(id: impl fmt::Display) -> Result<String, KeyError> {
+    agent(id, AgentTopic::Scene)
+}
+
+/// `dynav/agent/{id}/flight`.
+///
+/// # Errors
+/// [`KeyError`] if `id` is not a valid chunk.
+pub fn agent_flight(id: impl fmt::Display) -> Result<String, KeyError> {
+    agent(id, AgentTopic::Flight)
+}
+
 /// `dynav/agent/{id}/**`: every stream of one agent.
 ///
 /// # Errors
@@ -501,6 +530,8 @@ mod tests {
         assert_eq!(agent_goal(0)?, "dynav/agent/0/goal");
         assert_eq!(agent_obs_map(12)?, "dynav/agent/12/obs_map");
         assert_eq!(agent_accel_cmd(12)?, "dynav/agent/12/accel_cmd");
+        assert_eq!(agent_scene(12)?, "dynav/agent/12/scene");
+        assert_eq!(agent_flight(12)?, "dynav/agent/12/flight");
         assert_eq!(agent_status(u32::MAX)?, "dynav/agent/4294967295/status");
         assert_eq!(policy_act("paper")?, "dynav/policy/paper/act");
         assert_eq!(policy_info("paper")?, "dynav/policy/paper/info");

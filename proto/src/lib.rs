@@ -50,6 +50,7 @@ pub mod keys;
 pub mod mav;
 pub mod msg;
 pub mod obs;
+pub mod scene;
 pub mod stop;
 pub mod svg;
 pub mod table;

@@ -3,10 +3,11 @@
 sample with `rosbags` (its own Humble typestore plus dynav_msgs from proto/msg) and prints a JSON
 report on stdout.
 
-    zenoh_listener.py ENDPOINT KEYEXPR SECONDS MSG_DIR [MIN_PER_KEY]
+    zenoh_listener.py ENDPOINT KEYEXPR SECONDS MSG_DIR [MIN_PER_KEY [AGENTS]]
 
 Runs until SECONDS have passed or every key seen so far has MIN_PER_KEY samples and at least one
-key per (agent, topic) pair of the first agents is present; the Rust test judges the report.
+key per (agent, topic) pair of the AGENTS (default 4) agents is present; the Rust test judges
+the report.
 """
 
 from __future__ import annotations
@@ -30,10 +31,24 @@ TYPES = {
     "accel_cmd": "geometry_msgs/msg/AccelStamped",
     "goal": "geometry_msgs/msg/PointStamped",
     "status": "dynav_msgs/msg/AgentStatus",
+    "scene": "visualization_msgs/msg/MarkerArray",
+    "flight": "dynav_msgs/msg/FlightState",
 }
 
 
 def summarise(topic: str, msg) -> dict:
+    if topic == "scene":
+        ns: dict = {}
+        for m in msg.markers:
+            ns[m.ns] = ns.get(m.ns, 0) + 1
+        first = msg.markers[0] if msg.markers else None
+        return {
+            "markers": len(msg.markers),
+            "namespaces": ns,
+            "first_action": int(first.action) if first else None,
+            "frames": sorted({m.header.frame_id for m in msg.markers}),
+            "drone": [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in msg.markers if m.ns == "drone"],
+        }
     h = msg.header
     out = {"stamp_ns": h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, "frame_id": h.frame_id}
     if topic == "points":
@@ -59,12 +74,24 @@ def summarise(topic: str, msg) -> dict:
         out.update(point=[msg.point.x, msg.point.y, msg.point.z])
     elif topic == "status":
         out.update(agent_id=msg.agent_id, event=int(msg.event), scenario=msg.scenario, episode=msg.episode)
+    elif topic == "flight":
+        out.update(
+            agent_id=msg.agent_id,
+            speed=float(msg.speed),
+            accel_cmd=float(msg.accel_cmd),
+            nearest_return=float(msg.nearest_return),
+            clearance=float(msg.clearance),
+            goal_distance=float(msg.goal_distance),
+        )
     return out
 
 
 def main() -> int:
     endpoint, keyexpr, seconds, msg_dir = sys.argv[1], sys.argv[2], float(sys.argv[3]), Path(sys.argv[4])
     min_per_key = int(sys.argv[5]) if len(sys.argv) > 5 else 5
+    agents = int(sys.argv[6]) if len(sys.argv) > 6 else 4
+    # Every topic of every agent but the goal (published once per episode).
+    expected_keys = agents * (len(TYPES) - 1)
     store = load_typestore(msg_dir)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -104,7 +131,7 @@ def main() -> int:
         time.sleep(0.1)
         with lock:
             counts = [v["count"] for k, v in report["keys"].items() if not k.endswith("/goal")]
-            if len(counts) >= 20 and min(counts) >= min_per_key:
+            if len(counts) >= expected_keys and min(counts) >= min_per_key:
                 break
     sub.undeclare()
     session.close()

@@ -13,16 +13,17 @@
 use dynav_proto::cdr::{self, Endianness};
 use dynav_proto::msg::builtin_interfaces::{Duration, Time};
 use dynav_proto::msg::dynav_msgs::{
-    ActExchange, ActReply, ActRequest, AgentStatus, PolicyInfo, PolicyStatus, PolicyUpdate, RolloutChunk, TrainStats,
-    OBS_MAP_LEN,
+    ActExchange, ActReply, ActRequest, AgentStatus, FlightState, PolicyInfo, PolicyStatus, PolicyUpdate, RolloutChunk,
+    TrainStats, OBS_MAP_LEN,
 };
 use dynav_proto::msg::geometry_msgs::{
     Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Twist, TwistWithCovariance,
     Vector3, Vector3Stamped,
 };
 use dynav_proto::msg::nav_msgs::Odometry;
-use dynav_proto::msg::sensor_msgs::{Image, PointCloud2, PointField};
-use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::sensor_msgs::{CompressedImage, Image, PointCloud2, PointField};
+use dynav_proto::msg::std_msgs::{ColorRGBA, Header};
+use dynav_proto::msg::visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
 use dynav_proto::msg::{self, RosMessage};
 use dynav_tests::{python, workspace_root, TempDir};
 use serde_json::{json, Value};
@@ -127,6 +128,28 @@ fn livox_cloud(n: usize, big_endian: bool) -> PointCloud2 {
 }
 
 fn cases() -> Vec<Case> {
+    // A marker with every field set, the unused texture and mesh parts included.
+    let scene_marker = Marker {
+        header: header(11, "world"),
+        ns: "static".into(),
+        id: -7,
+        kind: Marker::CUBE,
+        action: Marker::ADD,
+        pose: Pose { position: Point::new(1.0, -2.0, 0.75), orientation: Quaternion::new(0.0, 0.0, 0.6, 0.8) },
+        scale: Vector3::new(0.5, 1.5, 1.5),
+        color: ColorRGBA::new(0.5, 0.5, 0.5, 0.9),
+        lifetime: Duration { sec: 2, nanosec: 500 },
+        frame_locked: true,
+        points: vec![Point::new(0.0, 1.0, 2.0)],
+        colors: vec![ColorRGBA::new(1.0, 0.0, 0.0, 1.0)],
+        texture_resource: "package://t.png".into(),
+        texture: CompressedImage { header: header(12, "t"), format: "png".into(), data: vec![7, 8] },
+        uv_coordinates: vec![UVCoordinate { u: 0.5, v: 0.25 }],
+        text: "box 0".into(),
+        mesh_resource: "package://m.dae".into(),
+        mesh_file: MeshFile { filename: "m.dae".into(), data: vec![9] },
+        mesh_use_embedded_materials: true,
+    };
     let quat = Quaternion::new(
         0.047_942_553_860_420_3,
         -0.100_498_149_156_436_9,
@@ -357,6 +380,47 @@ fn cases() -> Vec<Case> {
                 chunks_used: 80,
                 chunks_dropped: 2,
                 workers: 2,
+            },
+        ),
+        case("color_rgba", ColorRGBA::new(0.25, 0.5, 0.75, 1.0)),
+        case(
+            "compressed_image",
+            CompressedImage { header: header(9, "cam"), format: "png".into(), data: vec![0x89, 0x50, 0x4e, 0x47] },
+        ),
+        case("uv_coordinate", UVCoordinate { u: 0.125, v: -2.5 }),
+        case("mesh_file", MeshFile { filename: "drone.stl".into(), data: vec![1, 2, 3, 255] }),
+        case("marker", scene_marker.clone()),
+        case(
+            "marker_array",
+            MarkerArray {
+                markers: vec![
+                    Marker::delete_all(&header(11, "world")),
+                    scene_marker,
+                    Marker {
+                        points: vec![Point::new(0.0, 0.0, 1.5), Point::new(1.0, -0.5, 1.5)],
+                        ..Marker::shape(
+                            &header(11, "world"),
+                            "drone_velocity",
+                            0,
+                            Marker::ARROW,
+                            Point::default(),
+                            Vector3::new(0.04, 0.1, 0.1),
+                            ColorRGBA::new(1.0, 1.0, 1.0, 0.8),
+                        )
+                    },
+                ],
+            },
+        ),
+        case(
+            "flight_state",
+            FlightState {
+                header: header(1_700_000_002_000, "world"),
+                agent_id: 3,
+                speed: 3.75,
+                accel_cmd: 5.5,
+                nearest_return: 2.25,
+                clearance: 1.125,
+                goal_distance: 12.5,
             },
         ),
         case(

@@ -37,7 +37,7 @@ fn python_zenoh_subscriber_sees_and_decodes_every_agent_topic() {
 
     let keys = report["keys"].as_object().expect("keys");
     for id in 0..4 {
-        for topic in ["points", "odom", "obs_map", "accel_cmd", "status"] {
+        for topic in ["points", "odom", "obs_map", "accel_cmd", "status", "scene", "flight"] {
             let k = format!("dynav/agent/{id}/{topic}");
             let n = keys.get(&k).and_then(|e| e["count"].as_u64()).unwrap_or(0);
             assert!(n >= 10, "{k}: {n} samples");
@@ -56,6 +56,26 @@ fn python_zenoh_subscriber_sees_and_decodes_every_agent_topic() {
         assert_eq!(pts["fields"], serde_json::json!(["x", "y", "z"]));
         assert!(pts["width"].as_u64().expect("width") > 0);
         assert!(pts["max_range"].as_f64().expect("range") <= 40.0);
+        // The 3-D scene: cleared, then walls, the benchmark's 10 static and 10 dynamic obstacles
+        // (each with its velocity arrow), the drone with its arrow, the goal; all in the world frame,
+        // the drone where the odometry is.
+        let scene = &keys[&format!("dynav/agent/{id}/scene")]["last"];
+        assert_eq!(scene["first_action"], 3, "DELETEALL first");
+        assert_eq!(scene["frames"], serde_json::json!(["world"]));
+        let ns = &scene["namespaces"];
+        for (name, n) in
+            [("walls", 1), ("static", 10), ("dynamic", 10), ("dynamic_velocity", 10), ("drone", 1), ("goal", 1)]
+        {
+            assert_eq!(ns[name].as_u64(), Some(n), "scene namespace {name}: {ns}");
+        }
+        assert!((scene["drone"][0][2].as_f64().expect("drone z") - 1.5).abs() < 1e-6);
+        let flight = &keys[&format!("dynav/agent/{id}/flight")]["last"];
+        assert_eq!(flight["agent_id"].as_u64(), Some(id));
+        assert!(flight["speed"].as_f64().expect("speed") >= 0.0);
+        let near = flight["nearest_return"].as_f64().expect("nearest");
+        assert!(near > 0.0 && near <= 10.0, "nearest return {near}");
+        assert!(flight["clearance"].as_f64().expect("clearance").is_finite());
+        assert!(flight["goal_distance"].as_f64().expect("goal") > 0.0);
         let acc = &keys[&format!("dynav/agent/{id}/accel_cmd")]["last"]["accel"];
         let a = (acc[0].as_f64().expect("ax").powi(2) + acc[1].as_f64().expect("ay").powi(2)).sqrt();
         assert!(a <= 6.0 * std::f64::consts::SQRT_2 + 1e-6);

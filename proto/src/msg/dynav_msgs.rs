@@ -787,3 +787,25 @@ pub struct TrainStats {
     /// Workers heard from since the previous update.
     pub workers: u32,
 }
+
+/// `dynav_msgs/msg/FlightState`: what a pilot watches, for live plots; on
+/// `dynav/agent/{id}/flight` at the control rate, from the simulator and the drone bridge.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FlightState {
+    /// Stamp of the control step.
+    pub header: Header,
+    /// The agent.
+    pub agent_id: u32,
+    /// Horizontal speed, m/s.
+    pub speed: f32,
+    /// Magnitude of the horizontal acceleration command applied, m/s^2.
+    pub accel_cmd: f32,
+    /// Horizontal distance to the nearest lidar return the obstacle map counts (within d_max
+    /// and the height band), m; d_max when the newest sub-scan has none.
+    pub nearest_return: f32,
+    /// Distance from the drone's surface to the nearest obstacle surface (the simulator's
+    /// ground truth), m; NaN where it is not known.
+    pub clearance: f32,
+    /// Horizontal distance to the goal, m; NaN without a goal.
+    pub goal_distance: f32,
+}

@@ -8,11 +8,12 @@
 //! | ROS type | Rust type |
 //! |---|---|
 //! | `builtin_interfaces/msg/Time`, `Duration` | [`builtin_interfaces::Time`], [`builtin_interfaces::Duration`] |
-//! | `std_msgs/msg/Header` | [`std_msgs::Header`] |
+//! | `std_msgs/msg/Header`, `ColorRGBA` | [`std_msgs::Header`], [`std_msgs::ColorRGBA`] |
 //! | `geometry_msgs/msg/*` | [`geometry_msgs`] |
-//! | `sensor_msgs/msg/PointField`, `PointCloud2`, `Image` | [`sensor_msgs`] |
+//! | `sensor_msgs/msg/PointField`, `PointCloud2`, `Image`, `CompressedImage` | [`sensor_msgs`] |
+//! | `visualization_msgs/msg/Marker`, `MarkerArray`, `UVCoordinate`, `MeshFile` | [`visualization_msgs`] |
 //! | `nav_msgs/msg/Odometry` | [`nav_msgs::Odometry`] |
-//! | `dynav_msgs/msg/AgentStatus`, `ActRequest`, `ActReply`, `ActExchange`, `PolicyUpdate`, `PolicyInfo`, `PolicyStatus` | [`dynav_msgs`] |
+//! | `dynav_msgs/msg/AgentStatus`, `ActRequest`, `ActReply`, `ActExchange`, `PolicyUpdate`, `PolicyInfo`, `PolicyStatus`, `RolloutChunk`, `TrainStats`, `FlightState` | [`dynav_msgs`] |
 
 pub mod builtin_interfaces;
 pub mod dynav_msgs;
@@ -20,6 +21,7 @@ pub mod geometry_msgs;
 pub mod nav_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
+pub mod visualization_msgs;
 
 use crate::{cdr, CdrError, ProtoError};
 use serde::{de::DeserializeOwned, Serialize};
@@ -70,6 +72,7 @@ ros_message! {
     builtin_interfaces::Time => "builtin_interfaces/msg/Time",
     builtin_interfaces::Duration => "builtin_interfaces/msg/Duration",
     std_msgs::Header => "std_msgs/msg/Header",
+    std_msgs::ColorRGBA => "std_msgs/msg/ColorRGBA",
     geometry_msgs::Point => "geometry_msgs/msg/Point",
     geometry_msgs::Vector3 => "geometry_msgs/msg/Vector3",
     geometry_msgs::Quaternion => "geometry_msgs/msg/Quaternion",
@@ -84,6 +87,11 @@ ros_message! {
     sensor_msgs::PointField => "sensor_msgs/msg/PointField",
     sensor_msgs::PointCloud2 => "sensor_msgs/msg/PointCloud2",
     sensor_msgs::Image => "sensor_msgs/msg/Image",
+    sensor_msgs::CompressedImage => "sensor_msgs/msg/CompressedImage",
+    visualization_msgs::UVCoordinate => "visualization_msgs/msg/UVCoordinate",
+    visualization_msgs::MeshFile => "visualization_msgs/msg/MeshFile",
+    visualization_msgs::Marker => "visualization_msgs/msg/Marker",
+    visualization_msgs::MarkerArray => "visualization_msgs/msg/MarkerArray",
     nav_msgs::Odometry => "nav_msgs/msg/Odometry",
     dynav_msgs::AgentStatus => "dynav_msgs/msg/AgentStatus",
     dynav_msgs::ActRequest => "dynav_msgs/msg/ActRequest",
@@ -94,6 +102,7 @@ ros_message! {
     dynav_msgs::PolicyStatus => "dynav_msgs/msg/PolicyStatus",
     dynav_msgs::RolloutChunk => "dynav_msgs/msg/RolloutChunk",
     dynav_msgs::TrainStats => "dynav_msgs/msg/TrainStats",
+    dynav_msgs::FlightState => "dynav_msgs/msg/FlightState",
 }
 
 macro_rules! definitions {
@@ -109,6 +118,7 @@ definitions! {
     "builtin_interfaces"/"Time",
     "builtin_interfaces"/"Duration",
     "std_msgs"/"Header",
+    "std_msgs"/"ColorRGBA",
     "geometry_msgs"/"Point",
     "geometry_msgs"/"Vector3",
     "geometry_msgs"/"Quaternion",
@@ -123,6 +133,11 @@ definitions! {
     "sensor_msgs"/"PointField",
     "sensor_msgs"/"PointCloud2",
     "sensor_msgs"/"Image",
+    "sensor_msgs"/"CompressedImage",
+    "visualization_msgs"/"UVCoordinate",
+    "visualization_msgs"/"MeshFile",
+    "visualization_msgs"/"Marker",
+    "visualization_msgs"/"MarkerArray",
     "nav_msgs"/"Odometry",
     "dynav_msgs"/"AgentStatus",
     "dynav_msgs"/"ActRequest",
@@ -133,6 +148,7 @@ definitions! {
     "dynav_msgs"/"PolicyStatus",
     "dynav_msgs"/"RolloutChunk",
     "dynav_msgs"/"TrainStats",
+    "dynav_msgs"/"FlightState",
 }
 
 /// Line that separates the definitions in a rosbag2 / MCAP `ros2msg` schema: 80 `=`.

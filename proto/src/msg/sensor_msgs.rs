@@ -626,3 +626,16 @@ mod tests {
         assert!(mono8.to_mono_f32().expect_err("mono8").to_string().contains("mono8"));
     }
 }
+
+/// `sensor_msgs/msg/CompressedImage`: an image in a compressed format. dynav carries it only
+/// as the (empty) texture of a [`Marker`](super::visualization_msgs::Marker).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    /// Stamp and frame.
+    pub header: Header,
+    /// `"jpeg"`, `"png"`, ...
+    pub format: String,
+    /// The compressed bytes.
+    #[serde(with = "serde_bytes")]
+    pub data: Vec<u8>,
+}

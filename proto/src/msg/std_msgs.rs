@@ -32,3 +32,23 @@ impl Header {
         self.stamp.to_nanos()
     }
 }
+
+/// `std_msgs/msg/ColorRGBA`: a colour, each channel in [0, 1] (`a` = opacity).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRGBA {
+    /// Red.
+    pub r: f32,
+    /// Green.
+    pub g: f32,
+    /// Blue.
+    pub b: f32,
+    /// Opacity (1 = opaque).
+    pub a: f32,
+}
+
+impl ColorRGBA {
+    /// A colour from its channels.
+    pub const fn new(r: f32, g: f32, b: f32, a: f32) -> Self {
+        ColorRGBA { r, g, b, a }
+    }
+}

@@ -107,16 +107,17 @@ pub fn header_stamp_ns(payload: &[u8]) -> Option<u64> {
 pub enum Reliability {
     /// Commands, status, policy traffic: never dropped (DESIGN §8).
     Reliable,
-    /// Sensor streams (`points`, `odom`, `obs_map`): may drop under congestion.
+    /// Sensor and viewing streams (`points`, `odom`, `obs_map`, `scene`, `flight`): may drop
+    /// under congestion.
     BestEffort,
 }
 
 impl Reliability {
     /// The class of a key: dynav's sensor streams are best effort, everything else reliable.
     pub fn of_key(key: &str) -> Self {
-        use dynav_proto::keys::AgentTopic::{ObsMap, Odom, Points};
+        use dynav_proto::keys::AgentTopic::{Flight, ObsMap, Odom, Points, Scene};
         match Key::parse(key) {
-            Ok(Key::Agent { topic: Points | Odom | ObsMap, .. }) => Reliability::BestEffort,
+            Ok(Key::Agent { topic: Points | Odom | ObsMap | Scene | Flight, .. }) => Reliability::BestEffort,
             _ => Reliability::Reliable,
         }
     }

@@ -250,7 +250,9 @@ impl Env {
         ((self.goal[0] - p[0]).powi(2) + (self.goal[1] - p[1]).powi(2)).sqrt()
     }
 
-    fn clearance(&self) -> f32 {
+    /// Distance from the drone's surface to the nearest obstacle surface (static or dynamic, in
+    /// the flight band) now, metres; negative when they overlap.
+    pub fn clearance(&self) -> f32 {
         let p = [self.drone.pos[0], self.drone.pos[1]];
         let z = self.drone.pos[2];
         let mut c = self.world.static_distance(p);

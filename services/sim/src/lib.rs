@@ -78,6 +78,7 @@ pub mod lidar;
 pub mod planner;
 pub mod privileged;
 pub mod scenario;
+pub mod scene;
 pub mod service;
 pub mod tracker;
 pub mod vec_env;

@@ -229,6 +229,8 @@ struct AgentKeys {
     accel: zenoh::pubsub::Publisher<'static>,
     goal: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
+    scene: zenoh::pubsub::Publisher<'static>,
+    flight: zenoh::pubsub::Publisher<'static>,
 }
 
 async fn publisher(
@@ -342,6 +344,8 @@ async fn serve(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Resu
             accel: publisher(session, keys::agent_accel_cmd(id), true).await?,
             goal: publisher(session, keys::agent_goal(id), true).await?,
             status: publisher(session, keys::agent_status(id), true).await?,
+            scene: publisher(session, keys::agent_scene(id), false).await?,
+            flight: publisher(session, keys::agent_flight(id), false).await?,
         });
     }
     let client = match &cfg.policy {
@@ -519,7 +523,15 @@ async fn publish_state(
         },
     };
     put(&p.accel, &acc).await?;
-    summary.published += 4;
+    let applied = [acc.accel.linear.x as f32, acc.accel.linear.y as f32];
+    put(&p.flight, &crate::scene::flight_state(env, i as u32, applied, stamp)).await?;
+    summary.published += 5;
+    // The scene is the heaviest message (a marker per obstacle): built only while someone
+    // listens (a viewer, a recorder).
+    if p.scene.matching_status().await.map(|s| s.matching()).unwrap_or(true) {
+        put(&p.scene, &crate::scene::scene(env, stamp)).await?;
+        summary.published += 1;
+    }
     Ok(())
 }
 

@@ -5,7 +5,9 @@
 //! only with `offboard.auto_engage` and only while every input is fresh: stream to a heard
 //! autopilot first, then OFFBOARD and arm, repeated until the heartbeat shows both. It also sends
 //! the companion heartbeat (1 Hz) and publishes `status` (on every transition and at 2 Hz),
-//! `accel_cmd` (the command actually sent, ENU) and `obs_map` (at the control rate).
+//! `accel_cmd` (the command actually sent, ENU), and at the control rate `obs_map`, `flight`
+//! (speed, command, nearest return) and `scene` (the drone, its velocity and its goal: the bridge
+//! knows no obstacles, the point cloud shows what it sees).
 
 use super::metrics::Ages;
 use super::{BridgeError, Inputs, Shared};
@@ -15,10 +17,12 @@ use dynav_proto::bus::ZenohContext;
 use dynav_proto::frames::enu_to_ned;
 use dynav_proto::mav::{self, Link};
 use dynav_proto::msg::dynav_msgs::AgentStatus;
+use dynav_proto::msg::dynav_msgs::FlightState;
 use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Vector3};
 use dynav_proto::msg::sensor_msgs::Image;
 use dynav_proto::msg::std_msgs::{now_ns, Header};
-use dynav_proto::{cdr, keys};
+use dynav_proto::msg::visualization_msgs::{Marker, MarkerArray};
+use dynav_proto::{cdr, keys, scene};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -35,6 +39,10 @@ pub(super) struct Outputs {
     accel: Publisher<'static>,
     /// `dynav/agent/{id}/obs_map`, a stream.
     map: Publisher<'static>,
+    /// `dynav/agent/{id}/flight`, a stream.
+    flight: Publisher<'static>,
+    /// `dynav/agent/{id}/scene`, a stream.
+    scene: Publisher<'static>,
 }
 
 impl Outputs {
@@ -57,6 +65,8 @@ impl Outputs {
             status: publ(keys::agent_status(id), true)?,
             accel: publ(keys::agent_accel_cmd(id), false)?,
             map: publ(keys::agent_obs_map(id), false)?,
+            flight: publ(keys::agent_flight(id), false)?,
+            scene: publ(keys::agent_scene(id), false)?,
         })
     }
 }
@@ -173,8 +183,14 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
         }
         if last_map.elapsed() >= control {
             last_map = Instant::now();
-            if let Some(img) = sh.inputs.lock().ok().and_then(|g| map_image(&g)) {
-                put(&out.map, &img);
+            if let Ok(g) = sh.inputs.lock() {
+                if let Some(img) = map_image(&g) {
+                    put(&out.map, &img);
+                }
+                if let Some((flight, view)) = flight_and_scene(cfg, &g) {
+                    put(&out.flight, &flight);
+                    put(&out.scene, &view);
+                }
             }
         }
         let now = Instant::now();
@@ -226,6 +242,28 @@ fn accel_msg(a: [f32; 3]) -> AccelStamped {
 fn map_image(g: &Inputs) -> Option<Image> {
     let c = g.encoder.config();
     Image::from_mono_f32(Header::new(now_ns(), "horizontal"), c.sectors as u32, c.history as u32, g.encoder.map()).ok()
+}
+
+/// The flight state and the scene (drone, velocity, goal) from the newest odometry; `None`
+/// before the first.
+fn flight_and_scene(cfg: &BridgeConfig, g: &Inputs) -> Option<(FlightState, MarkerArray)> {
+    let o = g.odom.as_ref()?;
+    let h = Header::new(now_ns(), "world");
+    let flight = scene::Flight {
+        position: o.pos,
+        velocity: [o.vel[0], o.vel[1]],
+        accel_cmd: g.cmd_prev,
+        nearest_return: g.encoder.config().nearest_return(g.encoder.map()),
+        clearance: f32::NAN,
+        goal: g.goal,
+    }
+    .state(h.clone(), cfg.agent_id);
+    let mut markers = vec![Marker::delete_all(&h)];
+    markers.extend(scene::drone(&h, o.pos, [o.vel[0], o.vel[1]], scene::DRONE_RADIUS));
+    if let Some(goal) = g.goal {
+        markers.push(scene::goal(&h, goal, cfg.altitude.altitude, scene::GOAL_RADIUS));
+    }
+    Some((flight, MarkerArray { markers }))
 }
 
 fn put<T: serde::Serialize>(p: &Publisher<'_>, msg: &T) {

@@ -1,0 +1,4 @@
+# A mesh carried in the message itself.
+string filename
+
+uint8[] data

@@ -1,0 +1,3 @@
+# Texture coordinates of a Marker's points.
+float32 u
+float32 v
