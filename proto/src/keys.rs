@@ -10,6 +10,7 @@
 //! dynav/agent/{id}/status        dynav_msgs/AgentStatus      episode events, failsafe state
 //! dynav/agent/{id}/scene         visualization_msgs/MarkerArray  3-D scene: drone, goal, obstacles
 //! dynav/agent/{id}/flight        dynav_msgs/FlightState      speed, command, nearest obstacle
+//! dynav/agent/{id}/tf            tf2_msgs/TFMessage          world -> body, for 3-D viewers
 //! dynav/policy/{name}/act        queryable: ActRequest -> ActReply
 //! dynav/policy/{name}/info       queryable: (no payload) -> PolicyInfo
 //! dynav/policy/{name}/update     dynav_msgs/PolicyUpdate     ONNX bytes + version, learner -> servers
@@ -30,7 +31,7 @@
 //! otherwise; [`Key::parse`] turns a concrete key (e.g. one a recorder received) back into a
 //! [`Key`], whose [`Key::ros_type`] names the message type of its payload.
 
-use crate::msg::{dynav_msgs, geometry_msgs, nav_msgs, sensor_msgs, visualization_msgs, RosMessage};
+use crate::msg::{dynav_msgs, geometry_msgs, nav_msgs, sensor_msgs, tf2_msgs, visualization_msgs, RosMessage};
 use std::fmt;
 use std::str::FromStr;
 
@@ -113,11 +114,13 @@ pub enum AgentTopic {
     Scene,
     /// `flight`: speed, command and nearest obstacle for live plots, `dynav_msgs/FlightState`.
     Flight,
+    /// `tf`: the world -> body transform (the frame of `points`), `tf2_msgs/TFMessage`.
+    Tf,
 }
 
 impl AgentTopic {
     /// Every agent topic.
-    pub const ALL: [AgentTopic; 8] = [
+    pub const ALL: [AgentTopic; 9] = [
         AgentTopic::Points,
         AgentTopic::Odom,
         AgentTopic::Goal,
@@ -126,6 +129,7 @@ impl AgentTopic {
         AgentTopic::Status,
         AgentTopic::Scene,
         AgentTopic::Flight,
+        AgentTopic::Tf,
     ];
 
     /// The key chunk (`"points"`, `"accel_cmd"`, ...).
@@ -139,6 +143,7 @@ impl AgentTopic {
             AgentTopic::Status => "status",
             AgentTopic::Scene => "scene",
             AgentTopic::Flight => "flight",
+            AgentTopic::Tf => "tf",
         }
     }
 
@@ -158,6 +163,7 @@ impl AgentTopic {
             AgentTopic::Status => dynav_msgs::AgentStatus::TYPE_NAME,
             AgentTopic::Scene => visualization_msgs::MarkerArray::TYPE_NAME,
             AgentTopic::Flight => dynav_msgs::FlightState::TYPE_NAME,
+            AgentTopic::Tf => tf2_msgs::TFMessage::TYPE_NAME,
         }
     }
 }
@@ -443,6 +449,14 @@ pub fn agent_flight(id: impl fmt::Display) -> Result<String, KeyError> {
     agent(id, AgentTopic::Flight)
 }
 
+/// `dynav/agent/{id}/tf`.
+///
+/// # Errors
+/// [`KeyError`] if `id` is not a valid chunk.
+pub fn agent_tf(id: impl fmt::Display) -> Result<String, KeyError> {
+    agent(id, AgentTopic::Tf)
+}
+
 /// `dynav/agent/{id}/**`: every stream of one agent.
 ///
 /// # Errors
@@ -532,6 +546,7 @@ mod tests {
         assert_eq!(agent_accel_cmd(12)?, "dynav/agent/12/accel_cmd");
         assert_eq!(agent_scene(12)?, "dynav/agent/12/scene");
         assert_eq!(agent_flight(12)?, "dynav/agent/12/flight");
+        assert_eq!(agent_tf(12)?, "dynav/agent/12/tf");
         assert_eq!(agent_status(u32::MAX)?, "dynav/agent/4294967295/status");
         assert_eq!(policy_act("paper")?, "dynav/policy/paper/act");
         assert_eq!(policy_info("paper")?, "dynav/policy/paper/info");

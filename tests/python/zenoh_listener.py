@@ -33,6 +33,7 @@ TYPES = {
     "status": "dynav_msgs/msg/AgentStatus",
     "scene": "visualization_msgs/msg/MarkerArray",
     "flight": "dynav_msgs/msg/FlightState",
+    "tf": "tf2_msgs/msg/TFMessage",
 }
 
 
@@ -48,6 +49,13 @@ def summarise(topic: str, msg) -> dict:
             "first_action": int(first.action) if first else None,
             "frames": sorted({m.header.frame_id for m in msg.markers}),
             "drone": [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in msg.markers if m.ns == "drone"],
+        }
+    if topic == "tf":
+        return {
+            "transforms": [
+                {"parent": t.header.frame_id, "child": t.child_frame_id, "translation": [t.transform.translation.x, t.transform.translation.y, t.transform.translation.z]}
+                for t in msg.transforms
+            ]
         }
     h = msg.header
     out = {"stamp_ns": h.stamp.sec * 1_000_000_000 + h.stamp.nanosec, "frame_id": h.frame_id}

@@ -17,12 +17,13 @@ use dynav_proto::msg::dynav_msgs::{
     TrainStats, OBS_MAP_LEN,
 };
 use dynav_proto::msg::geometry_msgs::{
-    Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Twist, TwistWithCovariance,
-    Vector3, Vector3Stamped,
+    Accel, AccelStamped, Point, PointStamped, Pose, PoseWithCovariance, Quaternion, Transform, TransformStamped, Twist,
+    TwistWithCovariance, Vector3, Vector3Stamped,
 };
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{CompressedImage, Image, PointCloud2, PointField};
 use dynav_proto::msg::std_msgs::{ColorRGBA, Header};
+use dynav_proto::msg::tf2_msgs::TFMessage;
 use dynav_proto::msg::visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
 use dynav_proto::msg::{self, RosMessage};
 use dynav_tests::{python, workspace_root, TempDir};
@@ -383,6 +384,28 @@ fn cases() -> Vec<Case> {
             },
         ),
         case("color_rgba", ColorRGBA::new(0.25, 0.5, 0.75, 1.0)),
+        case("transform", Transform { translation: Vector3::new(1.0, -2.0, 1.5), rotation: quat }),
+        case(
+            "transform_stamped",
+            TransformStamped::from_pose(
+                header(21, "world"),
+                "agent0/body",
+                &Pose { position: Point::new(3.0, 4.0, 1.5), orientation: quat },
+            ),
+        ),
+        case(
+            "tf_message",
+            TFMessage {
+                transforms: vec![
+                    TransformStamped::from_pose(header(21, "world"), "agent0/body", &Pose::default()),
+                    TransformStamped::from_pose(
+                        header(22, "world"),
+                        "agent1/body",
+                        &Pose { position: Point::new(-1.0, 0.5, 1.5), orientation: quat },
+                    ),
+                ],
+            },
+        ),
         case(
             "compressed_image",
             CompressedImage { header: header(9, "cam"), format: "png".into(), data: vec![0x89, 0x50, 0x4e, 0x47] },

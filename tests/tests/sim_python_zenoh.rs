@@ -37,7 +37,7 @@ fn python_zenoh_subscriber_sees_and_decodes_every_agent_topic() {
 
     let keys = report["keys"].as_object().expect("keys");
     for id in 0..4 {
-        for topic in ["points", "odom", "obs_map", "accel_cmd", "status", "scene", "flight"] {
+        for topic in ["points", "odom", "obs_map", "accel_cmd", "status", "scene", "flight", "tf"] {
             let k = format!("dynav/agent/{id}/{topic}");
             let n = keys.get(&k).and_then(|e| e["count"].as_u64()).unwrap_or(0);
             assert!(n >= 10, "{k}: {n} samples");
@@ -69,6 +69,13 @@ fn python_zenoh_subscriber_sees_and_decodes_every_agent_topic() {
             assert_eq!(ns[name].as_u64(), Some(n), "scene namespace {name}: {ns}");
         }
         assert!((scene["drone"][0][2].as_f64().expect("drone z") - 1.5).abs() < 1e-6);
+        // The transform that places the body-frame cloud in the world.
+        let tf = &keys[&format!("dynav/agent/{id}/tf")]["last"]["transforms"][0];
+        assert_eq!(
+            (tf["parent"].as_str(), tf["child"].as_str()),
+            (Some("world"), Some(format!("agent{id}/body").as_str()))
+        );
+        assert!((tf["translation"][2].as_f64().expect("z") - 1.5).abs() < 1e-6);
         let flight = &keys[&format!("dynav/agent/{id}/flight")]["last"];
         assert_eq!(flight["agent_id"].as_u64(), Some(id));
         assert!(flight["speed"].as_f64().expect("speed") >= 0.0);

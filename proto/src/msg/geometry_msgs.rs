@@ -249,3 +249,35 @@ mod tests {
         assert_eq!(nalgebra::Point3::from(Point::from(p)), p);
     }
 }
+
+/// `geometry_msgs/msg/Transform`: a rigid transform (translation, then rotation).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    /// Translation, m.
+    pub translation: Vector3,
+    /// Rotation.
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`: the pose of `child_frame_id` in `header.frame_id`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    /// Stamp and parent frame.
+    pub header: Header,
+    /// The child frame.
+    pub child_frame_id: String,
+    /// Parent <- child.
+    pub transform: Transform,
+}
+
+impl TransformStamped {
+    /// The transform placing `child` at `pose` in `header`'s frame.
+    pub fn from_pose(header: Header, child: impl Into<String>, pose: &Pose) -> Self {
+        let p = pose.position;
+        TransformStamped {
+            header,
+            child_frame_id: child.into(),
+            transform: Transform { translation: Vector3::new(p.x, p.y, p.z), rotation: pose.orientation },
+        }
+    }
+}

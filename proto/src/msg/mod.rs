@@ -13,6 +13,7 @@
 //! | `sensor_msgs/msg/PointField`, `PointCloud2`, `Image`, `CompressedImage` | [`sensor_msgs`] |
 //! | `visualization_msgs/msg/Marker`, `MarkerArray`, `UVCoordinate`, `MeshFile` | [`visualization_msgs`] |
 //! | `nav_msgs/msg/Odometry` | [`nav_msgs::Odometry`] |
+//! | `tf2_msgs/msg/TFMessage` | [`tf2_msgs::TFMessage`] |
 //! | `dynav_msgs/msg/AgentStatus`, `ActRequest`, `ActReply`, `ActExchange`, `PolicyUpdate`, `PolicyInfo`, `PolicyStatus`, `RolloutChunk`, `TrainStats`, `FlightState` | [`dynav_msgs`] |
 
 pub mod builtin_interfaces;
@@ -21,6 +22,7 @@ pub mod geometry_msgs;
 pub mod nav_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
+pub mod tf2_msgs;
 pub mod visualization_msgs;
 
 use crate::{cdr, CdrError, ProtoError};
@@ -84,6 +86,9 @@ ros_message! {
     geometry_msgs::AccelStamped => "geometry_msgs/msg/AccelStamped",
     geometry_msgs::PointStamped => "geometry_msgs/msg/PointStamped",
     geometry_msgs::Vector3Stamped => "geometry_msgs/msg/Vector3Stamped",
+    geometry_msgs::Transform => "geometry_msgs/msg/Transform",
+    geometry_msgs::TransformStamped => "geometry_msgs/msg/TransformStamped",
+    tf2_msgs::TFMessage => "tf2_msgs/msg/TFMessage",
     sensor_msgs::PointField => "sensor_msgs/msg/PointField",
     sensor_msgs::PointCloud2 => "sensor_msgs/msg/PointCloud2",
     sensor_msgs::Image => "sensor_msgs/msg/Image",
@@ -130,6 +135,9 @@ definitions! {
     "geometry_msgs"/"AccelStamped",
     "geometry_msgs"/"PointStamped",
     "geometry_msgs"/"Vector3Stamped",
+    "geometry_msgs"/"Transform",
+    "geometry_msgs"/"TransformStamped",
+    "tf2_msgs"/"TFMessage",
     "sensor_msgs"/"PointField",
     "sensor_msgs"/"PointCloud2",
     "sensor_msgs"/"Image",

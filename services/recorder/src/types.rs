@@ -107,7 +107,7 @@ pub fn header_stamp_ns(payload: &[u8]) -> Option<u64> {
 pub enum Reliability {
     /// Commands, status, policy traffic: never dropped (DESIGN §8).
     Reliable,
-    /// Sensor and viewing streams (`points`, `odom`, `obs_map`, `scene`, `flight`): may drop
+    /// Sensor and viewing streams (`points`, `odom`, `obs_map`, `scene`, `flight`, `tf`): may drop
     /// under congestion.
     BestEffort,
 }
@@ -115,9 +115,9 @@ pub enum Reliability {
 impl Reliability {
     /// The class of a key: dynav's sensor streams are best effort, everything else reliable.
     pub fn of_key(key: &str) -> Self {
-        use dynav_proto::keys::AgentTopic::{Flight, ObsMap, Odom, Points, Scene};
+        use dynav_proto::keys::AgentTopic::{Flight, ObsMap, Odom, Points, Scene, Tf};
         match Key::parse(key) {
-            Ok(Key::Agent { topic: Points | Odom | ObsMap | Scene | Flight, .. }) => Reliability::BestEffort,
+            Ok(Key::Agent { topic: Points | Odom | ObsMap | Scene | Flight | Tf, .. }) => Reliability::BestEffort,
             _ => Reliability::Reliable,
         }
     }

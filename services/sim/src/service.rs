@@ -27,11 +27,12 @@ use dynav_proto::cdr;
 use dynav_proto::keys;
 use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{
-    Accel, AccelStamped, Point, PointStamped, Pose, Quaternion, Twist, Vector3 as RosVector3,
+    Accel, AccelStamped, Point, PointStamped, Pose, Quaternion, TransformStamped, Twist, Vector3 as RosVector3,
 };
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
 use dynav_proto::msg::std_msgs::Header;
+use dynav_proto::msg::tf2_msgs::TFMessage;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -231,6 +232,7 @@ struct AgentKeys {
     status: zenoh::pubsub::Publisher<'static>,
     scene: zenoh::pubsub::Publisher<'static>,
     flight: zenoh::pubsub::Publisher<'static>,
+    tf: zenoh::pubsub::Publisher<'static>,
 }
 
 async fn publisher(
@@ -346,6 +348,7 @@ async fn serve(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Resu
             status: publisher(session, keys::agent_status(id), true).await?,
             scene: publisher(session, keys::agent_scene(id), false).await?,
             flight: publisher(session, keys::agent_flight(id), false).await?,
+            tf: publisher(session, keys::agent_tf(id), false).await?,
         });
     }
     let client = match &cfg.policy {
@@ -502,6 +505,9 @@ async fn publish_state(
         },
     );
     put(&p.odom, &odom).await?;
+    let tf =
+        TFMessage { transforms: vec![TransformStamped::from_pose(odom.header.clone(), body.clone(), &odom.pose.pose)] };
+    put(&p.tf, &tf).await?;
     let cfg = env.config();
     let img = Image::from_mono_f32(
         Header::new(stamp, format!("agent{i}/horizontal")),
@@ -525,7 +531,7 @@ async fn publish_state(
     put(&p.accel, &acc).await?;
     let applied = [acc.accel.linear.x as f32, acc.accel.linear.y as f32];
     put(&p.flight, &crate::scene::flight_state(env, i as u32, applied, stamp)).await?;
-    summary.published += 5;
+    summary.published += 6;
     // The scene is the heaviest message (a marker per obstacle): built only while someone
     // listens (a viewer, a recorder).
     if p.scene.matching_status().await.map(|s| s.matching()).unwrap_or(true) {
