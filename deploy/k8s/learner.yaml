@@ -62,6 +62,10 @@ spec:
       app.kubernetes.io/part-of: dynav
   template:
     metadata:
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9464"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: dynav
         app.kubernetes.io/component: learner
@@ -100,7 +104,7 @@ spec:
             - |
               resume=""
               if [ -f "$DYNAV_RUN_DIR/checkpoint.bin" ]; then resume="--resume"; fi
-              exec dynav train learner --config /etc/dynav/train.toml --run-dir "$DYNAV_RUN_DIR" $resume --mode client --connect tcp/zenohd.dynav.svc.cluster.local:7447
+              exec dynav train learner --config /etc/dynav/train.toml --run-dir "$DYNAV_RUN_DIR" $resume --mode client --connect tcp/zenohd.dynav.svc.cluster.local:7447 --metrics 0.0.0.0:9464
           env:
             - name: DYNAV_RUN_DIR
               value: /var/lib/dynav/runs/k8s
@@ -112,8 +116,26 @@ spec:
             - name: config
               mountPath: /etc/dynav
               readOnly: true
-          # No probes, as for the policy server: a Zenoh client listens on nothing and there is no
-          # health check command yet (health endpoints: issue 14 item 3).
+          # /healthz of --metrics: 200 while the service works, 503 and the reason otherwise
+          # (503 once no update has finished for 600 s; a restarted learner resumes from its checkpoint). Readiness gates the pod on it; liveness restarts a pod that stays
+          # unhealthy for failureThreshold x periodSeconds.
+          ports:
+            - name: metrics
+              containerPort: 9464
+              protocol: TCP
+          readinessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 5
+            periodSeconds: 5
+          livenessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 30
+            periodSeconds: 60
+            failureThreshold: 5
           resources:
             # PPO updates on burn's CPU backend (threads = the CPU limit), the policy server's
             # inference for every worker, periodic evaluation.

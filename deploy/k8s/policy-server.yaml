@@ -28,6 +28,10 @@ spec:
       app.kubernetes.io/part-of: dynav
   template:
     metadata:
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9464"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: dynav
         app.kubernetes.io/component: policy-server
@@ -58,14 +62,31 @@ spec:
             - client
             - --connect
             - tcp/zenohd.dynav.svc.cluster.local:7447
+            - --metrics
+            - 0.0.0.0:9464
           env:
             - name: RUST_LOG
               value: info,zenoh=warn
-          # No readiness or liveness probe: a Zenoh client listens on no port, so a tcpSocket
-          # probe has nothing to reach, and dynav has no health check command an exec probe could
-          # run. Health endpoints and metrics come with issue 14 item 3. Until then the kubelet
-          # restarts the container when the process exits (e.g. when the router cannot be
-          # reached at start).
+          # /healthz of --metrics: 200 while the service works, 503 and the reason otherwise
+          # (serving once the model is loaded, 503 while loading and after a stop). Readiness gates the pod on it; liveness restarts a pod that stays
+          # unhealthy for failureThreshold x periodSeconds.
+          ports:
+            - name: metrics
+              containerPort: 9464
+              protocol: TCP
+          readinessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 2
+            periodSeconds: 5
+          livenessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 30
+            periodSeconds: 10
+            failureThreshold: 3
           resources:
             requests:
               cpu: 500m

@@ -50,6 +50,10 @@ spec:
       app.kubernetes.io/part-of: dynav
   template:
     metadata:
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9464"
+        prometheus.io/path: /metrics
       labels:
         app.kubernetes.io/name: dynav
         app.kubernetes.io/component: rollout-worker
@@ -91,6 +95,8 @@ spec:
             - client
             - --connect
             - tcp/zenohd.dynav.svc.cluster.local:7447
+            - --metrics
+            - 0.0.0.0:9464
           env:
             - name: POD_NAME
               valueFrom:
@@ -102,8 +108,26 @@ spec:
                   fieldPath: metadata.labels['apps.kubernetes.io/pod-index']
             - name: RUST_LOG
               value: info,zenoh=warn
-          # No probes: a Zenoh client listens on nothing and there is no health check command yet
-          # (health endpoints: issue 14 item 3).
+          # /healthz of --metrics: 200 while the service works, 503 and the reason otherwise
+          # (503 once the worker has sent no chunk for 120 s, i.e. it waits on a learner that is gone). Readiness gates the pod on it; liveness restarts a pod that stays
+          # unhealthy for failureThreshold x periodSeconds.
+          ports:
+            - name: metrics
+              containerPort: 9464
+              protocol: TCP
+          readinessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 5
+            periodSeconds: 5
+          livenessProbe:
+            httpGet:
+              path: /healthz
+              port: metrics
+            initialDelaySeconds: 30
+            periodSeconds: 30
+            failureThreshold: 6
           resources:
             # One thread steps the 16 envs; the runtime's two threads carry the bus traffic.
             requests:
