@@ -4,16 +4,35 @@
 #
 #   prometheus  /usr/bin/prometheus: the Prometheus server that scrapes the services' /metrics
 #               endpoints in services/dynav/tests/metrics_prometheus.rs.
+#   node        node and npm (Debian's nodejs and npm): they run the npm Foxglove WebSocket client
+#               of tests/tests/foxglove_client.rs (tests/setup/foxglove-client.sh).
 #
-# Needs root (or sudo) and apt-get; the Prometheus test runs it where the program is missing. Without them it says what
-# is missing and exits 1, and the test that needs the program fails with its own message.
+# Usage: debian-packages.sh [prometheus] [node]   (no argument: both)
+#
+# Needs root (or sudo) and apt-get where something is missing. Without them it says what is
+# missing and exits 1, and the test that needs the program fails with its own message.
 set -euo pipefail
 
+wanted=("$@")
+[ ${#wanted[@]} -gt 0 ] || wanted=(prometheus node)
+
 missing=()
-[ -x /usr/bin/prometheus ] || missing+=(prometheus)
+for w in "${wanted[@]}"; do
+    case "$w" in
+    prometheus) [ -x /usr/bin/prometheus ] || missing+=(prometheus) ;;
+    node)
+        command -v node >/dev/null 2>&1 || missing+=(nodejs)
+        command -v npm >/dev/null 2>&1 || missing+=(npm)
+        ;;
+    *)
+        echo "debian-packages: unknown program group '$w' (prometheus, node)" >&2
+        exit 2
+        ;;
+    esac
+done
 
 if [ ${#missing[@]} -eq 0 ]; then
-    echo "debian-packages: nothing to install (prometheus present)"
+    echo "debian-packages: nothing to install (${wanted[*]} present)"
     exit 0
 fi
 
@@ -39,5 +58,16 @@ if ! install; then
     "${as_root[@]}" apt-get update
     install
 fi
-[ -x /usr/bin/prometheus ] || { echo "debian-packages: /usr/bin/prometheus still missing" >&2; exit 1; }
-/usr/bin/prometheus --version 2>&1 | head -n 1
+for w in "${wanted[@]}"; do
+    case "$w" in
+    prometheus)
+        [ -x /usr/bin/prometheus ] || { echo "debian-packages: /usr/bin/prometheus still missing" >&2; exit 1; }
+        /usr/bin/prometheus --version 2>&1 | head -n 1
+        ;;
+    node)
+        command -v node >/dev/null 2>&1 && command -v npm >/dev/null 2>&1 ||
+            { echo "debian-packages: node or npm still missing" >&2; exit 1; }
+        echo "node $(node --version), npm $(npm --version)"
+        ;;
+    esac
+done

@@ -6,6 +6,10 @@
 //! * [`python`]: a Python interpreter in a virtual environment with the third-party packages
 //!   of `tests/python/requirements.txt` (rosbags, and later eclipse-zenoh, mcap, ...), created
 //!   on first use under `target/pyenv` and reused afterwards.
+//! * [`foxglove_client`]: a third-party Foxglove WebSocket client, Foxglove's own npm package
+//!   `@foxglove/ws-protocol` with `ws`, installed on first use under `target/foxglove-client` by
+//!   `tests/setup/foxglove-client.sh`, and run by `tests/node/foxglove_client.mjs`.
+//! * [`dynav_binary`]: the release `dynav` binary the end-to-end tests start.
 //! * [`TempDir`]: a uniquely named scratch directory removed on drop.
 //! * [`deploy`]: the deployment files (Kubernetes manifests, systemd units) and the command
 //!   lines they start, for the tests that hold them to the binaries.
@@ -214,6 +218,67 @@ impl Drop for DirLock {
     fn drop(&mut self) {
         let _ = fs::remove_dir_all(&self.dir);
     }
+}
+
+/// Where `tests/setup/foxglove-client.sh` installs the npm Foxglove client: `$DYNAV_FOXGLOVE_CLIENT`
+/// if set, else `<workspace>/target/foxglove-client`.
+pub fn foxglove_client_dir() -> PathBuf {
+    match std::env::var_os("DYNAV_FOXGLOVE_CLIENT") {
+        Some(dir) if !dir.is_empty() => PathBuf::from(dir),
+        _ => workspace_root().join("target").join("foxglove-client"),
+    }
+}
+
+/// The npm prefix holding `@foxglove/ws-protocol` and `ws` (pinned in
+/// `tests/setup/foxglove-client.sh`), installed first if they are missing or their pins changed;
+/// pass it to `tests/node/foxglove_client.mjs`. Cached for the process.
+///
+/// # Panics
+/// If Node.js or npm is missing or the install fails (no registry): the tests that need the
+/// third-party client must fail, saying why, rather than pass without it.
+pub fn foxglove_client() -> PathBuf {
+    static PREFIX: OnceLock<PathBuf> = OnceLock::new();
+    PREFIX
+        .get_or_init(|| {
+            let prefix = foxglove_client_dir();
+            let script = workspace_root().join("tests/setup/foxglove-client.sh");
+            run_checked(
+                Command::new("bash").arg(&script).arg(&prefix),
+                &format!(
+                    "install the npm Foxglove client (@foxglove/ws-protocol, ws) into {} with {} (it needs \
+                     Node.js 18+ with npm, and the npm registry or a configured mirror)",
+                    prefix.display(),
+                    script.display()
+                ),
+            );
+            prefix
+        })
+        .clone()
+}
+
+/// The release `dynav` binary: `$DYNAV_BIN` if set, else `target/release/dynav` beside this
+/// test executable (`cargo test --workspace --release` builds it; alone, `cargo build --release
+/// -p dynav`).
+///
+/// # Panics
+/// If it does not exist, saying how to build it.
+pub fn dynav_binary() -> PathBuf {
+    if let Some(p) = std::env::var_os("DYNAV_BIN") {
+        let path = PathBuf::from(p);
+        assert!(path.is_file(), "DYNAV_BIN points at {}, which does not exist", path.display());
+        return path;
+    }
+    // target/release/deps/<test>-<hash> -> target/release/dynav
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let dir = exe.parent().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_default();
+    let path = dir.join(if cfg!(windows) { "dynav.exe" } else { "dynav" });
+    assert!(
+        path.is_file(),
+        "this test starts the real dynav binary, and {} does not exist: build it first with \
+         `cargo build --release -p dynav` (cargo test --workspace --release builds it), or set DYNAV_BIN",
+        path.display()
+    );
+    path
 }
 
 /// A scratch directory `<temp>/<prefix>-<pid>-<nanos>-<n>`, removed (with its contents) on

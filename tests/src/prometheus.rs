@@ -31,7 +31,7 @@ pub fn binary() -> PathBuf {
     let _one_at_a_time = INSTALL.lock().unwrap_or_else(|e| e.into_inner());
     if !path.is_file() {
         let script = crate::workspace_root().join("tests/setup/debian-packages.sh");
-        let out = Command::new("bash").arg(&script).output();
+        let out = Command::new("bash").arg(&script).arg("prometheus").output();
         let said = match &out {
             Ok(o) => format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr)),
             Err(e) => format!("cannot run it: {e}"),

@@ -27,6 +27,8 @@ pub struct BridgeArgs {
     pub zenoh: crate::ZenohArgs,
     #[command(flatten)]
     pub metrics: crate::MetricsArgs,
+    #[command(flatten)]
+    pub foxglove: crate::FoxgloveArgs,
 }
 
 /// Parses `x,y` (two finite numbers, comma-separated) into a point.
@@ -76,11 +78,23 @@ pub fn run_bridge(args: BridgeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let stop = stop_on_signals("stopping", Repeat::Ignore);
     let metrics = bridge::BridgeMetrics::default();
     let _endpoint = args.metrics.serve_service(&metrics, &stop)?;
-    rt.block_on(async {
-        let session = bus::open(&args.zenoh.to_bus()).await?;
-        metrics.session().set_open(true);
+    let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
+    metrics.session().set_open(true);
+    // On the bridge's own session: what it publishes, and the ROS 2 point cloud and odometry it
+    // reads (keys that name no type: given here).
+    let mut foxglove = args.foxglove.serve_on(&session, "dynav bridge", &stop)?;
+    if let Some(f) = foxglove.as_mut() {
+        use dynav_proto::msg::{nav_msgs::Odometry, sensor_msgs::PointCloud2, RosMessage};
+        let ros = &cfg.ros;
+        f.add_typed(&session, &ros.layout.key_expr(&ros.points_topic, PointCloud2::TYPE_NAME), PointCloud2::TYPE_NAME)?;
+        f.add_typed(&session, &ros.layout.key_expr(&ros.odom_topic, Odometry::TYPE_NAME), Odometry::TYPE_NAME)?;
+    }
+    let s = rt.block_on(async {
         let running = |_: &bridge::Bridge| eprintln!("dynav bridge running (Ctrl-C or SIGTERM stops)");
-        let s = bridge::run(&session, cfg, metrics.clone(), &stop, running).await;
+        bridge::run(&session, cfg, metrics.clone(), &stop, running).await
+    });
+    drop(foxglove);
+    rt.block_on(async {
         let _ = session.close().await;
         metrics.session().set_open(false);
         let s = s?;
@@ -126,6 +140,11 @@ mod tests {
         assert!(!bridge_args(&[]).unwrap().auto_engage);
         assert!(bridge_args(&["--auto-engage"]).unwrap().auto_engage);
         assert_eq!(bridge_args(&[]).unwrap().metrics.metrics, None);
+        assert_eq!(bridge_args(&[]).unwrap().foxglove.foxglove, None);
+        assert_eq!(
+            bridge_args(&["--foxglove", "127.0.0.1:8765"]).unwrap().foxglove.foxglove,
+            Some("127.0.0.1:8765".parse().unwrap())
+        );
         assert_eq!(
             bridge_args(&["--metrics", "0.0.0.0:9464"]).unwrap().metrics.metrics,
             Some("0.0.0.0:9464".parse().unwrap())

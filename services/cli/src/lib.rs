@@ -6,6 +6,8 @@
 //!   (`--acl`).
 //! * [`MetricsArgs`] ([`metrics`]): the `--metrics ADDR` flag of every long-running service, which
 //!   serves its Prometheus metrics and health check over HTTP.
+//! * [`FoxgloveArgs`] ([`foxglove`]): the `--foxglove ADDR` flag, a Foxglove WebSocket server
+//!   streaming the command's bus traffic live (`dynav_viz`).
 //! * [`signals`]: SIGINT and SIGTERM turned into a [`dynav_proto::stop::Stop`].
 //! * [`out!`] and [`outln!`] (with [`write_stdout`]): stdout that a closed pipe ends quietly.
 //! * [`init_tracing`] and [`runtime`]: logging to stderr and the commands' tokio runtime.
@@ -20,9 +22,11 @@ use clap::Args;
 use std::path::PathBuf;
 
 pub mod bridge_cmd;
+pub mod foxglove;
 pub mod metrics;
 pub mod signals;
 
+pub use foxglove::FoxgloveArgs;
 pub use metrics::MetricsArgs;
 
 /// `print!` for the CLI's output: a closed pipe (`dynav inspect FILE | head`) ends the process

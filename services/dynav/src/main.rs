@@ -173,6 +173,8 @@ struct SimArgs {
     zenoh: ZenohArgs,
     #[command(flatten)]
     metrics: dynav_cli::MetricsArgs,
+    #[command(flatten)]
+    foxglove: dynav_cli::FoxgloveArgs,
 }
 
 pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
@@ -256,8 +258,13 @@ fn run_sim(args: SimArgs) -> Result<()> {
             args.mavlink_listen,
             &args.mavlink_peer,
         )?;
-        return sitl_cmd::run_virtual_drone(vc, args.zenoh.to_bus(), runtime()?);
+        return sitl_cmd::run_virtual_drone(vc, args.zenoh.to_bus(), &args.foxglove, runtime()?);
     }
+    let rt = runtime()?;
+    let stop = signals::stop_on_signals("finishing", signals::Repeat::Ignore);
+    // The simulator opens its own session: the forwarder's session is one it connects to.
+    let mut bus = args.zenoh.to_bus();
+    let _foxglove = args.foxglove.serve_beside(&mut bus, "dynav sim", &stop)?;
     let service = dynav_sim::service::ServiceConfig {
         sim: cfg,
         scenario,
@@ -266,12 +273,10 @@ fn run_sim(args: SimArgs) -> Result<()> {
         policy: args.policy,
         episodes: args.episodes,
         rate: args.rate,
-        bus: args.zenoh.to_bus(),
+        bus,
         policy_timeout: std::time::Duration::from_millis(args.policy_timeout_ms),
         metrics: dynav_sim::service::SimMetrics::default(),
     };
-    let rt = runtime()?;
-    let stop = signals::stop_on_signals("finishing", signals::Repeat::Ignore);
     let _endpoint = args.metrics.serve_service(&service.metrics, &stop)?;
     rt.block_on(async move {
         let summary = dynav_sim::service::run(service, stop).await?;

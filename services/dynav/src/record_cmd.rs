@@ -109,6 +109,8 @@ pub struct ReplayArgs {
     timeout_ms: u64,
     #[command(flatten)]
     zenoh: dynav_cli::ZenohArgs,
+    #[command(flatten)]
+    foxglove: dynav_cli::FoxgloveArgs,
 }
 
 /// `dynav inspect`.
@@ -255,6 +257,9 @@ fn against(args: ReplayArgs, policy: &str) -> Result<()> {
 /// `dynav replay`.
 pub fn replay(args: ReplayArgs) -> Result<()> {
     if let Some(policy) = args.against.clone() {
+        if args.foxglove.foxglove.is_some() {
+            bail!("--foxglove shows what replay publishes; with --against it publishes nothing");
+        }
         return against(args, &policy);
     }
     if args.deterministic || args.plot.is_some() || args.no_plot {
@@ -267,9 +272,14 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
     cfg.start = args.start.as_deref().map(dynav_recorder::parse_duration).transpose().context("--start")?;
     cfg.end = args.end.as_deref().map(dynav_recorder::parse_duration).transpose().context("--end")?;
     cfg.settle = dynav_recorder::parse_duration(&args.settle).context("--settle")?;
-    cfg.bus = args.zenoh.to_bus();
-    let report = dynav_recorder::replay::run(cfg, stop_on_signals("finishing", Repeat::Ignore))?;
-    out!("{}", report.format());
+    let stop = stop_on_signals("finishing", Repeat::Ignore);
+    // The replay opens its own session: the forwarder's session is one it reaches.
+    let mut bus = args.zenoh.to_bus();
+    let foxglove = args.foxglove.serve_beside(&mut bus, "dynav replay", &stop)?;
+    cfg.bus = bus;
+    let report = dynav_recorder::replay::run(cfg, stop);
+    drop(foxglove);
+    out!("{}", report?.format());
     Ok(())
 }
 

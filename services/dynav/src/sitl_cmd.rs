@@ -49,6 +49,8 @@ pub struct SitlArgs {
     /// Simulator config (TOML); default: the embedded one.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
+    #[command(flatten)]
+    pub foxglove: dynav_cli::FoxgloveArgs,
 }
 
 /// `dynav sitl`.
@@ -69,7 +71,7 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             PolicySource::Serve(p)
         }
     };
-    let cfg = SitlConfig {
+    let mut cfg = SitlConfig {
         sim,
         scenario,
         episodes: args.episodes,
@@ -90,7 +92,25 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             PolicySource::Remote { endpoint, name } => format!("policy {name:?} on {endpoint}"),
         }
     );
+    // --foxglove: a ground session carrying the forwarder, which both the virtual drones' and
+    // the bridges' sessions reach because they connect to the policy endpoint.
+    let ground = match args.foxglove.foxglove {
+        Some(_) => {
+            let (ground, policy) = rt.block_on(open_ground(&cfg.policy))?;
+            cfg.policy = policy;
+            Some(ground)
+        }
+        None => None,
+    };
+    let foxglove = match &ground {
+        Some(g) => args.foxglove.serve_on(&g.session, "dynav sitl", &stop)?,
+        None => None,
+    };
     let result = rt.block_on(sitl::run(&cfg, &stop));
+    drop(foxglove);
+    if let Some(g) = ground {
+        rt.block_on(g.close());
+    }
     let _ = std::fs::remove_dir_all(&tmp);
     let s = result?;
     out!("{}", format_episodes(&s.episodes));
@@ -112,6 +132,51 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The `--foxglove` ground session of `dynav sitl`, and the policy server it carries.
+struct Ground {
+    session: zenoh::Session,
+    server: Option<dynav_policy::server::Server>,
+}
+
+impl Ground {
+    async fn close(self) {
+        if let Some(s) = self.server {
+            s.shutdown().await;
+        }
+        let _ = self.session.close().await;
+    }
+}
+
+/// Opens the ground session on a free loopback port and returns it with the policy source the
+/// flight stack then uses: this session's endpoint. A model to serve is served on it; a remote
+/// server is reached through it, a router, so that the bridges' queries pass on to the server.
+async fn open_ground(policy: &PolicySource) -> Result<(Ground, PolicySource)> {
+    let port = bus::free_loopback_port().context("--foxglove: no free loopback port")?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    match policy {
+        PolicySource::Serve(model) => {
+            let session = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
+            dynav_policy::runtime::environment(None)?;
+            let name = dynav_policy::model::PolicyModel::from_file(model, &Default::default())
+                .with_context(|| format!("loading {}", model.display()))?
+                .meta()
+                .name
+                .clone();
+            let server = dynav_learner::local::start_server(&session, &name, model).await?;
+            Ok((Ground { session, server: Some(server) }, PolicySource::Remote { endpoint, name }))
+        }
+        PolicySource::Remote { endpoint: remote, name } => {
+            let mut config = bus::zenoh_config(&BusConfig::peer(vec![endpoint.clone()], vec![remote.clone()]))?;
+            config.insert_json5("mode", "\"router\"").map_err(|e| anyhow::anyhow!("zenoh router mode: {e}"))?;
+            let session = zenoh::open(config)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .context("--foxglove: the ground session")?;
+            Ok((Ground { session, server: None }, PolicySource::Remote { endpoint, name: name.clone() }))
+        }
+    }
 }
 
 /// The virtual drone's settings from `dynav sim --virtual-drone` arguments.
@@ -136,15 +201,23 @@ pub fn virtual_drone_config(
 }
 
 /// `dynav sim --virtual-drone`.
-pub fn run_virtual_drone(vc: VirtualDroneConfig, bus_cfg: BusConfig, rt: tokio::runtime::Runtime) -> Result<()> {
+pub fn run_virtual_drone(
+    vc: VirtualDroneConfig,
+    bus_cfg: BusConfig,
+    foxglove: &dynav_cli::FoxgloveArgs,
+    rt: tokio::runtime::Runtime,
+) -> Result<()> {
     let scenario = vc.scenario;
     let session = rt.block_on(bus::open(&bus_cfg))?;
     let stop = stop_on_signals("finishing", Repeat::Ignore);
+    let foxglove = foxglove.serve_on(&session, "dynav sim --virtual-drone", &stop)?;
     eprintln!(
         "dynav sim --virtual-drone: scenario {scenario}, MAVLink {} -> {}, lidar on livox/lidar, odometry on Odometry",
         vc.mavlink_listen, vc.mavlink_peer
     );
-    let s = virtual_drone::run(&session, &vc, &stop)?;
+    let s = virtual_drone::run(&session, &vc, &stop);
+    drop(foxglove);
+    let s = s?;
     rt.block_on(async {
         let _ = session.close().await;
     });

@@ -338,7 +338,7 @@ mod tests {
         let k = r.resolve("0/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_abc");
         assert_eq!(k.ty.as_ref().map(|t| t.ros_type.as_str()), Some("nav_msgs/msg/Odometry"));
         assert_eq!(k.source, Some(TypeSource::RmwZenohKey));
-        let k = r.resolve("0/cam/sensor_msgs::msg::dds_::CompressedImage_/RIHS01_abc");
+        let k = r.resolve("0/imu/sensor_msgs::msg::dds_::Imu_/RIHS01_abc");
         assert!(k.ty.is_none());
         assert!(k.unknown_reason.as_deref().unwrap_or_default().contains("no embedded .msg"), "{k:?}");
         let k = r.resolve("dynav/train/stats");
