@@ -1,5 +1,5 @@
 //! `dynav report`: regenerates `docs/results/` (Table III with every baseline, the obstacle-speed
-//! sweep of Table IV, the density chart and trajectory plots) from this build. Wiring only: the
+//! sweep of Table IV, the ball dodge, the density chart and trajectory plots) from this build. Wiring only: the
 //! harness is `dynav_learner::eval`, the tables `dynav_learner::report`, the pictures
 //! `dynav_learner::plot`.
 
@@ -8,17 +8,17 @@ use anyhow::{Context, Result};
 use clap::Args;
 use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation};
 use dynav_learner::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
-use dynav_learner::report::{below_paper, table_iii, table_iv, Method};
+use dynav_learner::report::{below_paper, dodge_table, table_iii, table_iv, Method};
 use dynav_proto::stop::Stop;
 use dynav_sim::config::BenchmarkConfig;
 use dynav_sim::planner::Pilot;
-use dynav_sim::scenario::Scenario;
+use dynav_sim::scenario::{Dodge, Scenario};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Regenerate docs/results: Table III (the model and every baseline), Table IV's speed sweep,
-/// the density chart and trajectory plots, with the command and commit that made them.
+/// Regenerate docs/results: Table III (the model and every baseline), Table IV's speed sweep, the
+/// ball dodge, the density chart and trajectory plots, with the command and commit that made them.
 #[derive(Args, Debug)]
 pub struct ReportArgs {
     /// ONNX model to report (default: models/dynav-default/policy.onnx).
@@ -42,6 +42,9 @@ pub struct ReportArgs {
     /// Mean dynamic-obstacle speeds of the Table IV sweep (scenario 3), m/s.
     #[arg(long, default_value = "1,2,3", value_delimiter = ',')]
     pub speeds: Vec<f64>,
+    /// Ball speeds of the ball-dodge trials (paper Sec. IV-C), m/s; empty to skip them.
+    #[arg(long, default_value = "2,3,4,5,6,7,8", value_delimiter = ',')]
+    pub dodge_speeds: Vec<u8>,
     /// Episodes drawn per scenario for the model.
     #[arg(long, default_value_t = 2)]
     pub traces: usize,
@@ -111,7 +114,34 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             })?;
         sweep.extend(e.into_iter().map(|e| (speed, e.result)));
     }
-    write(&args, &methods, &sweep, &traces, &ours_name)?;
+    // Ball dodge: the model, then the baseline that does not dodge (hovering: `hover`; flying:
+    // `straight`) and the sensor-only `fapp` planner, on the same trials.
+    let mut dodge = Dodging::default();
+    for flying in [false, true] {
+        let baseline = if flying { "straight" } else { "hover" };
+        let names = [ours_name.clone(), format!("`{baseline}` planner"), "`fapp` planner".to_string()];
+        let pilots: Vec<Pilot> = [baseline, "fapp"].iter().map(|n| n.parse()).collect::<Result<_, _>>()?;
+        let mut rows = Vec::new();
+        for &speed in &args.dodge_speeds {
+            let sc = Scenario::Dodge(Dodge { speed, flying });
+            let set = sets(&base, 0, &[sc]);
+            let (_, e) = evaluate_model_file(&args.model, &set, &stop, &rt, |e| progress("model", e))?;
+            let mut results: Vec<_> = e.into_iter().map(|e| e.result).collect();
+            for (pilot, name) in pilots.iter().zip(&names[1..]) {
+                if let Some(e) = evaluate_pilot(pilot, &set[0], &stop)? {
+                    progress(name, &e);
+                    results.push(e.result);
+                }
+            }
+            rows.push((speed, results));
+        }
+        if flying {
+            dodge.flying = (names.to_vec(), rows);
+        } else {
+            dodge.hovering = (names.to_vec(), rows);
+        }
+    }
+    write(&args, &methods, &sweep, &dodge, &traces, &ours_name)?;
     outln!("report written to {}", args.out.display());
     Ok(())
 }
@@ -120,10 +150,19 @@ fn write_file(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// The ball-dodge results: (method names, rows of (ball speed, one result per method)) for the
+/// hovering and the flying drone.
+#[derive(Debug, Default)]
+struct Dodging {
+    hovering: (Vec<String>, Vec<(u8, Vec<dynav_learner::eval::ScenarioResult>)>),
+    flying: (Vec<String>, Vec<(u8, Vec<dynav_learner::eval::ScenarioResult>)>),
+}
+
 fn write(
     args: &ReportArgs,
     methods: &[Method],
     sweep: &[(f64, dynav_learner::eval::ScenarioResult)],
+    dodge: &Dodging,
     traces: &[dynav_learner::plot::Trace],
     ours: &str,
 ) -> Result<()> {
@@ -199,14 +238,50 @@ fn write(
     for p in &pictures {
         let _ = writeln!(md, "![{p}](trajectories/{p})");
     }
-    let _ = writeln!(md, "\n## Ball dodge\n\nNot measured yet: the ball-dodge experiment (paper Sec. IV-C) has no harness in the project.");
+    let _ = writeln!(
+        md,
+        "\n## Ball dodge (paper Sec. IV-C)\n\nBalls of 0.1-0.3 m are thrown at the drone from 3-10 m, one or \
+         two at a time (equally often), aimed where the drone will be after the ball's flight time (not \
+         past its goal) with an aim error under 0.1 m, so a drone that keeps its course is hit. A trial \
+         succeeds when every ball has passed without a hit (`dynav eval --scenarios dodge-hover-V` / \
+         `dodge-fly-V`). {} trials per speed and method, seeds from {}. The paper reports dodging balls \
+         of up to 6 m/s in the real world, one or two at a time, hovering and while flying at about \
+         2 m/s; it gives no rates.\n",
+        args.episodes, args.seed
+    );
+    if !dodge.hovering.1.is_empty() {
+        let _ = writeln!(
+            md,
+            "**Hovering at its goal** (start = goal; the balls come after 1 s):\n\n{}",
+            dodge_table(&dodge.hovering.0, &dodge.hovering.1)
+        );
+    }
+    if !dodge.flying.1.is_empty() {
+        let _ = writeln!(
+            md,
+            "**Flying to a goal 20 m away** (the balls come after 2 s, aimed ahead; at most 3 s of ball \
+             flight). The policy flies at its own speed (about 4 m/s), faster than the paper's 2 m/s:\n\n{}",
+            dodge_table(&dodge.flying.0, &dodge.flying.1)
+        );
+    }
     write_file(&out.join("README.md"), &md)?;
+    let ball_dodge: Vec<serde_json::Value> = [("hovering", &dodge.hovering), ("flying", &dodge.flying)]
+        .iter()
+        .map(|(mode, (names, rows))| {
+            serde_json::json!({
+                "mode": mode,
+                "methods": names,
+                "rows": rows.iter().map(|(v, r)| serde_json::json!({ "ball_speed": v, "results": r })).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
     let json = serde_json::json!({
         "command": format!("dynav report --model {} --episodes {} --seed {}", args.model.display(), args.episodes, args.seed),
         "commit": commit,
         "dirty": dirty,
         "methods": methods.iter().map(|m| serde_json::json!({ "name": m.name, "results": m.results })).collect::<Vec<_>>(),
         "table_iv": sweep.iter().map(|(s, r)| serde_json::json!({ "mean_speed": s, "result": r })).collect::<Vec<_>>(),
+        "ball_dodge": ball_dodge,
     });
     write_file(&out.join("results.json"), &serde_json::to_string_pretty(&json)?)
 }

@@ -168,6 +168,11 @@ pub struct WorkerArgs {
     pub metrics: dynav_cli::MetricsArgs,
 }
 
+/// `--scenarios` items: `1`..`5`, `s1`..`s5`, `dodge-hover-V`, `dodge-fly-V`.
+fn parse_scenario(s: &str) -> Result<Scenario, String> {
+    s.parse::<Scenario>().map_err(|e| e.to_string())
+}
+
 /// Evaluate a model on the benchmark scenarios (Table III).
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -183,9 +188,11 @@ pub struct EvalArgs {
     /// Episodes per scenario.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
-    /// Scenarios, comma-separated.
-    #[arg(long, default_value = "1,2,3,4,5", value_delimiter = ',')]
-    pub scenarios: Vec<u8>,
+    /// Scenarios, comma-separated: benchmarks 1..5 (or s1..s5), and ball-dodge trials
+    /// dodge-hover-V / dodge-fly-V (balls thrown at V m/s at a hovering or a flying drone; paper
+    /// Sec. IV-C; success = every ball dodged).
+    #[arg(long, default_value = "1,2,3,4,5", value_delimiter = ',', value_parser = parse_scenario)]
+    pub scenarios: Vec<Scenario>,
     /// Base of the fixed seed set.
     #[arg(long, default_value_t = 1000)]
     pub seed: u64,
@@ -525,8 +532,8 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed)
     };
     let mut plots = Vec::new();
-    if let Some(s) = args.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
-        bail!("--scenarios: {s} is not a benchmark scenario (1..5)");
+    if let Some(s) = args.scenarios.iter().find(|s| !matches!(s, Scenario::Benchmark(_) | Scenario::Dodge(_))) {
+        bail!("--scenarios: {s} is not a benchmark scenario (1..5) or a ball-dodge trial");
     }
     let stop = Stop::new();
     let mut run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<Evaluation>>| -> Result<Vec<ScenarioResult>> {
@@ -534,9 +541,9 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         for &s in &args.scenarios {
             eprintln!("eval: scenario {s}, {} episodes ...", args.episodes);
             let started = std::time::Instant::now();
-            let Some(e) = f(Scenario::Benchmark(s))? else { break };
+            let Some(e) = f(s)? else { break };
             let rate = e.result.summary.success_rate * 100.0;
-            eprintln!("eval: s{s}: success {rate:.1}% ({:.1} s)", started.elapsed().as_secs_f64());
+            eprintln!("eval: {s}: success {rate:.1}% ({:.1} s)", started.elapsed().as_secs_f64());
             plots.extend(e.traces);
             results.push(e.result);
         }
@@ -548,11 +555,11 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         (format!("planner {name}"), results, serde_json::json!({ "planner": name }))
     } else {
         let Some(model_path) = &args.model else { bail!("give --model FILE or --planner NAME") };
-        let sets: Vec<EvalSet> = args.scenarios.iter().map(|&s| set_of(Scenario::Benchmark(s))).collect();
+        let sets: Vec<EvalSet> = args.scenarios.iter().map(|&s| set_of(s)).collect();
         eprintln!(
-            "eval: {} episodes on each of s{} ...",
+            "eval: {} episodes on each of {} ...",
             args.episodes,
-            args.scenarios.iter().map(u8::to_string).collect::<Vec<_>>().join(", s")
+            args.scenarios.iter().map(Scenario::to_string).collect::<Vec<_>>().join(", ")
         );
         let (name, evals) = evaluate_model_file(model_path, &sets, &stop, &rt, |e| {
             eprintln!("eval: {}: success {:.1}%", e.result.scenario, e.result.summary.success_rate * 100.0)

@@ -156,12 +156,51 @@ pub fn table_iv(ours: &str, rows: &[(f64, ScenarioResult)]) -> String {
     s
 }
 
+/// The ball-dodge table (paper Sec. IV-C): per ball speed, each method's dodge rate (trials in
+/// which every ball passed without a hit) with its 95 % Wilson interval. `rows` are (ball speed
+/// in m/s, one result per name of `methods`, in that order).
+pub fn dodge_table(methods: &[String], rows: &[(u8, Vec<ScenarioResult>)]) -> String {
+    let mut s = String::from("| ball speed |");
+    for m in methods {
+        let _ = write!(s, " {m} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(methods.len()));
+    s.push('\n');
+    for (speed, results) in rows {
+        let _ = write!(s, "| {speed} m/s |");
+        for r in results {
+            let (lo, hi) = r.success_interval();
+            let _ = write!(s, " {:.0} % [{:.0}, {:.0}] |", r.summary.success_rate * 100.0, lo * 100.0, hi * 100.0);
+        }
+        s.push('\n');
+    }
+    s
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::eval::Processing;
     use dynav_sim::service::aggregate;
+
+    #[test]
+    fn the_dodge_table_has_a_row_per_speed_and_a_column_per_method() {
+        let names = vec!["PPO".to_string(), "`hover` planner".to_string()];
+        let rows = vec![
+            (2, vec![result("dodge-hover-2", 98, 100), result("dodge-hover-2", 0, 100)]),
+            (8, vec![result("dodge-hover-8", 50, 100), result("dodge-hover-8", 0, 100)]),
+        ];
+        let t = dodge_table(&names, &rows);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines[0], "| ball speed | PPO | `hover` planner |");
+        assert_eq!(lines[1], "|---|---|---|");
+        // Wilson intervals by hand: 98/100 -> [93.0, 99.4] %, 0/100 -> [0, 3.7] %, 50/100 -> [40.4, 59.6] %.
+        assert_eq!(lines[2], "| 2 m/s | 98 % [93, 99] | 0 % [0, 4] |");
+        assert_eq!(lines[3], "| 8 m/s | 50 % [40, 60] | 0 % [0, 4] |");
+        assert_eq!(lines.len(), 4);
+    }
 
     fn result(scenario: &str, successes: usize, n: usize) -> ScenarioResult {
         let mut r = ScenarioResult {

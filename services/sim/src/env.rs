@@ -11,7 +11,7 @@ use crate::config::{LidarPattern, SimConfig};
 use crate::dynamics::{QuadParams, Quadrotor};
 use crate::lidar::Lidar;
 use crate::reward::{self, DynamicView, RewardInput, RewardTerms};
-use crate::scenario::{self, Motion, Scenario};
+use crate::scenario::{self, Motion, Scenario, Throw};
 use crate::world::{Surface, World};
 use crate::SimError;
 use dynav_proto::encoder::ObstacleEncoder;
@@ -127,6 +127,10 @@ pub struct Env {
     dyn_views: Vec<DynamicView>,
     finished: bool,
     profile: Option<Profile>,
+    /// Ball dodge: the balls still to release, by release time, and when the trial ends.
+    throws: Vec<Throw>,
+    next_throw: usize,
+    trial_end: f32,
 }
 
 /// Time spent in each part of [`Env::step`] while profiling is on (see [`Env::set_profiling`]).
@@ -194,6 +198,9 @@ impl Env {
             dyn_views: Vec::new(),
             finished: false,
             profile: None,
+            throws: layout.throws,
+            next_throw: 0,
+            trial_end: f32::INFINITY,
         };
         env.begin_episode();
         Ok(env)
@@ -209,6 +216,7 @@ impl Env {
         self.motion = layout.motion;
         self.start = layout.start;
         self.goal = layout.goal;
+        self.throws = layout.throws;
         self.begin_episode();
         if let (Some(p), Some(t0)) = (self.profile.as_mut(), t0) {
             p.reset_ns += t0.elapsed().as_nanos() as u64;
@@ -242,12 +250,30 @@ impl Env {
         self.hit = None;
         self.episode_return = 0.0;
         self.finished = false;
+        self.next_throw = 0;
+        self.trial_end = f32::INFINITY;
         self.sense();
     }
 
     fn goal_distance(&self) -> f32 {
         let p = self.drone.pos;
         ((self.goal[0] - p[0]).powi(2) + (self.goal[1] - p[1]).powi(2)).sqrt()
+    }
+
+    /// Ball dodge: releases the balls whose time has come, aimed at where the drone is going.
+    fn release_due_throws(&mut self) {
+        while let Some(t) = self.throws.get(self.next_throw).copied() {
+            if self.time + 1e-6 < t.at_s {
+                break;
+            }
+            let d = &self.drone;
+            let (pos, vel) = t.release([d.pos[0], d.pos[1]], [d.vel[0], d.vel[1]], self.goal);
+            self.world.add_dynamic(pos, d.pos[2], vel, t.radius);
+            self.world.sync_colliders();
+            self.next_throw += 1;
+            let end = self.time + t.flight_s() + scenario::DODGE_PASS_S;
+            self.trial_end = if self.trial_end.is_finite() { self.trial_end.max(end) } else { end };
+        }
     }
 
     /// Distance from the drone's surface to the nearest obstacle surface (static or dynamic, in
@@ -309,6 +335,7 @@ impl Env {
             scenario::advance_dynamics(&mut self.world, &self.motion, dt, drone_xy, &mut self.rng);
             lap(&mut self.profile, &mut t, |p| &mut p.motion_ns);
             self.time += dt;
+            self.release_due_throws();
             self.path += ((self.drone.pos[0] - before[0]).powi(2) + (self.drone.pos[1] - before[1]).powi(2)).sqrt();
             let clearance = self.clearance();
             self.min_clearance = self.min_clearance.min(clearance.max(0.0));
@@ -318,7 +345,14 @@ impl Env {
                 self.hit = Some(self.world.nearest_surface(p, z));
                 break;
             }
-            if self.goal_distance() <= self.cfg.goal.reach_radius {
+            if let Scenario::Dodge(_) = self.scenario {
+                // A dodge trial succeeds when its balls have passed without a hit; reaching the
+                // goal (where a hovering drone starts) ends nothing.
+                if self.next_throw == self.throws.len() && self.time >= self.trial_end {
+                    succeeded = true;
+                    break;
+                }
+            } else if self.goal_distance() <= self.cfg.goal.reach_radius {
                 if self.reached_at.is_none() {
                     self.reached_at = Some((self.time, self.path));
                 }
@@ -632,5 +666,57 @@ mod tests {
         assert_eq!(cmd, [env.goal()[0] - d.pos[0], env.goal()[1] - d.pos[1]]);
         assert!(map.iter().any(|&v| v < 1.0), "the walls or obstacles show up within 10 m");
         assert!(map.iter().all(|&v| (0.0..=1.0).contains(&v)));
+    }
+
+    /// Ball dodge: a drone that holds still is hit by every throw (the aim error is smaller than
+    /// any ball's radius plus the drone's); one that steps aside when a ball comes dodges it and
+    /// the trial ends a moment after the ball's flight time, as a success.
+    #[test]
+    fn in_a_dodge_trial_a_still_drone_is_hit_and_one_that_steps_aside_is_not() {
+        use crate::scenario::Dodge;
+        let cfg = Arc::new(SimConfig::default());
+        let sc = Scenario::Dodge(Dodge { speed: 4, flying: false });
+        let (mut hit, mut dodged) = (0, 0);
+        for seed in 0..20u64 {
+            let mut still = Env::new(cfg.clone(), sc, seed).unwrap();
+            let m = loop {
+                if let Some(m) = still.step([0.0, 0.0]).metrics {
+                    break m;
+                }
+            };
+            assert_eq!((m.outcome, m.hit), (Outcome::Collision, Some(Surface::Dynamic)), "seed {seed}");
+            hit += 1;
+
+            let mut evader = Env::new(cfg.clone(), sc, seed).unwrap();
+            let m = loop {
+                // Full acceleration across the path of a ball that still comes and would pass
+                // within 0.8 m; else brake.
+                let (d, v) = (evader.drone().pos, evader.drone().vel);
+                let coming = evader.world().dynamics.iter().find_map(|b| {
+                    let (rx, ry) = (d[0] - b.pos[0], d[1] - b.pos[1]);
+                    let n = b.vel[0].hypot(b.vel[1]).max(1e-6);
+                    let (ux, uy) = (b.vel[0] / n, b.vel[1] / n);
+                    let lateral = rx * uy - ry * ux;
+                    (rx * ux + ry * uy > 0.0 && lateral.abs() < 0.8).then_some((lateral, ux, uy))
+                });
+                let action = match coming {
+                    Some((lateral, ux, uy)) => {
+                        let side = if lateral >= 0.0 { 1.0 } else { -1.0 };
+                        [side * uy, -side * ux]
+                    }
+                    None => [(-v[0]).clamp(-1.0, 1.0), (-v[1]).clamp(-1.0, 1.0)],
+                };
+                if let Some(m) = evader.step(action).metrics {
+                    break m;
+                }
+            };
+            if m.outcome == Outcome::Success {
+                dodged += 1;
+                let last = evader.throws.iter().map(|t| t.at_s + t.flight_s()).fold(0.0f32, f32::max);
+                assert!((m.time_s - (last + crate::scenario::DODGE_PASS_S)).abs() < 0.06, "seed {seed}: {}", m.time_s);
+            }
+        }
+        assert_eq!(hit, 20);
+        assert!(dodged >= 15, "the evader dodged {dodged} of 20");
     }
 }

@@ -1,4 +1,5 @@
-//! Episode generators: the paper's training arena and the five benchmark scenarios of Table III.
+//! Episode generators: the paper's training arena, the five benchmark scenarios of Table III, and
+//! the ball dodge of the paper's Sec. IV-C.
 
 use crate::config::{ArenaConfig, SimConfig};
 use crate::world::{StaticShape, World};
@@ -16,7 +17,67 @@ pub enum Scenario {
     /// Training: the paper's arena mixed with benchmark-like wandering worlds of random density
     /// (`[mix]` of the sim config).
     Mix,
+    /// Ball dodge (paper Sec. IV-C): balls thrown at the drone, which hovers at its goal or flies
+    /// to it; an episode succeeds when every ball has passed without a hit.
+    Dodge(Dodge),
 }
+
+/// A ball-dodge trial: one or two balls (equally likely) of radius 0.1-0.3 m, thrown from 3-10 m
+/// at `speed` m/s towards where the drone will be, with an aim error of up to 0.1 m (less than
+/// any ball's radius plus the drone's: a drone that does not move is hit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Dodge {
+    /// Speed of the balls, m/s.
+    pub speed: u8,
+    /// `false`: the drone hovers at its goal (start = goal) and the balls come after 1 s;
+    /// `true`: it flies to a goal 20 m away and the balls come after 2 s, aimed ahead of it.
+    pub flying: bool,
+}
+
+/// One thrown ball of a dodge trial, drawn with the layout and released during the episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Throw {
+    /// Release time after the episode start, s.
+    pub at_s: f32,
+    /// Distance from the aim point at release, m.
+    pub distance: f32,
+    /// Direction the ball comes from, seen from the aim point, rad.
+    pub bearing: f32,
+    /// Ball speed, m/s.
+    pub speed: f32,
+    /// Ball radius, m.
+    pub radius: f32,
+    /// Aim error: the aim point's offset from the drone's predicted position, m.
+    pub miss: [f32; 2],
+}
+
+impl Throw {
+    /// Flight time from release to the aim point, s.
+    pub fn flight_s(&self) -> f32 {
+        self.distance / self.speed.max(1e-3)
+    }
+
+    /// The ball at release, for a drone at `position` with horizontal `velocity` flying to
+    /// `goal`: aimed (up to [`Throw::miss`]) at where the drone will be after the flight time
+    /// at its current velocity, but not past its goal. Returns (position, velocity).
+    pub fn release(&self, position: [f32; 2], velocity: [f32; 2], goal: [f32; 2]) -> ([f32; 2], [f32; 2]) {
+        let tau = self.flight_s();
+        let mut aim = [position[0] + velocity[0] * tau, position[1] + velocity[1] * tau];
+        let to_goal = [goal[0] - position[0], goal[1] - position[1]];
+        let beyond = [aim[0] - goal[0], aim[1] - goal[1]];
+        if to_goal[0] * beyond[0] + to_goal[1] * beyond[1] > 0.0 {
+            aim = goal;
+        }
+        let aim = [aim[0] + self.miss[0], aim[1] + self.miss[1]];
+        let (sb, cb) = self.bearing.sin_cos();
+        ([aim[0] + self.distance * cb, aim[1] + self.distance * sb], [-cb * self.speed, -sb * self.speed])
+    }
+}
+
+/// Side of the ball-dodge arena, m (no static obstacles; balls start up to 10 m from the aim).
+pub const DODGE_SIDE: f32 = 30.0;
+/// Time after the last ball's flight time at which a dodge trial ends, s.
+pub const DODGE_PASS_S: f32 = 1.5;
 
 /// How the dynamic obstacles of a world move.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,6 +90,8 @@ pub enum Motion {
         /// Probability of aiming at the drone.
         aim_probability: f32,
     },
+    /// Ball dodge: straight lines at constant speed, through the walls and away.
+    Thrown,
     /// Benchmark: random speeds and continually changing headings; bounce off walls and static
     /// obstacles.
     Wander {
@@ -54,12 +117,29 @@ impl std::str::FromStr for Scenario {
         match s.trim().to_ascii_lowercase().as_str() {
             "train" | "training" => Ok(Scenario::Training),
             "mix" => Ok(Scenario::Mix),
+            other if other.starts_with("dodge-") => {
+                let bad = || {
+                    SimError::Config(format!(
+                        "unknown scenario {s:?}: a ball dodge is dodge-hover-V or dodge-fly-V, V the balls' speed in m/s (1..20)"
+                    ))
+                };
+                let (mode, speed) = other["dodge-".len()..].split_once('-').ok_or_else(bad)?;
+                let flying = match mode {
+                    "hover" => false,
+                    "fly" => true,
+                    _ => return Err(bad()),
+                };
+                match speed.parse::<u8>() {
+                    Ok(v @ 1..=20) => Ok(Scenario::Dodge(Dodge { speed: v, flying })),
+                    _ => Err(bad()),
+                }
+            }
             other => {
                 let digits = other.trim_start_matches("scenario").trim_start_matches('s');
                 match digits.parse::<u8>() {
                     Ok(n @ 1..=5) => Ok(Scenario::Benchmark(n)),
                     _ => Err(SimError::Config(format!(
-                        "unknown scenario {s:?}: expected train, mix, or 1..5 (also s1..s5)"
+                        "unknown scenario {s:?}: expected train, mix, 1..5 (also s1..s5), dodge-hover-V or dodge-fly-V"
                     ))),
                 }
             }
@@ -73,6 +153,7 @@ impl std::fmt::Display for Scenario {
             Scenario::Training => write!(f, "train"),
             Scenario::Mix => write!(f, "mix"),
             Scenario::Benchmark(n) => write!(f, "s{n}"),
+            Scenario::Dodge(d) => write!(f, "dodge-{}-{}", if d.flying { "fly" } else { "hover" }, d.speed),
         }
     }
 }
@@ -88,6 +169,8 @@ pub struct Layout {
     pub goal: [f32; 2],
     /// Motion model of the dynamic obstacles.
     pub motion: Motion,
+    /// Balls to throw during the episode (ball dodge only), by release time.
+    pub throws: Vec<Throw>,
 }
 
 fn uniform<R: Rng>(rng: &mut R, r: [f32; 2]) -> f32 {
@@ -158,6 +241,31 @@ fn wander(speed: [f32; 2]) -> Motion {
     Motion::Wander { speed, turn_rate: 1.5, change_s: [0.5, 2.0] }
 }
 
+/// A ball-dodge layout: an empty arena, the start and goal, and the throws.
+fn dodge<R: Rng>(d: Dodge, rng: &mut R) -> Layout {
+    let (start, goal, at_s) = if d.flying { ([-10.0, 0.0], [10.0, 0.0], 2.0) } else { ([0.0, 0.0], [0.0, 0.0], 1.0) };
+    let speed = f32::from(d.speed);
+    // Flying, a ball from far away would be aimed past the goal: at most 3 s of flight.
+    let far = if d.flying { (speed * 3.0).clamp(3.0, 10.0) } else { 10.0 };
+    let first = rng.random_range(0.0..TAU);
+    let n = if rng.random_bool(0.5) { 1 } else { 2 };
+    let throws = (0..n)
+        .map(|k| {
+            let bearing = if k == 0 { first } else { first + rng.random_range(PI / 3.0..5.0 * PI / 3.0) };
+            let (m, a) = (rng.random_range(0.0f32..0.1), rng.random_range(0.0..TAU));
+            Throw {
+                at_s,
+                distance: rng.random_range(3.0..=far),
+                bearing,
+                speed,
+                radius: rng.random_range(0.1..=0.3),
+                miss: [m * a.cos(), m * a.sin()],
+            }
+        })
+        .collect();
+    Layout { world: World::new(DODGE_SIDE), start, goal, motion: Motion::Thrown, throws }
+}
+
 /// Draws an episode layout for `scenario`.
 pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Result<Layout, SimError> {
     let a = &cfg.arena;
@@ -190,6 +298,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
                 let (dy, st) = BENCHMARK_COUNTS[(k.clamp(1, 5) - 1) as usize];
                 (BENCHMARK_SIDE, st, dy, wander(cfg.benchmark.dynamic_speed), BENCHMARK_MIN_GOAL_DISTANCE)
             }
+            Scenario::Dodge(d) => return Ok(dodge(d, rng)),
         };
         let mut world = World::new(side);
         for _ in 0..n_static {
@@ -204,6 +313,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
         for _ in 0..n_dynamic {
             let radius = 0.5 * uniform(rng, a.dynamic_size);
             match motion {
+                Motion::Thrown => {}
                 Motion::EdgeSpawn { speed, aim_probability } => {
                     let (pos, dir) = edge_spawn(world.half, radius, start, aim_probability, rng);
                     let v = uniform(rng, speed);
@@ -226,7 +336,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
             }
         }
         world.sync_colliders();
-        return Ok(Layout { world, start, goal, motion });
+        return Ok(Layout { world, start, goal, motion, throws: Vec::new() });
     }
     Err(SimError::Config(format!(
         "could not place start and goal in scenario {scenario} after 50 layouts: too many obstacles for the arena"
@@ -245,6 +355,7 @@ pub fn advance_dynamics<R: Rng>(world: &mut World, motion: &Motion, dt: f32, dro
         let mut next = [pos[0] + vel[0] * dt, pos[1] + vel[1] * dt];
         let mut vel = vel;
         match *motion {
+            Motion::Thrown => {}
             Motion::EdgeSpawn { speed, aim_probability } => {
                 if next[0].abs() > half - r || next[1].abs() > half - r {
                     let (p, dir) = edge_spawn(half, r, drone, aim_probability, rng);
@@ -299,6 +410,66 @@ mod tests {
         assert_eq!("s5".parse::<Scenario>().unwrap(), Scenario::Benchmark(5));
         assert!("6".parse::<Scenario>().is_err());
         assert!("fly".parse::<Scenario>().is_err());
+    }
+
+    #[test]
+    fn dodge_scenarios_parse_and_print_back() {
+        for (name, speed, flying) in [("dodge-hover-6", 6, false), ("dodge-fly-2", 2, true), ("DODGE-FLY-20", 20, true)]
+        {
+            let sc: Scenario = name.parse().unwrap();
+            assert_eq!(sc, Scenario::Dodge(Dodge { speed, flying }));
+            assert_eq!(sc.to_string(), name.to_ascii_lowercase());
+        }
+        for bad in ["dodge-hover-0", "dodge-hover-21", "dodge-run-5", "dodge-", "dodge-hover", "dodge-fly-x"] {
+            let e = bad.parse::<Scenario>().unwrap_err().to_string();
+            assert!(e.contains("dodge-hover-V"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_ball_is_released_towards_where_the_drone_will_be_but_not_past_its_goal() {
+        let t = Throw { at_s: 1.0, distance: 4.0, bearing: 0.0, speed: 4.0, radius: 0.2, miss: [0.0, 0.0] };
+        assert_eq!(t.flight_s(), 1.0);
+        // Hovering at the origin: from 4 m east, flying west at 4 m/s.
+        let (p, v) = t.release([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]);
+        assert_eq!((p, v), ([4.0, 0.0], [-4.0, 0.0]));
+        // Flying east at 2 m/s: aimed 2 m ahead (1 s of flight), with the aim error added.
+        let t2 = Throw { bearing: std::f32::consts::FRAC_PI_2, miss: [0.05, 0.0], ..t };
+        let (p, v) = t2.release([0.0, 0.0], [2.0, 0.0], [10.0, 0.0]);
+        assert!((p[0] - 2.05).abs() < 1e-5 && (p[1] - 4.0).abs() < 1e-5, "{p:?}");
+        assert!(v[0].abs() < 1e-5 && (v[1] + 4.0).abs() < 1e-5, "{v:?}");
+        // So fast that it would be past the goal: aimed at the goal.
+        let (p, _) = t.release([0.0, 0.0], [20.0, 0.0], [10.0, 0.0]);
+        assert!((p[0] - 14.0).abs() < 1e-5 && p[1].abs() < 1e-5, "{p:?}");
+    }
+
+    #[test]
+    fn dodge_layouts_throw_one_or_two_balls_from_3_to_10_m() {
+        let cfg = SimConfig::default();
+        let mut counts = [0usize; 3];
+        for seed in 0..200u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let flying = seed % 2 == 1;
+            let l = generate(Scenario::Dodge(Dodge { speed: 2, flying }), &cfg, &mut rng).unwrap();
+            assert!(l.world.statics.is_empty() && l.world.dynamics.is_empty());
+            assert_eq!(l.motion, Motion::Thrown);
+            counts[l.throws.len()] += 1;
+            for t in &l.throws {
+                assert_eq!(t.speed, 2.0);
+                assert!((0.1..=0.3).contains(&t.radius));
+                // Flying, at most 3 s of flight: 6 m at 2 m/s.
+                assert!(t.distance >= 3.0 && t.distance <= if flying { 6.0 } else { 10.0 }, "{t:?}");
+                assert!(t.miss[0].hypot(t.miss[1]) < 0.1 + 1e-6);
+                assert_eq!(t.at_s, if flying { 2.0 } else { 1.0 });
+            }
+            if let [a, b] = l.throws.as_slice() {
+                let d = (b.bearing - a.bearing).rem_euclid(TAU);
+                assert!((PI / 3.0 - 1e-4..=5.0 * PI / 3.0 + 1e-4).contains(&d), "two balls 60..300 degrees apart");
+            }
+            assert_eq!(l.goal == l.start, !flying);
+        }
+        assert_eq!(counts[0], 0);
+        assert!(counts[1] > 70 && counts[2] > 70, "{counts:?}");
     }
 
     #[test]
@@ -371,6 +542,7 @@ mod tests {
         for _ in 0..400 {
             let l = generate(Scenario::Mix, &cfg, &mut rng).unwrap();
             match l.motion {
+                Motion::Thrown => panic!("mix draws no ball dodge"),
                 Motion::EdgeSpawn { .. } => {
                     arena += 1;
                     assert_eq!(l.world.dynamics.len() as u32, cfg.arena.dynamic_count);
