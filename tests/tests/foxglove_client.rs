@@ -225,6 +225,47 @@ fn a_foxglove_client_sees_what_dynav_replay_publishes() {
     assert_eq!(pc.header.frame_id, "agent0/body");
 }
 
+/// `dynav view`: a viewer's own participant, connected to a running `dynav sim` the way a ground
+/// viewer connects to the router, serves what it sees; SIGTERM stops it cleanly with a summary.
+#[test]
+fn dynav_view_serves_another_processes_traffic() {
+    dynav_tests::foxglove_client();
+    let dynav = dynav_tests::dynav_binary();
+    let dir = TempDir::new("dynav-foxglove-view");
+    let zport = free_loopback_port().expect("free port");
+    let ep = format!("tcp/127.0.0.1:{zport}");
+    let mut sim =
+        Daemon::start("sim", Command::new(&dynav).args(["sim", "--agents", "1", "--listen", &ep]), dir.path());
+    wait_for_line(&mut sim, "dynav sim running");
+    let port = free_loopback_port().expect("free port");
+    let url = format!("ws://127.0.0.1:{port}");
+    let mut view = Daemon::start(
+        "view",
+        Command::new(&dynav).args(["view", "--connect", &ep, "--foxglove", &format!("127.0.0.1:{port}")]),
+        dir.path(),
+    );
+    wait_for_line(&mut view, &format!("Foxglove WebSocket on {url}"));
+    let report = foxglove_report(&url, 5, &mut view);
+    view.assert_running();
+    let status = view.stop("TERM", Duration::from_secs(20));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "dynav view did not stop cleanly on SIGTERM: {status:?}\n{}",
+        view.log()
+    );
+    assert!(view.log().contains("samples forwarded"), "no summary: {}", view.log());
+    sim.stop("INT", Duration::from_secs(20));
+    assert_eq!(report["errors"], serde_json::json!([]), "{report:#}");
+    assert_eq!(report["serverInfo"]["name"], "dynav view");
+    let topics = report["topics"].as_object().expect("topics");
+    for topic in [AgentTopic::Points, AgentTopic::Scene, AgentTopic::Flight, AgentTopic::Tf] {
+        let name = format!("/{}", keys::agent(0, topic).expect("key"));
+        let t = topics.get(&name).unwrap_or_else(|| panic!("{name} not advertised: {report:#}"));
+        assert_eq!(t["schemaName"], topic.ros_type());
+        assert!(t["messages"].as_u64().unwrap_or(0) >= 1, "{name}: {t}");
+    }
+}
+
 #[test]
 fn layout_topics_are_cut_before_message_paths() {
     let v = serde_json::json!({

@@ -152,6 +152,44 @@ fn start(
     Ok(Foxglove { addr, forwarder: Some(forwarder), server: Some(server), session: own })
 }
 
+/// `dynav view`: the bus, live, in Foxglove, and nothing else: a viewer's own participant (e.g.
+/// a client of the ground router, with an `observers` certificate when the router enforces
+/// access control) that serves what it sees on a local Foxglove WebSocket. Watch a drone or a
+/// cluster from the ground without a viewer port on the drone and without a second copy of the
+/// streams over Wi-Fi per viewer.
+#[derive(Args, Debug, Clone)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub zenoh: crate::ZenohArgs,
+    /// Where to serve the Foxglove WebSocket, e.g. 127.0.0.1:8765.
+    #[arg(long = "foxglove", value_name = "ADDR", default_value = "127.0.0.1:8765")]
+    pub foxglove: SocketAddr,
+}
+
+/// Runs `dynav view` until SIGINT or SIGTERM.
+///
+/// # Errors
+/// If the session does not open or the address cannot be listened on.
+pub fn run_view(args: ViewArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    let stop = crate::signals::stop_on_signals("stopping", crate::signals::Repeat::Abort);
+    let session = rt.block_on(bus::open(&args.zenoh.to_bus()))?;
+    let fox = FoxgloveArgs { foxglove: Some(args.foxglove) }.serve_on(&session, "dynav view", &stop)?;
+    if let Some(f) = &fox {
+        eprintln!("dynav view: Foxglove WebSocket on ws://{} (Ctrl-C or SIGTERM stops)", f.addr());
+    }
+    stop.wait();
+    let (stats, forwarded) = fox.as_ref().map(|f| (f.stats(), f.forward_stats())).unwrap_or_default();
+    drop(fox);
+    rt.block_on(async {
+        let _ = session.close().await;
+    });
+    eprintln!(
+        "dynav view: {} channels, {} samples forwarded, {} messages sent to viewers, {} dropped for slow viewers",
+        forwarded.channels, forwarded.forwarded, stats.sent, stats.dropped
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

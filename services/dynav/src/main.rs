@@ -55,6 +55,9 @@ enum Command {
     Record(record_cmd::RecordArgs),
     /// Republish a recording on the bus with its original timing (or scaled).
     Replay(record_cmd::ReplayArgs),
+    /// Watch the bus live in Foxglove: a participant of its own (e.g. a client of the ground
+    /// router) serving every typed topic it sees on a local Foxglove WebSocket.
+    View(dynav_cli::foxglove::ViewArgs),
     /// Summarise a recording: duration, channels, metadata, problems; --recover repairs it.
     Inspect(record_cmd::InspectArgs),
     /// Benchmarks that print a table.
@@ -229,6 +232,7 @@ fn main() -> Result<()> {
         Command::Sitl(args) => sitl_cmd::run_sitl(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
         Command::Replay(args) => record_cmd::replay(args),
+        Command::View(args) => dynav_cli::foxglove::run_view(args, runtime()?),
         Command::Inspect(args) => record_cmd::inspect(args),
         Command::Bench { what: BenchWhat::Record(args) } => record_cmd::bench(args),
     }
