@@ -194,7 +194,10 @@ fn write(
         pictures.push(name);
     }
     let commit = git(&["rev-parse", "--short", "HEAD"]).unwrap_or_else(|| "unknown".into());
-    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+    // Changes to the sources, not to the report's own output (written just before this).
+    let exclude = format!(":(exclude){}", out.display());
+    let dirty =
+        git(&["status", "--porcelain", "--untracked-files=no", "--", ".", &exclude]).is_some_and(|s| !s.is_empty());
     let mut md = String::new();
     let _ = writeln!(md, "# Results: the paper's Table III and Table IV, measured here\n");
     let _ = writeln!(
