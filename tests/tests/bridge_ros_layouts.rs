@@ -8,7 +8,10 @@ use dynav_bridge::ros::RosLayout;
 use dynav_proto::bus::{self, BusConfig};
 use dynav_proto::cdr;
 use dynav_proto::encoder::{EncoderConfig, ObstacleEncoder};
+use dynav_proto::msg::dynav_msgs::FlightState;
 use dynav_proto::msg::sensor_msgs::Image;
+use dynav_proto::msg::tf2_msgs::TFMessage;
+use dynav_proto::msg::visualization_msgs::MarkerArray;
 use nalgebra::{UnitQuaternion, Vector3};
 use std::process::Command;
 use std::time::Duration;
@@ -45,6 +48,9 @@ async fn map_through_the_bridge(layout: RosLayout, kind: &str) -> (Vec<f32>, Vec
     cfg.mavlink.listen = "127.0.0.1:0".into();
     let bridge = dynav_bridge::bridge::start(&session, cfg).await.expect("bridge");
     let maps = session.declare_subscriber(dynav_proto::keys::agent_obs_map(0).expect("key")).await.expect("sub");
+    let tfs = session.declare_subscriber(dynav_proto::keys::agent_tf(0).expect("key")).await.expect("sub");
+    let flights = session.declare_subscriber(dynav_proto::keys::agent_flight(0).expect("key")).await.expect("sub");
+    let scenes = session.declare_subscriber(dynav_proto::keys::agent_scene(0).expect("key")).await.expect("sub");
     let python = dynav_tests::python();
     let script = dynav_tests::workspace_root().join("tests/python/ros_sensor_publisher.py");
     let kind = kind.to_string();
@@ -60,6 +66,26 @@ async fn map_through_the_bridge(layout: RosLayout, kind: &str) -> (Vec<f32>, Vec
         last = cdr::decode::<Image>(&s.payload().to_bytes()).ok();
     }
     let got = last.expect("an obs_map").to_mono_f32().expect("32FC1");
+    // What a viewer needs: the transform that places the lidar's frame at the odometry's pose,
+    // the flight state and the drone in the scene.
+    let newest = |sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>| {
+        let mut last = None;
+        while let Ok(Some(s)) = sub.try_recv() {
+            last = Some(s.payload().to_bytes().to_vec());
+        }
+        last
+    };
+    let tf: TFMessage = cdr::decode(&newest(&tfs).expect("a tf")).expect("TFMessage");
+    let t = &tf.transforms[0];
+    assert_eq!((t.header.frame_id.as_str(), t.child_frame_id.as_str()), ("world", "livox_frame"));
+    let tr = t.transform.translation;
+    assert!((tr.x - f64::from(pos[0])).abs() < 1e-5 && (tr.y - f64::from(pos[1])).abs() < 1e-5, "{tr:?}");
+    assert!((t.transform.rotation.w - f64::from(att.w)).abs() < 1e-5, "{:?}", t.transform.rotation);
+    let flight: FlightState = cdr::decode(&newest(&flights).expect("a flight state")).expect("FlightState");
+    assert!((flight.speed - 0.5).abs() < 1e-5 && flight.clearance.is_nan(), "{flight:?}");
+    let scene: MarkerArray = cdr::decode(&newest(&scenes).expect("a scene")).expect("MarkerArray");
+    let drone = scene.markers.iter().find(|m| m.ns == "drone").expect("the drone in the scene");
+    assert!((drone.pose.position.x - f64::from(pos[0])).abs() < 1e-5);
     assert_eq!(
         bridge.stats().scans.load(std::sync::atomic::Ordering::Relaxed),
         frames as u64,

@@ -217,6 +217,8 @@ struct OdomState {
 struct Inputs {
     odom: Option<OdomState>,
     lidar_at: Option<Instant>,
+    /// The frame of the newest sub-scan (what the `tf` transform places in the world).
+    lidar_frame: Option<String>,
     encoder: ObstacleEncoder,
     goal: Option<[f32; 2]>,
     /// The newest finished policy query: when it was asked, and its answer (m/s^2, W).
@@ -265,6 +267,7 @@ impl Shared {
             inputs: Mutex::new(Inputs {
                 odom: None,
                 lidar_at: None,
+                lidar_frame: None,
                 encoder,
                 goal: cfg.goal,
                 policy: None,

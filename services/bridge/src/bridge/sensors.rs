@@ -83,6 +83,9 @@ fn on_points(sh: &Shared, payload: &[u8], odom_timeout: Duration) {
         let pos = V3::new(o.pos[0], o.pos[1], o.pos[2]);
         g.encoder.push(&points, &o.att, &pos);
         g.lidar_at = Some(Instant::now());
+        if g.lidar_frame.as_deref() != Some(cloud.header.frame_id.as_str()) {
+            g.lidar_frame = Some(cloud.header.frame_id.clone());
+        }
         sh.stats.scans.fetch_add(1, Ordering::Relaxed);
     }
     sh.scan_ready.notify_one();

@@ -6,8 +6,9 @@
 //! autopilot first, then OFFBOARD and arm, repeated until the heartbeat shows both. It also sends
 //! the companion heartbeat (1 Hz) and publishes `status` (on every transition and at 2 Hz),
 //! `accel_cmd` (the command actually sent, ENU), and at the control rate `obs_map`, `flight`
-//! (speed, command, nearest return) and `scene` (the drone, its velocity and its goal: the bridge
-//! knows no obstacles, the point cloud shows what it sees).
+//! (speed, command, nearest return), `scene` (the drone, its velocity and its goal: the bridge
+//! knows no obstacles, the point cloud shows what it sees) and `tf` (world -> the lidar's frame,
+//! from the odometry, which places the cloud in a 3-D viewer).
 
 use super::metrics::Ages;
 use super::{BridgeError, Inputs, Shared};
@@ -18,9 +19,10 @@ use dynav_proto::frames::enu_to_ned;
 use dynav_proto::mav::{self, Link};
 use dynav_proto::msg::dynav_msgs::AgentStatus;
 use dynav_proto::msg::dynav_msgs::FlightState;
-use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Vector3};
+use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Pose, Quaternion, TransformStamped, Vector3};
 use dynav_proto::msg::sensor_msgs::Image;
 use dynav_proto::msg::std_msgs::{now_ns, Header};
+use dynav_proto::msg::tf2_msgs::TFMessage;
 use dynav_proto::msg::visualization_msgs::{Marker, MarkerArray};
 use dynav_proto::{cdr, keys, scene};
 use std::sync::atomic::Ordering;
@@ -43,6 +45,8 @@ pub(super) struct Outputs {
     flight: Publisher<'static>,
     /// `dynav/agent/{id}/scene`, a stream.
     scene: Publisher<'static>,
+    /// `dynav/agent/{id}/tf`, a stream.
+    tf: Publisher<'static>,
 }
 
 impl Outputs {
@@ -67,6 +71,7 @@ impl Outputs {
             map: publ(keys::agent_obs_map(id), false)?,
             flight: publ(keys::agent_flight(id), false)?,
             scene: publ(keys::agent_scene(id), false)?,
+            tf: publ(keys::agent_tf(id), false)?,
         })
     }
 }
@@ -191,6 +196,9 @@ fn setpoint_loop(cfg: &BridgeConfig, sh: &Shared, link: &Link, out: &Outputs) {
                     put(&out.flight, &flight);
                     put(&out.scene, &view);
                 }
+                if let Some(tf) = lidar_transform(&g) {
+                    put(&out.tf, &tf);
+                }
             }
         }
         let now = Instant::now();
@@ -264,6 +272,20 @@ fn flight_and_scene(cfg: &BridgeConfig, g: &Inputs) -> Option<(FlightState, Mark
         markers.push(scene::goal(&h, goal, cfg.altitude.altitude, scene::GOAL_RADIUS));
     }
     Some((flight, MarkerArray { markers }))
+}
+
+/// World -> the newest sub-scan's frame, from the newest odometry (the lidar taken at the body's
+/// pose, as the encoder takes it); `None` before both.
+fn lidar_transform(g: &Inputs) -> Option<TFMessage> {
+    let (o, frame) = (g.odom.as_ref()?, g.lidar_frame.as_ref()?);
+    let q = o.att.quaternion();
+    let pose = Pose {
+        position: scene::point(o.pos),
+        orientation: Quaternion::new(f64::from(q.i), f64::from(q.j), f64::from(q.k), f64::from(q.w)),
+    };
+    Some(TFMessage {
+        transforms: vec![TransformStamped::from_pose(Header::new(now_ns(), "world"), frame.clone(), &pose)],
+    })
 }
 
 fn put<T: serde::Serialize>(p: &Publisher<'_>, msg: &T) {
