@@ -163,6 +163,7 @@ fn report_writes_the_tables_pictures_and_json() {
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
     let out = dynav()
         .args(["report", "--episodes", "2", "--envs", "2", "--planners", "straight", "--speeds", "2", "--traces", "1"])
+        .args(["--dodge-speeds", "5"])
         .arg("--model")
         .arg(&model)
         .arg("--out")
@@ -172,11 +173,18 @@ fn report_writes_the_tables_pictures_and_json() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(dir.path().join("README.md")).expect("README.md");
     assert!(md.contains("## Table III") && md.contains("## Table IV"), "{md}");
+    let (table_iii, rest) = md.split_once("## Table IV").expect("Table IV after Table III");
     // Our two methods and the paper's four per scenario.
-    assert_eq!(md.matches("| PPO `dynav-default` |").count(), 5, "{md}");
-    assert_eq!(md.matches("| `straight` planner |").count(), 5, "{md}");
-    assert_eq!(md.matches("| paper: FAPP |").count(), 5, "{md}");
-    assert!(md.contains("| 2 m/s |"), "{md}");
+    assert_eq!(table_iii.matches("| PPO `dynav-default` |").count(), 5, "{md}");
+    assert_eq!(table_iii.matches("| `straight` planner |").count(), 5, "{md}");
+    assert_eq!(table_iii.matches("| paper: FAPP |").count(), 5, "{md}");
+    assert!(rest.contains("| 2 m/s |"), "{md}");
+    // The ball dodge: a hovering and a flying table, one row for 5 m/s each, the model beside
+    // the baseline that keeps its course and fapp.
+    let (_, dodge) = rest.split_once("## Ball dodge").expect("the ball-dodge section");
+    assert_eq!(dodge.matches("| 5 m/s |").count(), 2, "{dodge}");
+    assert!(dodge.contains("| ball speed | PPO `dynav-default` | `hover` planner | `fapp` planner |"), "{dodge}");
+    assert!(dodge.contains("| ball speed | PPO `dynav-default` | `straight` planner | `fapp` planner |"), "{dodge}");
     let pics = std::fs::read_dir(dir.path().join("trajectories")).expect("trajectories").count();
     assert_eq!(pics, 5, "one traced episode per scenario");
     assert!(std::fs::read_to_string(dir.path().join("density.svg")).expect("density").contains("<polyline"));
@@ -185,4 +193,7 @@ fn report_writes_the_tables_pictures_and_json() {
     assert_eq!(v["methods"].as_array().map(Vec::len), Some(2));
     assert_eq!(v["methods"][0]["results"][0]["episodes"], 2);
     assert_eq!(v["table_iv"][0]["mean_speed"], 2.0);
+    assert_eq!(v["ball_dodge"][0]["mode"], "hovering");
+    assert_eq!(v["ball_dodge"][1]["rows"][0]["ball_speed"], 5);
+    assert_eq!(v["ball_dodge"][1]["rows"][0]["results"][0]["scenario"], "dodge-fly-5");
 }
