@@ -34,7 +34,7 @@ async fn stack(imp: Impairment) -> Stack {
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
     let gport = bus::free_loopback_port().expect("port");
     let ground = bus::open(&BusConfig::peer(vec![format!("tcp/127.0.0.1:{gport}")], vec![])).await.expect("ground");
-    let server = dynav_learner::local::start_server(&ground, "dynav-default", &model).await.expect("server");
+    let server = dynav_eval::serve_model(&ground, "dynav-default", &model).await.expect("server");
     let link = ImpairedLink::start(([127, 0, 0, 1], gport).into(), imp).await;
     let drone =
         bus::open(&BusConfig::peer(vec![], vec![format!("tcp/127.0.0.1:{}", link.port)])).await.expect("drone side");

@@ -57,7 +57,7 @@ async fn fly(seconds: f32, goal_after: f32, bridge_key: Option<&str>, px4_key: O
     .await
     .expect("session");
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
-    let srv = dynav_learner::local::start_server(&session, "dynav-default", &model).await.expect("policy server");
+    let srv = dynav_eval::serve_model(&session, "dynav-default", &model).await.expect("policy server");
     let dir = dynav_tests::TempDir::new("bridge-mavlink");
     let mut cfg = BridgeConfig::default();
     cfg.mavlink.listen = format!("127.0.0.1:{bport}");

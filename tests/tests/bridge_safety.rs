@@ -229,7 +229,7 @@ async fn a_foreign_sender_neither_redirects_the_stream_nor_is_believed() {
 /// The default policy served on `session`.
 async fn policy_server(session: &zenoh::Session) -> dynav_policy::server::Server {
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
-    dynav_learner::local::start_server(session, "dynav-default", &model).await.expect("policy server")
+    dynav_eval::serve_model(session, "dynav-default", &model).await.expect("policy server")
 }
 
 /// The time of the first transition to `mode` at or after `since`.

@@ -1,14 +1,14 @@
 //! `dynav report`: regenerates `docs/results/` (Table III with every baseline, the obstacle-speed
 //! sweep of Table IV, the ball dodge, the density chart and trajectory plots) from this build. Wiring only: the
-//! harness is `dynav_learner::eval`, the tables `dynav_learner::report`, the pictures
-//! `dynav_learner::plot`.
+//! harness is `dynav_eval::harness`, the tables `dynav_eval::report`, the pictures
+//! `dynav_eval::plot`.
 
 use crate::load_config;
 use anyhow::{Context, Result};
 use clap::Args;
-use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation};
-use dynav_learner::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
-use dynav_learner::report::{below_paper, dodge_table, table_iii, table_iv, Method};
+use dynav_eval::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
+use dynav_eval::report::{below_paper, dodge_table, table_iii, table_iv, Method};
+use dynav_eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation};
 use dynav_proto::stop::Stop;
 use dynav_sim::config::BenchmarkConfig;
 use dynav_sim::planner::Pilot;
@@ -154,16 +154,16 @@ fn write_file(path: &Path, text: &str) -> Result<()> {
 /// hovering and the flying drone.
 #[derive(Debug, Default)]
 struct Dodging {
-    hovering: (Vec<String>, Vec<(u8, Vec<dynav_learner::eval::ScenarioResult>)>),
-    flying: (Vec<String>, Vec<(u8, Vec<dynav_learner::eval::ScenarioResult>)>),
+    hovering: (Vec<String>, Vec<(u8, Vec<dynav_eval::ScenarioResult>)>),
+    flying: (Vec<String>, Vec<(u8, Vec<dynav_eval::ScenarioResult>)>),
 }
 
 fn write(
     args: &ReportArgs,
     methods: &[Method],
-    sweep: &[(f64, dynav_learner::eval::ScenarioResult)],
+    sweep: &[(f64, dynav_eval::ScenarioResult)],
     dodge: &Dodging,
-    traces: &[dynav_learner::plot::Trace],
+    traces: &[dynav_eval::plot::Trace],
     ours: &str,
 ) -> Result<()> {
     let out = &args.out;
@@ -184,7 +184,7 @@ fn write(
         .collect();
     series.push(Series { name: "paper: Ours".into(), points: (1..=5).zip(PAPER_SUCCESS).collect(), dashed: true });
     let fapp: Vec<(u8, f64)> =
-        dynav_learner::report::PAPER_TABLE_III.iter().zip(1u8..).map(|(rows, k)| (k, rows[1].eta / 100.0)).collect();
+        dynav_eval::report::PAPER_TABLE_III.iter().zip(1u8..).map(|(rows, k)| (k, rows[1].eta / 100.0)).collect();
     series.push(Series { name: "paper: FAPP".into(), points: fapp, dashed: true });
     write_file(&out.join("density.svg"), &density_svg(&series, "Table III: success against obstacle density"))?;
     let mut pictures = Vec::new();

@@ -164,7 +164,7 @@ async fn open_ground(policy: &PolicySource) -> Result<(Ground, PolicySource)> {
                 .meta()
                 .name
                 .clone();
-            let server = dynav_learner::local::start_server(&session, &name, model).await?;
+            let server = dynav_eval::serve_model(&session, &name, model).await?;
             Ok((Ground { session, server: Some(server) }, PolicySource::Remote { endpoint, name }))
         }
         PolicySource::Remote { endpoint: remote, name } => {

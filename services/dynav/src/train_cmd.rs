@@ -5,10 +5,11 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use dynav_cli::signals::{stop_on_signals, Repeat};
-use dynav_learner::eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation, Progress, ScenarioResult};
+use dynav_eval::plot::Trace;
+use dynav_eval::serve_model;
+use dynav_eval::{evaluate_model_file, evaluate_pilot, EvalSet, Evaluation, Progress, ScenarioResult};
 use dynav_learner::learner::{Learner, LearnerOptions, RunDir};
-use dynav_learner::local::{run_local, start_server};
-use dynav_learner::plot::Trace;
+use dynav_learner::local::run_local;
 use dynav_learner::train::TrainConfig;
 use dynav_learner::worker::{run_worker, WorkerSpec};
 use dynav_proto::bus;
@@ -221,7 +222,7 @@ pub struct EvalArgs {
 /// Writes each trace as `DIR/{scenario}-{seed}.svg` and the success-vs-density chart of
 /// `results` beside the paper's as `DIR/density.svg`.
 fn write_plots(dir: &std::path::Path, what: &str, results: &[ScenarioResult], traces: &[Trace]) -> Result<()> {
-    use dynav_learner::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
+    use dynav_eval::plot::{density_svg, trajectory_svg, Series, PAPER_SUCCESS};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let write = |name: String, text: String| {
         let p = dir.join(name);
@@ -401,7 +402,7 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let srv = if args.no_serve {
         None
     } else {
-        Some(rt.block_on(start_server(&session, &cfg.run.policy, &learner.run_dir().model()))?)
+        Some(rt.block_on(serve_model(&session, &cfg.run.policy, &learner.run_dir().model()))?)
     };
     eprintln!(
         "dynav train learner: run {:?} in {}, policy {:?} version {}{}; waiting for workers (dynav train worker --connect ...)",

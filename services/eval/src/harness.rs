@@ -3,9 +3,9 @@
 //! `episode_seed(seed, i, k)`), mean actions, the same metrics as `dynav sim`, and the measured
 //! per-decision processing time `t_p` of Table III.
 
+use crate::ask::{act_retrying, request_for};
 use crate::plot::Trace;
-use crate::train::TrainError;
-use crate::worker::{act_retrying, request_for};
+use crate::EvalError;
 use dynav_policy::model::PolicyModel;
 use dynav_policy::PolicyClient;
 use dynav_proto::msg::dynav_msgs::ActRequest;
@@ -135,7 +135,7 @@ pub struct Evaluation {
 /// [`TIMING_EVERY`]-th step, for `t_p`; its actions are not used.
 ///
 /// # Errors
-/// [`TrainError::Sim`] if the envs cannot be built, [`TrainError::Model`] if the timing model
+/// [`EvalError::Sim`] if the envs cannot be built, [`EvalError::Model`] if the timing model
 /// fails.
 pub fn evaluate(
     client: &PolicyClient,
@@ -143,7 +143,7 @@ pub fn evaluate(
     set: &EvalSet,
     stop: &Stop,
     mut timing: Option<&mut PolicyModel>,
-) -> Result<Option<Evaluation>, TrainError> {
+) -> Result<Option<Evaluation>, EvalError> {
     let a_max = set.sim.drone.a_max;
     let mut versions = [u64::MAX, 0];
     let mut retries = 0;
@@ -177,14 +177,14 @@ pub fn evaluate(
 /// comes. Returns the policy name and the evaluations (fewer than the sets if stopped).
 ///
 /// # Errors
-/// [`TrainError`] if ONNX Runtime, the model, the sessions, the server or an evaluation fail.
+/// [`EvalError`] if ONNX Runtime, the model, the sessions, the server or an evaluation fail.
 pub fn evaluate_model_file(
     model_path: &std::path::Path,
     sets: &[EvalSet],
     stop: &Stop,
     rt: &tokio::runtime::Runtime,
     mut progress: impl FnMut(&Evaluation),
-) -> Result<(String, Vec<Evaluation>), TrainError> {
+) -> Result<(String, Vec<Evaluation>), EvalError> {
     use dynav_proto::bus;
     dynav_policy::runtime::environment(None)?;
     let mut model = PolicyModel::from_file(model_path, &Default::default())?;
@@ -199,14 +199,14 @@ pub fn evaluate_model_file(
             let _ = a.close().await;
         })
     };
-    let srv = match rt.block_on(crate::local::start_server(&a, &name, model_path)) {
+    let srv = match rt.block_on(crate::serve_model(&a, &name, model_path)) {
         Ok(srv) => srv,
         Err(e) => {
             close(None);
             return Err(e);
         }
     };
-    let mut run = || -> Result<Vec<Evaluation>, TrainError> {
+    let mut run = || -> Result<Vec<Evaluation>, EvalError> {
         let client = PolicyClient::new(&b, &name, std::time::Duration::from_secs(5))?;
         let mut out = Vec::new();
         for set in sets {
@@ -231,8 +231,8 @@ fn ms(d: Duration) -> f64 {
 /// [`evaluate`] for a hand-written pilot instead of a served policy, on the same episodes.
 ///
 /// # Errors
-/// [`TrainError::Sim`] if the envs cannot be built.
-pub fn evaluate_pilot(pilot: &Pilot, set: &EvalSet, stop: &Stop) -> Result<Option<Evaluation>, TrainError> {
+/// [`EvalError::Sim`] if the envs cannot be built.
+pub fn evaluate_pilot(pilot: &Pilot, set: &EvalSet, stop: &Stop) -> Result<Option<Evaluation>, EvalError> {
     let pilot = pilot.clone().for_sim(&set.sim);
     let reads_map = pilot.reads_map();
     // One pilot per env: the FAPP-like one keeps tracks between decisions.
@@ -286,8 +286,8 @@ impl Run {
 /// [-1, 1]^2), or `None` to stop.
 fn run_episodes(
     set: &EvalSet,
-    mut act: impl FnMut(&VecEnv) -> Result<Option<Vec<[f32; 2]>>, TrainError>,
-) -> Result<Option<Run>, TrainError> {
+    mut act: impl FnMut(&VecEnv) -> Result<Option<Vec<[f32; 2]>>, EvalError>,
+) -> Result<Option<Run>, EvalError> {
     let envs = set.envs.clamp(1, set.episodes.max(1));
     let episodes = set.episodes;
     // Env i runs quota[i] episodes: the first `episodes % envs` envs one more.

@@ -1,7 +1,7 @@
 //! `dynav report`: the paper's Table III (and the obstacle-speed sweep of Table IV) measured by
 //! this project's harness, written as markdown with the paper's numbers beside ours.
 
-use crate::eval::ScenarioResult;
+use crate::harness::ScenarioResult;
 use dynav_sim::scenario::BENCHMARK_COUNTS;
 use std::fmt::Write;
 
@@ -182,7 +182,7 @@ pub fn dodge_table(methods: &[String], rows: &[(u8, Vec<ScenarioResult>)]) -> St
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::eval::Processing;
+    use crate::harness::Processing;
     use dynav_sim::service::aggregate;
 
     #[test]

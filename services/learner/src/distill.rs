@@ -629,9 +629,9 @@ pub fn run(
     stop: &Stop,
     mut on_line: impl FnMut(&IterationLog),
 ) -> Result<DistillSummary, TrainError> {
-    use crate::eval::{evaluate_model_file, EvalSet};
     use crate::export::{write_onnx, ExportMeta};
     use crate::learner::RunDir;
+    use dynav_eval::{evaluate_model_file, EvalSet};
     use dynav_sim::scenario::Scenario;
     use std::io::Write;
     let started = std::time::Instant::now();

@@ -13,12 +13,12 @@
 //! JSON object per update and per evaluation) and `curve.svg` (the learning curve).
 
 use crate::checkpoint::{Checkpoint, CheckpointMeta, RunCounters};
-use crate::eval::{evaluate, EvalSet, ScenarioResult};
 use crate::net::PolicyNet;
 use crate::ppo::{explained_variance, gae, RolloutBuffer, Trainer, UpdateStats, ValueNorm};
 use crate::train::{TrainConfig, TrainError};
 use crate::{curve, export_onnx, ExportMeta};
 use burn::tensor::Device;
+use dynav_eval::{evaluate, EvalSet, ScenarioResult};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{ZenohContext, ZenohError};
 use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};

@@ -14,7 +14,7 @@
 //!   publishing `RolloutChunk`s; [`learner`]: the learner service (chunks in, PPO updates,
 //!   `PolicyUpdate` and `TrainStats` out, checkpoints, JSONL log, periodic evaluation);
 //!   [`local`]: all of it in one process; [`train`]: the training config.
-//! * [`eval`]: deterministic evaluation on the benchmark scenarios with a fixed seed set;
+//! * evaluation is `dynav_eval`'s harness (the learner calls it for its periodic evaluations);
 //!   [`checkpoint`]: the checkpoint file; [`curve`]: the learning-curve SVG; [`bench`]: the
 //!   learner and whole-loop throughput table; [`distill`]: DAgger from a hand-written pilot into
 //!   the network, the start of a PPO fine-tune.
@@ -37,16 +37,13 @@ pub mod checkpoint;
 pub mod config;
 pub mod curve;
 pub mod distill;
-pub mod eval;
 pub mod export;
 pub mod learner;
 pub mod local;
 pub mod metrics;
 pub mod net;
-pub mod plot;
 pub mod ppo;
 pub mod probe;
-pub mod report;
 pub mod sitl;
 pub mod train;
 pub mod worker;

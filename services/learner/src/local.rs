@@ -6,27 +6,12 @@
 use crate::learner::{Learner, LearnerSummary};
 use crate::train::TrainError;
 use crate::worker::{run_worker, WorkerSpec};
-use dynav_policy::server::{self, ModelSource, Server, ServerConfig};
 use dynav_proto::bus;
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::vec_env::episode_seed;
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
-
-/// Starts a policy server for `name` from `model` on `session`, without file watching (updates
-/// come over the bus).
-///
-/// # Errors
-/// [`TrainError::Runtime`] if ONNX Runtime cannot be loaded, [`TrainError::Server`] if the
-/// model cannot be served.
-pub async fn start_server(session: &zenoh::Session, name: &str, model: &Path) -> Result<Server, TrainError> {
-    dynav_policy::runtime::environment(None)?;
-    let mut cfg = ServerConfig::new(vec![ModelSource { name: name.to_string(), path: model.to_path_buf() }]);
-    cfg.watch = None;
-    Ok(server::start(session, cfg).await?)
-}
 
 /// Runs `learner` with a policy server and `workers` rollout workers in this process until the
 /// budget or `stop`. `announce` gets a one-line description of the setup once it is up.
@@ -44,7 +29,7 @@ pub fn run_local(
     let cfg = learner.config().clone();
     let n_workers = workers.max(1);
     let (learner_session, worker_session, endpoint) = rt.block_on(bus::loopback_pair())?;
-    let srv = rt.block_on(start_server(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
+    let srv = rt.block_on(dynav_eval::serve_model(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
     announce(&format!(
         "run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; budget {} env steps",
         cfg.run.name,

@@ -8,13 +8,12 @@
 //! virtual drones' session listens on a drone port and reaches the ground; the bridges' session
 //! reaches both (Zenoh peers do not route for each other).
 
-use crate::eval::{evaluate, EvalSet};
-use crate::local::start_server;
 use crate::train::TrainError;
 use dynav_bridge::bridge::{self, BridgeError};
 use dynav_bridge::config::{BridgeConfig, ConfigError};
 use dynav_bridge::failsafe::Mode;
 use dynav_bridge::ros::RosLayout;
+use dynav_eval::{evaluate, serve_model, EvalSet};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{self, BusConfig, OpenError};
 use dynav_proto::stop::Stop;
@@ -179,7 +178,7 @@ pub async fn run(cfg: &SitlConfig, stop: &Stop) -> Result<SitlSummary, SitlError
         PolicySource::Serve(model) => {
             let name = model_name(model)?;
             let s = open("policy server", BusConfig::peer(vec![ground.clone()], vec![])).await?;
-            let srv = start_server(&s, &name, model).await.map_err(SitlError::Policy)?;
+            let srv = serve_model(&s, &name, model).await.map_err(|e| SitlError::Policy(e.into()))?;
             (Some(s), Some(srv), name, ground.clone())
         }
     };
@@ -306,6 +305,6 @@ async fn direct(
     let r = tokio::task::spawn_blocking(move || evaluate(&client, &h, &set, &stop, None))
         .await
         .map_err(|_| SitlError::Panicked(u32::MAX))?
-        .map_err(SitlError::Policy)?;
+        .map_err(|e| SitlError::Policy(e.into()))?;
     Ok(r.map(|e| Direct { summary: e.result.summary, episodes: e.episodes }))
 }

@@ -154,6 +154,9 @@ pub enum TrainError {
     /// A policy model run in this process failed (the evaluation's timing inference).
     #[error("the policy model failed")]
     Model(#[from] dynav_policy::model::ModelError),
+    /// The evaluation harness (or the act query it shares with the workers) failed.
+    #[error(transparent)]
+    Eval(#[from] dynav_eval::EvalError),
     /// An act request could not be built from a batch.
     #[error("cannot build an act request")]
     Request(#[source] dynav_proto::ProtoError),

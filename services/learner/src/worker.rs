@@ -9,9 +9,10 @@
 //! silent worker as one that left.
 
 use crate::train::TrainError;
+use dynav_eval::ask::{act_retrying, request_for};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::ZenohContext;
-use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats, COMMAND_LEN, STATE_LEN};
+use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, RolloutChunk, TrainStats};
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
@@ -19,7 +20,7 @@ use dynav_sim::config::SimConfig;
 use dynav_sim::env::{EpisodeMetrics, Outcome};
 use dynav_sim::privileged::PRIVILEGED_LEN;
 use dynav_sim::scenario::Scenario;
-use dynav_sim::vec_env::{episode_seed, Batch, VecEnv};
+use dynav_sim::vec_env::{episode_seed, VecEnv};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -69,56 +70,6 @@ pub struct WorkerSummary {
     pub env_steps: u64,
     /// Act queries that failed and were retried.
     pub act_retries: u64,
-}
-
-/// The act request for every observation of `batch`.
-///
-/// # Errors
-/// [`TrainError::Sim`]-free: only malformed batches (never produced by a VecEnv) fail.
-pub fn request_for(batch: &Batch, policy: &str, mode: u8, seed: u64) -> Result<ActRequest, TrainError> {
-    let n = batch.rewards.len();
-    let map_len = batch.maps.len() / n.max(1);
-    let mut req = ActRequest::new(Header::new(now_ns(), "world"), policy, mode, seed);
-    for i in 0..n {
-        let s = &batch.states[i * STATE_LEN..(i + 1) * STATE_LEN];
-        let c = &batch.commands[i * COMMAND_LEN..(i + 1) * COMMAND_LEN];
-        req.push(i as u32, &batch.maps[i * map_len..(i + 1) * map_len], [s[0], s[1], s[2], s[3]], [c[0], c[1]])
-            .map_err(TrainError::Request)?;
-    }
-    Ok(req)
-}
-
-/// Asks until a reply comes or `stop` is set (`None` then); every failure is logged with its
-/// reason, at most every few seconds.
-pub fn act_retrying(
-    client: &PolicyClient,
-    req: &ActRequest,
-    rt: &tokio::runtime::Handle,
-    stop: &Stop,
-    retries: &mut u64,
-) -> Option<ActReply> {
-    let mut last_log = Instant::now() - Duration::from_secs(60);
-    let mut backoff = Duration::from_millis(50);
-    loop {
-        if stop.is_stopped() {
-            return None;
-        }
-        match rt.block_on(client.act(req)) {
-            Ok(r) if r.value.len() == r.batch as usize && r.log_prob.len() == r.batch as usize => return Some(r),
-            Ok(_) => {
-                tracing::warn!(policy = client.name(), "the policy server's reply lacks log_prob or value");
-            }
-            Err(e) => {
-                if last_log.elapsed() > Duration::from_secs(5) {
-                    tracing::warn!(policy = client.name(), "act failed, retrying: {e}");
-                    last_log = Instant::now();
-                }
-            }
-        }
-        *retries += 1;
-        std::thread::sleep(backoff);
-        backoff = (backoff * 2).min(Duration::from_secs(1));
-    }
 }
 
 /// Appends every env's privileged observation of the current step (for a learner whose critic
