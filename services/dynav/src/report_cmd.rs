@@ -114,32 +114,30 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             })?;
         sweep.extend(e.into_iter().map(|e| (speed, e.result)));
     }
-    // Ball dodge: the model, then the baseline that does not dodge (hovering: `hover`; flying:
-    // `straight`) and the sensor-only `fapp` planner, on the same trials.
-    let mut dodge = Dodging::default();
+    // Ball dodge: the model (one policy server for every speed), then the baseline that does not
+    // dodge (hovering: `hover`; flying: `straight`) and the sensor-only `fapp` planner, on the same
+    // trials.
+    let mut dodge = Vec::new();
     for flying in [false, true] {
         let baseline = if flying { "straight" } else { "hover" };
-        let names = [ours_name.clone(), format!("`{baseline}` planner"), "`fapp` planner".to_string()];
+        let methods = vec![ours_name.clone(), format!("`{baseline}` planner"), "`fapp` planner".to_string()];
         let pilots: Vec<Pilot> = [baseline, "fapp"].iter().map(|n| n.parse()).collect::<Result<_, _>>()?;
+        let trials: Vec<Scenario> =
+            args.dodge_speeds.iter().map(|&speed| Scenario::Dodge(Dodge { speed, flying })).collect();
+        let trial_sets = sets(&base, 0, &trials);
+        let (_, model) = evaluate_model_file(&args.model, &trial_sets, &stop, &rt, |e| progress("model", e))?;
         let mut rows = Vec::new();
-        for &speed in &args.dodge_speeds {
-            let sc = Scenario::Dodge(Dodge { speed, flying });
-            let set = sets(&base, 0, &[sc]);
-            let (_, e) = evaluate_model_file(&args.model, &set, &stop, &rt, |e| progress("model", e))?;
-            let mut results: Vec<_> = e.into_iter().map(|e| e.result).collect();
-            for (pilot, name) in pilots.iter().zip(&names[1..]) {
-                if let Some(e) = evaluate_pilot(pilot, &set[0], &stop)? {
+        for ((&speed, set), e) in args.dodge_speeds.iter().zip(&trial_sets).zip(model) {
+            let mut results = vec![e.result];
+            for (pilot, name) in pilots.iter().zip(&methods[1..]) {
+                if let Some(e) = evaluate_pilot(pilot, set, &stop)? {
                     progress(name, &e);
                     results.push(e.result);
                 }
             }
             rows.push((speed, results));
         }
-        if flying {
-            dodge.flying = (names.to_vec(), rows);
-        } else {
-            dodge.hovering = (names.to_vec(), rows);
-        }
+        dodge.push(DodgeTable { flying, methods, rows });
     }
     write(&args, &methods, &sweep, &dodge, &traces, &ours_name)?;
     outln!("report written to {}", args.out.display());
@@ -150,19 +148,20 @@ fn write_file(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// The ball-dodge results: (method names, rows of (ball speed, one result per method)) for the
-/// hovering and the flying drone.
-#[derive(Debug, Default)]
-struct Dodging {
-    hovering: (Vec<String>, Vec<(u8, Vec<dynav_eval::ScenarioResult>)>),
-    flying: (Vec<String>, Vec<(u8, Vec<dynav_eval::ScenarioResult>)>),
+/// The ball-dodge results of the hovering or the flying drone: the methods, and rows of (ball
+/// speed, one result per method).
+#[derive(Debug)]
+struct DodgeTable {
+    flying: bool,
+    methods: Vec<String>,
+    rows: Vec<(u8, Vec<dynav_eval::ScenarioResult>)>,
 }
 
 fn write(
     args: &ReportArgs,
     methods: &[Method],
     sweep: &[(f64, dynav_eval::ScenarioResult)],
-    dodge: &Dodging,
+    dodge: &[DodgeTable],
     traces: &[dynav_eval::plot::Trace],
     ours: &str,
 ) -> Result<()> {
@@ -252,29 +251,23 @@ fn write(
          2 m/s; it gives no rates.\n",
         args.episodes, args.seed
     );
-    if !dodge.hovering.1.is_empty() {
-        let _ = writeln!(
-            md,
-            "**Hovering at its goal** (start = goal; the balls come after 1 s):\n\n{}",
-            dodge_table(&dodge.hovering.0, &dodge.hovering.1)
-        );
-    }
-    if !dodge.flying.1.is_empty() {
-        let _ = writeln!(
-            md,
+    for t in dodge.iter().filter(|t| !t.rows.is_empty()) {
+        let intro = if t.flying {
             "**Flying to a goal 20 m away** (the balls come after 2 s, aimed ahead; at most 3 s of ball \
-             flight). The policy flies at its own speed (about 4 m/s), faster than the paper's 2 m/s:\n\n{}",
-            dodge_table(&dodge.flying.0, &dodge.flying.1)
-        );
+             flight). The policy flies at its own speed (about 4 m/s), faster than the paper's 2 m/s:"
+        } else {
+            "**Hovering at its goal** (start = goal; the balls come after 1 s):"
+        };
+        let _ = writeln!(md, "{intro}\n\n{}", dodge_table(&t.methods, &t.rows));
     }
     write_file(&out.join("README.md"), &md)?;
-    let ball_dodge: Vec<serde_json::Value> = [("hovering", &dodge.hovering), ("flying", &dodge.flying)]
+    let ball_dodge: Vec<serde_json::Value> = dodge
         .iter()
-        .map(|(mode, (names, rows))| {
+        .map(|t| {
             serde_json::json!({
-                "mode": mode,
-                "methods": names,
-                "rows": rows.iter().map(|(v, r)| serde_json::json!({ "ball_speed": v, "results": r })).collect::<Vec<_>>(),
+                "mode": if t.flying { "flying" } else { "hovering" },
+                "methods": t.methods,
+                "rows": t.rows.iter().map(|(v, r)| serde_json::json!({ "ball_speed": v, "results": r })).collect::<Vec<_>>(),
             })
         })
         .collect();
