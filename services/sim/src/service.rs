@@ -27,7 +27,7 @@ use dynav_proto::cdr;
 use dynav_proto::keys;
 use dynav_proto::msg::dynav_msgs::{ActRequest, AgentStatus};
 use dynav_proto::msg::geometry_msgs::{
-    Accel, AccelStamped, Point, PointStamped, Pose, Quaternion, TransformStamped, Twist, Vector3 as RosVector3,
+    Accel, AccelStamped, Point, PointStamped, Pose, TransformStamped, Twist, Vector3 as RosVector3,
 };
 use dynav_proto::msg::nav_msgs::Odometry;
 use dynav_proto::msg::sensor_msgs::{Image, PointCloud2};
@@ -217,10 +217,6 @@ impl Summary {
 /// Opens a Zenoh session with dynav's bus settings.
 pub async fn open_session(bus: &BusConfig) -> Result<zenoh::Session, SimError> {
     Ok(dynav_proto::bus::open(bus).await?)
-}
-
-fn quaternion(q: &nalgebra::UnitQuaternion<f32>) -> Quaternion {
-    Quaternion::new(q.i as f64, q.j as f64, q.k as f64, q.w as f64)
 }
 
 struct AgentKeys {
@@ -498,7 +494,10 @@ async fn publish_state(
     let odom = Odometry::new(
         Header::new(stamp, WORLD_FRAME),
         body.clone(),
-        Pose { position: Point::new(d.pos[0] as f64, d.pos[1] as f64, d.pos[2] as f64), orientation: quaternion(&att) },
+        Pose {
+            position: Point::new(d.pos[0] as f64, d.pos[1] as f64, d.pos[2] as f64),
+            orientation: att.cast::<f64>().into(),
+        },
         Twist {
             linear: RosVector3::new(d.vel[0] as f64, d.vel[1] as f64, d.vel[2] as f64),
             angular: RosVector3::default(),

@@ -10,6 +10,7 @@
 //! blocks the publisher. See the crate documentation for the subset of the protocol served.
 
 use crate::VizError;
+use dynav_proto::msg::std_msgs::now_ns;
 use dynav_proto::stop::Stop;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
@@ -237,10 +238,6 @@ pub fn status_json(level: u8, message: &str) -> Value {
 
 fn text(v: &Value) -> Message {
     Message::text(v.to_string())
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 impl FoxgloveServer {

@@ -19,7 +19,7 @@ use dynav_proto::frames::enu_to_ned;
 use dynav_proto::mav::{self, Link};
 use dynav_proto::msg::dynav_msgs::AgentStatus;
 use dynav_proto::msg::dynav_msgs::FlightState;
-use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Pose, Quaternion, TransformStamped, Vector3};
+use dynav_proto::msg::geometry_msgs::{Accel, AccelStamped, Pose, TransformStamped, Vector3};
 use dynav_proto::msg::sensor_msgs::Image;
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use dynav_proto::msg::tf2_msgs::TFMessage;
@@ -278,11 +278,7 @@ fn flight_and_scene(cfg: &BridgeConfig, g: &Inputs) -> Option<(FlightState, Mark
 /// pose, as the encoder takes it); `None` before both.
 fn lidar_transform(g: &Inputs) -> Option<TFMessage> {
     let (o, frame) = (g.odom.as_ref()?, g.lidar_frame.as_ref()?);
-    let q = o.att.quaternion();
-    let pose = Pose {
-        position: scene::point(o.pos),
-        orientation: Quaternion::new(f64::from(q.i), f64::from(q.j), f64::from(q.k), f64::from(q.w)),
-    };
+    let pose = Pose { position: scene::point(o.pos), orientation: o.att.cast::<f64>().into() };
     Some(TFMessage {
         transforms: vec![TransformStamped::from_pose(Header::new(now_ns(), "world"), frame.clone(), &pose)],
     })
