@@ -89,6 +89,18 @@ spec:
         - name: config
           configMap:
             name: dynav-learner-config
+        - name: tls
+          # Its certificate (cert-manager's CSI driver, deploy/README.md "TLS inside the cluster"): CN
+          # learner, its identity in deploy/k8s/acl.toml (the learner, and the server of dynav-train).
+          csi:
+            driver: csi.cert-manager.io
+            readOnly: true
+            volumeAttributes:
+              csi.cert-manager.io/issuer-name: dynav-ca
+              csi.cert-manager.io/issuer-kind: Issuer
+              csi.cert-manager.io/common-name: "learner"
+              csi.cert-manager.io/key-usages: "digital signature,server auth,client auth"
+              csi.cert-manager.io/fs-group: "10001"
       containers:
         - name: learner
           image: dynav:0.1.0
@@ -104,7 +116,7 @@ spec:
             - |
               resume=""
               if [ -f "$DYNAV_RUN_DIR/checkpoint.bin" ]; then resume="--resume"; fi
-              exec dynav train learner --config /etc/dynav/train.toml --run-dir "$DYNAV_RUN_DIR" $resume --mode client --connect tcp/zenohd.dynav.svc.cluster.local:7447 --metrics 0.0.0.0:9464
+              exec dynav train learner --config /etc/dynav/train.toml --run-dir "$DYNAV_RUN_DIR" $resume --mode client --connect tls/zenohd.dynav.svc.cluster.local:7447 --tls-ca /etc/dynav-tls/ca.crt --tls-cert /etc/dynav-tls/tls.crt --tls-key /etc/dynav-tls/tls.key --metrics 0.0.0.0:9464
           env:
             - name: DYNAV_RUN_DIR
               value: /var/lib/dynav/runs/k8s
@@ -115,6 +127,9 @@ spec:
               mountPath: /var/lib/dynav/runs
             - name: config
               mountPath: /etc/dynav
+              readOnly: true
+            - name: tls
+              mountPath: /etc/dynav-tls
               readOnly: true
           # /healthz of --metrics: 200 while the service works, 503 and the reason otherwise
           # (503 once no update has finished for 600 s; a restarted learner resumes from its checkpoint). Readiness gates the pod on it; liveness restarts a pod that stays

@@ -64,6 +64,20 @@ spec:
       securityContext:
         seccompProfile:
           type: RuntimeDefault
+      volumes:
+        - name: tls
+          # Its certificate (cert-manager's CSI driver, deploy/README.md "TLS inside the cluster"), one
+          # per pod: CN = the pod's name (dynav-worker-N) = its --name, its identity in
+          # deploy/k8s/acl.toml, which lets it publish its own rollout key only.
+          csi:
+            driver: csi.cert-manager.io
+            readOnly: true
+            volumeAttributes:
+              csi.cert-manager.io/issuer-name: dynav-ca
+              csi.cert-manager.io/issuer-kind: Issuer
+              csi.cert-manager.io/common-name: "${POD_NAME}"
+              csi.cert-manager.io/key-usages: "digital signature,server auth,client auth"
+              csi.cert-manager.io/fs-group: "10001"
       containers:
         - name: worker
           image: dynav:0.1.0
@@ -94,9 +108,19 @@ spec:
             - --mode
             - client
             - --connect
-            - tcp/zenohd.dynav.svc.cluster.local:7447
+            - tls/zenohd.dynav.svc.cluster.local:7447
+            - --tls-ca
+            - /etc/dynav-tls/ca.crt
+            - --tls-cert
+            - /etc/dynav-tls/tls.crt
+            - --tls-key
+            - /etc/dynav-tls/tls.key
             - --metrics
             - 0.0.0.0:9464
+          volumeMounts:
+            - name: tls
+              mountPath: /etc/dynav-tls
+              readOnly: true
           env:
             - name: POD_NAME
               valueFrom:

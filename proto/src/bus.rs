@@ -161,6 +161,12 @@ pub struct BusConfig {
     /// accepts; needs `tls` and a listen endpoint.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub acl: Option<PathBuf>,
+    /// A Zenoh config file (JSON5) whose top-level sections are set over dynav's own, for what
+    /// the flags do not cover: per-key QoS (`qos`), transport queues (`transport`), ... (e.g.
+    /// `deploy/zenoh/drone-client.json5`). The sections the flags own (`mode`, `listen`,
+    /// `connect`, `scouting`, `access_control`) are refused there.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl Default for BusConfig {
@@ -177,7 +183,7 @@ impl BusConfig {
 
     /// A peer listening on `listen` and connecting to `connect`.
     pub fn peer(listen: Vec<String>, connect: Vec<String>) -> Self {
-        Self { mode: "peer".into(), listen, connect, tls: None, acl: None }
+        Self { mode: "peer".into(), listen, connect, tls: None, acl: None, zenoh_config: None }
     }
 
     /// Checks the mode and the endpoints' syntax.
@@ -310,7 +316,19 @@ pub enum OpenError {
     /// The ACL file is unreadable or invalid.
     #[error(transparent)]
     Acl(#[from] crate::acl::AclError),
+    /// The `zenoh_config` overlay file is unreadable, not a JSON5 object, or sets a section the
+    /// flags own.
+    #[error("zenoh config file {path}: {detail}")]
+    ConfigFile {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        detail: String,
+    },
 }
+
+/// Top-level sections of a Zenoh config that dynav's own settings own: an overlay file may not set them.
+pub const RESERVED_ZENOH_SECTIONS: [&str; 6] = ["mode", "listen", "connect", "scouting", "access_control", "id"];
 
 /// The `zenoh::Config` of these settings (dynav's defaults, scouting off), with TLS and the
 /// access control of [`BusConfig::acl`] when given. The TLS files and the ACL file are read
@@ -320,6 +338,18 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
     let mut config = zenoh::Config::default();
     for (key, value) in bus.json5_entries()? {
         config.insert_json5(key, &value).map_err(|source| OpenError::Insert { key, value: value.clone(), source })?;
+    }
+    if let Some(path) = &bus.zenoh_config {
+        let bad = |detail: String| OpenError::ConfigFile { path: path.display().to_string(), detail };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let value: serde_json::Value = json5::from_str(&text).map_err(|e| bad(format!("not JSON5: {e}")))?;
+        let sections = value.as_object().ok_or_else(|| bad("not a JSON5 object".into()))?;
+        for (key, section) in sections {
+            if RESERVED_ZENOH_SECTIONS.contains(&key.as_str()) {
+                return Err(bad(format!("sets `{key}`, which dynav's flags set (--mode, --listen, --connect, --acl)")));
+            }
+            config.insert_json5(key, &section.to_string()).map_err(|e| bad(format!("zenoh refuses `{key}`: {e}")))?;
+        }
     }
     if let Some(tls) = &bus.tls {
         tls.check_files()?;
@@ -408,6 +438,7 @@ mod tests {
             connect: vec!["tls/10.0.0.1:7447".into()],
             tls: Some(tls_files()),
             acl: None,
+            zenoh_config: None,
         };
         let e = bus.json5_entries().expect("valid");
         let get = |k: &str| e.iter().find(|(key, _)| *key == k).map(|(_, v)| v.as_str());
@@ -450,6 +481,7 @@ mod tests {
             connect: vec!["tls/127.0.0.1:7447".into()],
             tls: Some(tls_files()),
             acl: Some("acl.toml".into()),
+            zenoh_config: None,
         };
         assert_eq!(client.validate(), Err(BusError::AclWithoutListen));
     }

@@ -28,7 +28,7 @@ pub const SCRIPT_VARIABLES: &[(&str, &[&str])] = &[
 ];
 
 /// The programs whose command lines the tests parse with the real binaries' parsers.
-pub const PROGRAMS: &[&str] = &["dynav", "dynav-bridge"];
+pub const PROGRAMS: &[&str] = &["dynav", "dynav-bridge", "dynav-router"];
 
 /// One YAML document of a manifest file.
 #[derive(Debug, Clone)]

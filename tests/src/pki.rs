@@ -81,7 +81,28 @@ impl TestCa {
     /// # Panics
     /// If openssl fails.
     pub fn leaf(&self, cn: &str) -> TlsConfig {
+        self.leaf_with_names(cn, &[])
+    }
+
+    /// [`Self::leaf`] whose certificate also names `names` (subjectAltName entries such as
+    /// `IP:10.0.0.1` or `DNS:router.local`) besides `127.0.0.1` and `localhost`: a listener that
+    /// clients reach at another address.
+    ///
+    /// # Panics
+    /// If openssl fails.
+    pub fn leaf_with_names(&self, cn: &str, names: &[&str]) -> TlsConfig {
         let d = self.dir.path();
+        let extensions = if names.is_empty() {
+            "leaf.cnf".to_string()
+        } else {
+            let file = format!("leaf-{cn}.cnf");
+            let sans = LEAF_EXTENSIONS.replace(
+                "subjectAltName = IP:127.0.0.1,DNS:localhost",
+                &format!("subjectAltName = IP:127.0.0.1,DNS:localhost,{}", names.join(",")),
+            );
+            std::fs::write(d.join(&file), sans).expect("write the leaf's extensions");
+            file
+        };
         let (key, csr, pem) = (format!("{cn}.key"), format!("{cn}.csr"), format!("{cn}.pem"));
         run(
             &[&["req", "-new"][..], &NEW_EC_KEY, &["-keyout", &key, "-out", &csr, "-subj", &format!("/CN={cn}")]]
@@ -106,13 +127,27 @@ impl TestCa {
                 "-out",
                 &pem,
                 "-extfile",
-                "leaf.cnf",
+                &extensions,
                 "-extensions",
                 "v3_leaf",
             ],
             d,
         );
         TlsConfig::new(self.certificate(), d.join(pem), d.join(key))
+    }
+
+    /// The bus settings of a Zenoh client with identity `cn` that connects to `endpoint` (a
+    /// `tls/` router or listener trusting this CA).
+    ///
+    /// # Panics
+    /// If openssl fails.
+    pub fn client(&self, endpoint: &str, cn: &str) -> dynav_proto::bus::BusConfig {
+        dynav_proto::bus::BusConfig {
+            mode: "client".into(),
+            connect: vec![endpoint.into()],
+            tls: Some(self.leaf(cn)),
+            ..dynav_proto::bus::BusConfig::peer(vec![], vec![])
+        }
     }
 
     /// The scratch directory (for other files a test wants next to the certificates).

@@ -72,6 +72,23 @@ pub fn http_get(addr: SocketAddr, path: &str) -> std::io::Result<(u16, String)> 
     Ok((status, body.to_string()))
 }
 
+/// `GET /metrics` of a service's endpoint: the page (Prometheus text format).
+///
+/// # Panics
+/// If the endpoint does not answer 200.
+pub fn scrape(addr: SocketAddr) -> String {
+    match http_get(addr, "/metrics") {
+        Ok((200, body)) => body,
+        other => panic!("GET /metrics on {addr}: {other:?}"),
+    }
+}
+
+/// The value of the sample `series` (its name and labels as exposed, e.g.
+/// `dynav_zenoh_acl_denied_total{action="put",flow="ingress"}`) in a Prometheus text page.
+pub fn sample(page: &str, series: &str) -> Option<f64> {
+    page.lines().find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.trim().parse().ok())
+}
+
 /// `text` percent-encoded for a URL query value.
 pub fn url_encode(text: &str) -> String {
     text.bytes()
@@ -129,6 +146,13 @@ impl Daemon {
                 panic!("{} exited ({status}) early; its log:\n{}", self.name, self.log());
             }
         }
+    }
+
+    /// Its exit status once it has exited (it is then reaped), else `None`.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        let status = self.child.as_mut()?.try_wait().ok()??;
+        self.child = None;
+        Some(status)
     }
 
     /// Sends `signal` (a `kill` name: `INT`, `TERM`) and waits up to `within` for it to exit.

@@ -16,6 +16,7 @@
 //! That the binaries accept the command lines is tested beside their parsers: `dynav`'s unit
 //! tests (services/dynav/src/main.rs) and `dynav-bridge`'s (services/cli/src/bin).
 
+use dynav_proto::acl::AclSpec;
 use dynav_tests::deploy::{self, CommandLine, Manifest};
 use serde_json::Value as Json;
 use serde_yaml::Value;
@@ -26,6 +27,10 @@ use std::process::Command;
 /// The Kubernetes version whose API schemas the manifests must meet: the newest that
 /// kubernetes-validate (tests/python/requirements.txt) ships.
 const KUBERNETES_VERSION: &str = "1.37.0";
+
+/// Where every pod mounts its certificate volume (cert-manager's CSI driver: `ca.crt`,
+/// `tls.crt`, `tls.key`).
+const TLS_MOUNT: &str = "/etc/dynav-tls";
 
 fn root() -> PathBuf {
     dynav_tests::workspace_root()
@@ -388,7 +393,16 @@ fn every_object_follows_the_house_rules() {
                 continue;
             }
             let endpoint = line.argv.get(i + 1).map_or("", String::as_str);
-            let host_port = endpoint.strip_prefix("tcp/").and_then(|e| e.rsplit_once(':'));
+            // Inside the cluster too, links leave the machine: TLS, with the pod's certificate.
+            check(endpoint.starts_with("tls/"), format!("{}: --connect {endpoint} is not a TLS endpoint", line.source));
+            for flag in ["--tls-ca", "--tls-cert", "--tls-key"] {
+                let file = line.value_of(flag).unwrap_or("");
+                check(
+                    file.starts_with(&format!("{TLS_MOUNT}/")),
+                    format!("{}: {flag} {file:?} is not in the certificate volume {TLS_MOUNT}", line.source),
+                );
+            }
+            let host_port = endpoint.strip_prefix("tls/").and_then(|e| e.rsplit_once(':'));
             let found = host_port.is_some_and(|(host, port)| {
                 host.strip_suffix(".dynav.svc.cluster.local").and_then(|svc| object(&all, "Service", svc)).is_some_and(
                     |s| {
@@ -404,38 +418,26 @@ fn every_object_follows_the_house_rules() {
     assert!(problems.is_empty(), "house rules broken:\n  {}", problems.join("\n  "));
 }
 
-/// The version of `name` in Cargo.lock.
-fn locked_version(name: &str) -> String {
-    let lock: toml::Table = toml::from_str(&std::fs::read_to_string(root().join("Cargo.lock")).expect("Cargo.lock"))
-        .expect("Cargo.lock is TOML");
-    lock["package"]
-        .as_array()
-        .expect("packages")
-        .iter()
-        .find(|p| p["name"].as_str() == Some(name))
-        .and_then(|p| p["version"].as_str())
-        .unwrap_or_else(|| panic!("{name} is not in Cargo.lock"))
-        .to_string()
-}
-
 #[test]
-fn the_images_are_this_workspace_and_its_zenoh() {
+fn every_image_is_this_workspaces() {
+    // The router too: `dynav-router` is built with this workspace's TLS fix, where eclipse/zenoh's
+    // zenohd of the same version has the unpatched link (vendor/zenoh-link-tls/PATCHED.md).
     let dynav_image = format!("dynav:{}", env!("CARGO_PKG_VERSION"));
-    let zenohd_image = format!("eclipse/zenoh:{}", locked_version("zenoh"));
     let all = manifests();
-    let mut images = BTreeSet::new();
     for m in workloads(&all) {
         for c in deploy::containers(deploy::pod_spec(&m.doc).expect("pod")) {
-            let image = c["image"].as_str().unwrap_or("").to_string();
-            assert!(
-                image == dynav_image || image == zenohd_image,
-                "{}: image {image:?} is neither {dynav_image} (deploy/container/Containerfile) nor {zenohd_image} (the zenoh of Cargo.lock)",
+            let image = c["image"].as_str().unwrap_or("");
+            assert_eq!(
+                image,
+                dynav_image,
+                "{}: image {image:?} is not {dynav_image} (deploy/container/Containerfile)",
                 m.label()
             );
-            images.insert(image);
         }
     }
-    assert_eq!(images, BTreeSet::from([dynav_image, zenohd_image]));
+    let zenohd = object(&all, "Deployment", "zenohd").expect("Deployment zenohd");
+    let router = &deploy::pod_spec(&zenohd.doc).expect("pod")["containers"][0];
+    assert_eq!(router["command"][0], "dynav-router", "the cluster's router");
 }
 
 #[test]
@@ -557,20 +559,43 @@ fn every_json5_config_is_accepted_by_zenoh() {
     let text = cm.doc["data"]["router.json5"].as_str().expect("data router.json5");
     let in_cluster =
         zenoh::Config::from_json5(text).unwrap_or_else(|e| panic!("{}: zenoh refuses it: {e}", cm.label()));
-    let on_host = zenoh::Config::from_file(root.join("deploy/zenoh/router.json5")).expect("router.json5");
+    let on_host = zenoh::Config::from_file(root.join("deploy/zenoh/router-tls.json5")).expect("router-tls.json5");
 
-    // The same router but for where it listens: every address of the pod, port 7447.
+    // deploy/zenoh/router-tls.json5 but for where it listens (every address of the pod), the
+    // certificate files (the pod's CSI volume) and the identities of its access control.
     let mut a = serde_json::to_value(&in_cluster).expect("config as JSON");
     let mut b = serde_json::to_value(&on_host).expect("config as JSON");
-    assert_eq!(a["listen"]["endpoints"], serde_json::json!(["tcp/0.0.0.0:7447"]), "{}", a["listen"]);
-    assert_eq!(b["listen"]["endpoints"], serde_json::json!(["tcp/127.0.0.1:7447"]), "{}", b["listen"]);
-    a["listen"]["endpoints"] = Json::Null;
-    b["listen"]["endpoints"] = Json::Null;
+    assert_eq!(a["listen"]["endpoints"], serde_json::json!(["tls/0.0.0.0:7447"]), "{}", a["listen"]);
+    let tls = &a["transport"]["link"]["tls"];
+    for (key, file) in
+        [("root_ca_certificate", "ca.crt"), ("listen_certificate", "tls.crt"), ("listen_private_key", "tls.key")]
+    {
+        assert_eq!(tls[key], format!("{TLS_MOUNT}/{file}"), "{key}");
+    }
+    let spec = AclSpec::from_file(&root.join("deploy/k8s/acl.toml")).expect("deploy/k8s/acl.toml");
+    let mut made = zenoh::Config::default();
+    made.insert_json5("access_control", &spec.to_json5().expect("a valid ACL")).expect("zenoh takes it");
+    let made = serde_json::to_value(&made).expect("config as JSON")["access_control"].clone();
+    assert_eq!(
+        a["access_control"], made,
+        "the ConfigMap's access_control is not what deploy/k8s/acl.toml makes; regenerate it with\n  \
+         cargo run --release -p dynav-proto --example acl_json5 -- deploy/k8s/acl.toml"
+    );
+    for c in [&mut a, &mut b] {
+        c["listen"]["endpoints"] = Json::Null;
+        c["access_control"]["rules"] = Json::Null;
+        c["access_control"]["subjects"] = Json::Null;
+        c["access_control"]["policies"] = Json::Null;
+        for key in ["root_ca_certificate", "listen_certificate", "listen_private_key"] {
+            c["transport"]["link"]["tls"][key] = Json::Null;
+        }
+    }
     let mut diff = Vec::new();
     differences(&a, &b, "", &mut diff);
     assert!(
         diff.is_empty(),
-        "the ConfigMap's router differs from deploy/zenoh/router.json5 beyond its listen endpoint:\n  {}",
+        "the ConfigMap's router differs from deploy/zenoh/router-tls.json5 beyond its listen endpoint, \
+         certificate files and ACL identities:\n  {}",
         diff.join("\n  ")
     );
     assert_eq!(a["mode"], "router");
@@ -647,5 +672,88 @@ fn the_containerfile_builds_what_the_manifests_run() {
             ignored.contains(dir) || ignored.contains(format!("{dir}/").as_str()),
             ".dockerignore does not exclude {dir}"
         );
+    }
+}
+
+/// The cert-manager CSI volume of a workload's pods and the common name it asks for.
+fn certificate_volume(m: &Manifest) -> (&Value, String) {
+    let pod = deploy::pod_spec(&m.doc).expect("pod spec");
+    let tls: Vec<&Value> = pod["volumes"]
+        .as_sequence()
+        .map_or(&[][..], Vec::as_slice)
+        .iter()
+        .filter(|v| v["csi"]["driver"] == "csi.cert-manager.io")
+        .collect();
+    assert_eq!(tls.len(), 1, "{}: not one cert-manager CSI volume: {tls:?}", m.label());
+    let cn = tls[0]["csi"]["volumeAttributes"]["csi.cert-manager.io/common-name"].as_str().unwrap_or("").to_string();
+    (tls[0], cn)
+}
+
+#[test]
+fn every_pod_gets_a_certificate_of_its_identity_in_the_clusters_acl() {
+    let all = manifests();
+    let spec = AclSpec::from_file(&root().join("deploy/k8s/acl.toml")).expect("deploy/k8s/acl.toml");
+    let mut names = BTreeMap::new();
+    for m in workloads(&all) {
+        let at = m.label();
+        let (volume, cn) = certificate_volume(m);
+        let attrs = &volume["csi"]["volumeAttributes"];
+        assert_eq!(volume["csi"]["readOnly"], true, "{at}");
+        assert_eq!(attrs["csi.cert-manager.io/issuer-name"], "dynav-ca", "{at}: the Issuer of deploy/README.md");
+        assert_eq!(attrs["csi.cert-manager.io/issuer-kind"], "Issuer", "{at}");
+        let usages = attrs["csi.cert-manager.io/key-usages"].as_str().unwrap_or("");
+        assert!(usages.contains("client auth") && usages.contains("server auth"), "{at}: key usages {usages:?}");
+        // The files belong to the group the containers run as, so that user 10001 reads its key.
+        assert_eq!(attrs["csi.cert-manager.io/fs-group"], "10001", "{at}");
+        let pod = deploy::pod_spec(&m.doc).expect("pod spec");
+        for c in deploy::containers(pod) {
+            let mounted = c["volumeMounts"]
+                .as_sequence()
+                .map_or(&[][..], Vec::as_slice)
+                .iter()
+                .any(|v| v["name"] == volume["name"] && v["mountPath"] == TLS_MOUNT && v["readOnly"] == true);
+            assert!(
+                mounted,
+                "{at}: container {:?} does not mount {:?} read-only at {TLS_MOUNT}",
+                c["name"], volume["name"]
+            );
+        }
+        names.insert(m.name().to_string(), cn);
+    }
+    let cn = |workload: &str| names.get(workload).cloned().unwrap_or_else(|| panic!("no workload {workload}"));
+    assert!(spec.policy_servers.contains(&cn("dynav-policy-server")), "the policy server's CN is no policy server");
+    assert!(spec.learners.contains(&cn("dynav-learner")), "the learner's CN is no learner");
+    assert!(spec.policy_servers.contains(&cn("dynav-learner")), "the learner serves dynav-train: a policy server too");
+
+    // Workers: CN = pod name = --name, and every pod the autoscaler may start has its entry.
+    assert_eq!(cn("dynav-worker"), "${POD_NAME}");
+    let worker = command_lines()
+        .into_iter()
+        .find(|l| l.source.starts_with("deploy/k8s/rollout-workers.yaml"))
+        .expect("the worker's command line");
+    let name = worker.value_of("--name").expect("--name");
+    assert!(name.starts_with("dynav-worker-"), "the worker's --name {name} is not its pod name");
+    let hpa = object(&all, "HorizontalPodAutoscaler", "dynav-worker").expect("the workers' autoscaler");
+    let max = hpa.doc["spec"]["maxReplicas"].as_u64().expect("maxReplicas");
+    let start = object(&all, "StatefulSet", "dynav-worker").expect("StatefulSet").doc["spec"]["ordinals"]["start"]
+        .as_u64()
+        .unwrap_or(0);
+    for n in start..start + max {
+        let pod = format!("dynav-worker-{n}");
+        assert!(spec.workers.contains(&pod), "deploy/k8s/acl.toml lacks worker {pod} (maxReplicas {max})");
+    }
+
+    // The router's certificate names the host every client connects to.
+    let (router, _) = certificate_volume(object(&all, "Deployment", "zenohd").expect("zenohd"));
+    let dns = router["csi"]["volumeAttributes"]["csi.cert-manager.io/dns-names"].as_str().unwrap_or("");
+    for line in command_lines().iter().filter(|l| l.source.starts_with("deploy/k8s/")) {
+        if let Some(endpoint) = line.value_of("--connect") {
+            let host = endpoint.strip_prefix("tls/").and_then(|e| e.rsplit_once(':')).map_or("", |(h, _)| h);
+            assert!(
+                dns.split(',').any(|d| d.trim() == host),
+                "{}: connects to {host}, not in the router's certificate ({dns})",
+                line.source
+            );
+        }
     }
 }

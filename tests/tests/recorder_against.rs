@@ -54,15 +54,32 @@ fn recorded_observations_against_the_same_and_another_policy() {
     let sim = rt.spawn(service::run(cfg, sim_stop.clone()));
 
     let mut rc = RecordConfig::new(&file);
-    rc.bus = BusConfig::peer(vec![], vec![srv_ep, sim_ep]);
+    rc.bus = BusConfig::peer(vec![], vec![srv_ep.clone(), sim_ep]);
     let progress = rc.progress.clone();
     let stop = Stop::new();
     let s2 = stop.clone();
     let recorder = std::thread::spawn(move || record::run(rc, s2));
-    // Until about 60 exchanges are in (the server publishes them once the recorder listens).
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while progress.messages() < 60 * 17 {
-        assert!(Instant::now() < deadline, "only {} messages recorded", progress.messages());
+    // The exchanges as a second listener sees them: the server publishes them once anyone
+    // listens, so count only those after the recorder has its first message (its subscriptions
+    // are in place by then), and stop at 40 of them. A count of all messages would not do: how
+    // many other messages an exchange comes with depends on what the simulator publishes for a
+    // recorder (scene, tf and flight state).
+    let exchanges_seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let counter = exchanges_seen.clone();
+    let watcher = rt.block_on(dynav_proto::bus::open(&BusConfig::peer(vec![], vec![srv_ep.clone()]))).expect("watcher");
+    let _sub = zenoh::Wait::wait(watcher.declare_subscriber("dynav/policy/pa/exchange").callback(move |_| {
+        counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }))
+    .expect("subscriber");
+    let seen = || exchanges_seen.load(std::sync::atomic::Ordering::Relaxed);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while progress.messages() == 0 {
+        assert!(Instant::now() < deadline, "the recorder recorded nothing");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let from = seen();
+    while seen() < from + 40 {
+        assert!(Instant::now() < deadline, "only {} exchanges in 60 s", seen() - from);
         std::thread::sleep(Duration::from_millis(20));
     }
     stop.stop();
@@ -131,5 +148,6 @@ fn recorded_observations_against_the_same_and_another_policy() {
         b_srv.shutdown().await;
         let _ = srv_session.close().await;
         let _ = b_session.close().await;
+        let _ = watcher.close().await;
     });
 }

@@ -87,7 +87,14 @@ async fn wait_for_log(mark: usize, needles: &[&str]) {
 }
 
 fn client(endpoint: &str, tls: TlsConfig) -> BusConfig {
-    BusConfig { mode: "client".into(), listen: vec![], connect: vec![endpoint.into()], tls: Some(tls), acl: None }
+    BusConfig {
+        mode: "client".into(),
+        listen: vec![],
+        connect: vec![endpoint.into()],
+        tls: Some(tls),
+        acl: None,
+        zenoh_config: None,
+    }
 }
 
 async fn open(bus: &BusConfig) -> zenoh::Session {

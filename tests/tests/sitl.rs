@@ -4,7 +4,7 @@
 //! the direct comparison runs on exactly the same seeds, and a stop ends the flights early.
 
 use dynav_bridge::config::BridgeConfig;
-use dynav_learner::sitl::{run, PolicySource, SitlConfig, SitlError};
+use dynav_learner::sitl::{run, Ground, PolicySource, SitlConfig, SitlError};
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::scenario::Scenario;
@@ -72,4 +72,58 @@ fn only_benchmark_scenarios_are_flown() {
     cfg.scenario = Scenario::Training;
     let e = rt.block_on(run(&cfg, &Stop::new())).expect_err("the training arena is refused");
     assert!(matches!(e, SitlError::Scenario(Scenario::Training)), "{e}");
+}
+
+/// The ground session of `dynav sitl --foxglove` sees the bridges' topics, both when it serves
+/// the model itself and when it routes to a policy server elsewhere.
+#[test]
+fn a_ground_session_sees_the_flight_and_carries_the_policy() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+    let rt = runtime();
+    let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
+    // A policy server elsewhere, for the routed case.
+    let port = dynav_proto::bus::free_loopback_port().expect("port");
+    let remote = format!("tcp/127.0.0.1:{port}");
+    let (far, far_server) = rt.block_on(async {
+        let s = dynav_proto::bus::open(&dynav_proto::bus::BusConfig::peer(vec![remote.clone()], vec![]))
+            .await
+            .expect("far session");
+        let srv = dynav_eval::serve_model(&s, "dynav-default", &model).await.expect("far server");
+        (s, srv)
+    });
+    for source in [
+        PolicySource::Serve(model.clone()),
+        PolicySource::Remote { endpoint: remote.clone(), name: "dynav-default".into(), tls: None },
+    ] {
+        let routed = matches!(source, PolicySource::Remote { .. });
+        let ground = rt.block_on(Ground::open(&source)).expect("ground");
+        let policy = ground.policy();
+        match &policy {
+            PolicySource::Remote { endpoint, name, .. } => {
+                assert_eq!(name, "dynav-default");
+                assert_ne!(endpoint, &remote, "the flight stack asks the ground session");
+            }
+            other => panic!("{other:?}"),
+        }
+        let seen = Arc::new(AtomicUsize::new(0));
+        let count = seen.clone();
+        let sub = zenoh::Wait::wait(ground.session.declare_subscriber("dynav/agent/*/flight").callback(move |_| {
+            count.fetch_add(1, Ordering::Relaxed);
+        }))
+        .expect("subscriber");
+        let mut cfg = config(1, 1);
+        cfg.compare = false;
+        cfg.policy = policy;
+        let s = rt.block_on(run(&cfg, &Stop::new())).expect("sitl through the ground session");
+        assert_eq!(s.episodes.len(), 1);
+        assert!(s.episodes[0].1.path_length > 1.0, "flown (routed: {routed}): {:?}", s.episodes);
+        assert!(seen.load(Ordering::Relaxed) > 10, "flight states seen on the ground (routed: {routed})");
+        drop(sub);
+        rt.block_on(ground.close());
+    }
+    rt.block_on(async {
+        far_server.shutdown().await;
+        let _ = far.close().await;
+    });
 }

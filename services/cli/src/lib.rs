@@ -5,13 +5,15 @@
 //!   TLS (`--tls-ca`, `--tls-cert`, `--tls-key`, `--tls-no-verify-name`) and access control
 //!   (`--acl`).
 //! * [`MetricsArgs`] ([`metrics`]): the `--metrics ADDR` flag of every long-running service, which
-//!   serves its Prometheus metrics and health check over HTTP.
+//!   serves its Prometheus metrics and health check over HTTP; [`acl_log`] adds to each the
+//!   messages zenoh's access control refused.
 //! * [`FoxgloveArgs`] ([`foxglove`]): the `--foxglove ADDR` flag, a Foxglove WebSocket server
 //!   streaming the command's bus traffic live (`dynav_viz`).
 //! * [`signals`]: SIGINT and SIGTERM turned into a [`dynav_proto::stop::Stop`].
 //! * [`out!`] and [`outln!`] (with [`write_stdout`]): stdout that a closed pipe ends quietly.
 //! * [`init_tracing`] and [`runtime`]: logging to stderr and the commands' tokio runtime.
 //! * [`bridge_cmd`]: the bridge command (`dynav bridge` and `dynav-bridge`, one implementation).
+//! * [`router_cmd`]: the Zenoh router (`dynav router` and `dynav-router`, one implementation).
 //!
 //! This crate must stay light: it depends on the proto crate, the bridge (with the policy
 //! *client* only) and the CLI plumbing, never on the simulator, the learner, burn, rapier or ONNX
@@ -21,9 +23,11 @@ use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 
+pub mod acl_log;
 pub mod bridge_cmd;
 pub mod foxglove;
 pub mod metrics;
+pub mod router_cmd;
 pub mod signals;
 
 pub use foxglove::FoxgloveArgs;
@@ -65,6 +69,39 @@ fn program_name() -> String {
         .unwrap_or_else(|| "dynav".into())
 }
 
+/// The TLS flags: this process's certificate for `tls/` endpoints (in [`ZenohArgs`], and in
+/// commands that reach one endpoint, such as `dynav sitl --policy-endpoint`).
+#[derive(Args, Debug, Clone, Default)]
+pub struct TlsArgs {
+    /// CA certificate (PEM) that signs every peer's certificate: turns on TLS with mutual
+    /// authentication for `tls/HOST:PORT` endpoints (with --tls-cert and --tls-key).
+    #[arg(long, value_name = "FILE", requires_all = ["tls_cert", "tls_key"])]
+    pub tls_ca: Option<PathBuf>,
+    /// This process's certificate (PEM); its common name (CN) is its identity for access control.
+    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_key"])]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_cert"])]
+    pub tls_key: Option<PathBuf>,
+    /// Do not check that a listener's certificate names the host of the connect endpoint.
+    #[arg(long, requires = "tls_ca")]
+    pub tls_no_verify_name: bool,
+}
+
+impl TlsArgs {
+    /// The TLS settings of these flags (`None` without them; clap makes the three go together).
+    #[must_use]
+    pub fn to_tls(&self) -> Option<dynav_proto::bus::TlsConfig> {
+        match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+            (Some(ca), Some(cert), Some(key)) => Some(dynav_proto::bus::TlsConfig {
+                verify_name_on_connect: !self.tls_no_verify_name,
+                ..dynav_proto::bus::TlsConfig::new(ca, cert, key)
+            }),
+            _ => None,
+        }
+    }
+}
+
 /// The Zenoh session flags of every command that joins the bus.
 #[derive(Args, Debug, Clone)]
 pub struct ZenohArgs {
@@ -77,23 +114,16 @@ pub struct ZenohArgs {
     /// Zenoh session mode.
     #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
     mode: String,
-    /// CA certificate (PEM) that signs every peer's certificate: turns on TLS with mutual
-    /// authentication for `tls/HOST:PORT` endpoints (with --tls-cert and --tls-key).
-    #[arg(long, value_name = "FILE", requires_all = ["tls_cert", "tls_key"])]
-    tls_ca: Option<PathBuf>,
-    /// This process's certificate (PEM); its common name (CN) is its identity for access control.
-    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_key"])]
-    tls_cert: Option<PathBuf>,
-    /// The private key (PEM) of --tls-cert.
-    #[arg(long, value_name = "FILE", requires_all = ["tls_ca", "tls_cert"])]
-    tls_key: Option<PathBuf>,
-    /// Do not check that a listener's certificate names the host of the connect endpoint.
-    #[arg(long, requires = "tls_ca")]
-    tls_no_verify_name: bool,
+    #[command(flatten)]
+    tls: TlsArgs,
     /// Access control for the links this process accepts: a dynav ACL file (TOML: roles ->
     /// certificate common names, see deploy/zenoh/acl.toml). Needs TLS and --listen.
     #[arg(long, value_name = "FILE", requires = "tls_ca")]
     acl: Option<PathBuf>,
+    /// A Zenoh config file (JSON5) whose sections are set over these flags' settings: per-key
+    /// QoS, transport queues, ... (e.g. deploy/zenoh/drone-client.json5 on a drone over Wi-Fi).
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
 }
 
 impl ZenohArgs {
@@ -108,14 +138,9 @@ impl ZenohArgs {
                 self.listen.clone()
             },
             connect: self.connect.clone(),
-            tls: match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
-                (Some(ca), Some(cert), Some(key)) => Some(dynav_proto::bus::TlsConfig {
-                    verify_name_on_connect: !self.tls_no_verify_name,
-                    ..dynav_proto::bus::TlsConfig::new(ca, cert, key)
-                }),
-                _ => None,
-            },
+            tls: self.tls.to_tls(),
             acl: self.acl.clone(),
+            zenoh_config: self.zenoh_config.clone(),
         }
     }
 }
@@ -127,10 +152,19 @@ impl ZenohArgs {
 pub const DEFAULT_LOG_FILTER: &str = "info,zenoh=warn,zenoh::net::routing::interceptor::access_control=info";
 
 /// Logs to stderr: `RUST_LOG` if set, else [`DEFAULT_LOG_FILTER`]. Call it once, at start.
+///
+/// Beside the log, [`acl_log::layer`] counts the messages zenoh's access control refuses, for
+/// the `--metrics` endpoints, whatever the log's level.
 pub fn init_tracing() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG_FILTER));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    tracing_subscriber::registry()
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_filter(filter))
+        .with(acl_log::layer())
+        .init();
 }
 
 /// The tokio runtime the commands run on (two worker threads).

@@ -67,11 +67,12 @@ impl MetricsArgs {
     /// If the address cannot be listened on, or the endpoint's thread cannot be started.
     pub fn serve(
         &self,
-        registry: Registry,
+        mut registry: Registry,
         health: impl Fn() -> Result<(), String> + Send + Sync + 'static,
         stop: &Stop,
     ) -> Result<Option<MetricsServer>> {
         let Some(addr) = self.metrics else { return Ok(None) };
+        crate::acl_log::register(&mut registry);
         let done = Stop::new();
         let (stop, done2) = (stop.clone(), done.clone());
         let (bound_tx, bound_rx) = std::sync::mpsc::channel::<Result<SocketAddr>>();

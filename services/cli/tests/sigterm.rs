@@ -1,5 +1,6 @@
 //! `dynav-bridge` as systemd runs it: it starts with a config, reports that it runs, and a
-//! SIGTERM (systemd's stop signal) ends it cleanly with status 0 and its summary line.
+//! SIGTERM (systemd's stop signal) ends it cleanly with status 0 and its summary line. The same
+//! for `dynav-router`, which routes between two clients before it is stopped.
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::PathBuf;
@@ -111,4 +112,80 @@ fn dynav_bridge_stops_cleanly_on_sigterm() {
     assert!(!summary.starts_with("setpoints 0,"), "{summary}");
     autopilot.set_nonblocking(true).expect("nonblocking");
     assert!(autopilot.recv(&mut [0u8; 512]).is_ok(), "no setpoint reached the peer");
+}
+
+#[test]
+fn dynav_router_routes_and_stops_cleanly_on_sigterm() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let port = dynav_proto::bus::free_loopback_port().expect("free tcp port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dynav-router"))
+        .arg("--config")
+        .arg(root.join("deploy/zenoh/router.json5"))
+        .args(["--listen", &endpoint])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start dynav-router");
+    let err_pipe = child.stderr.take().expect("stderr");
+    let (up_tx, up_rx) = mpsc::channel::<()>();
+    let stderr = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(err_pipe).lines() {
+            let Ok(line) = line else { break };
+            if line.contains("dynav router listening on") {
+                let _ = up_tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    if up_rx.recv_timeout(Duration::from_secs(30)).is_err() {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("dynav-router did not report listening within 30 s:\n{}", stderr.join().expect("stderr reader"));
+    }
+    // Two clients of the router: what one puts, the other receives.
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    let routed = rt.block_on(async {
+        let client = || {
+            let mut c = zenoh::Config::default();
+            for (k, v) in [
+                ("mode", "\"client\"".to_string()),
+                ("connect/endpoints", format!("[{endpoint:?}]")),
+                ("scouting/multicast/enabled", "false".into()),
+            ] {
+                c.insert_json5(k, &v).expect("config");
+            }
+            zenoh::open(c)
+        };
+        let (a, b) = (client().await.expect("client a"), client().await.expect("client b"));
+        let sub = b.declare_subscriber("dynav/test/routed").await.expect("subscriber");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let mut routed = false;
+        while !routed && Instant::now() < deadline {
+            a.put("dynav/test/routed", "through the router").await.expect("put");
+            routed = tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await.is_ok();
+        }
+        let _ = (a.close().await, b.close().await);
+        routed
+    });
+    let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().expect("kill").success();
+    assert!(ok, "kill -TERM");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while child.try_wait().expect("try_wait").is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("dynav-router did not exit within 5 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = child.wait().expect("wait");
+    let log = stderr.join().expect("stderr reader");
+    assert!(routed, "nothing went from one client to the other through the router:\n{log}");
+    assert_eq!(status.code(), Some(0), "{log}");
+    assert!(log.contains("dynav router stopped"), "{log}");
 }

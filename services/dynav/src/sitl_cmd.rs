@@ -49,6 +49,10 @@ pub struct SitlArgs {
     /// Simulator config (TOML); default: the embedded one.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
+    /// TLS for a `tls/` --policy-endpoint (a router with access control: the certificate's CN
+    /// is the simulator's identity there).
+    #[command(flatten)]
+    pub tls: dynav_cli::TlsArgs,
     #[command(flatten)]
     pub foxglove: dynav_cli::FoxgloveArgs,
 }
@@ -62,7 +66,9 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     }
     let tmp = std::env::temp_dir().join(format!("dynav-sitl-{}", std::process::id()));
     let policy = match (&args.policy_endpoint, &args.model) {
-        (Some(ep), _) => PolicySource::Remote { endpoint: ep.clone(), name: args.policy.clone() },
+        (Some(ep), _) => {
+            PolicySource::Remote { endpoint: ep.clone(), name: args.policy.clone(), tls: args.tls.to_tls() }
+        }
         (None, Some(p)) => PolicySource::Serve(p.clone()),
         (None, None) => {
             std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
@@ -89,15 +95,15 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         cfg.drones.clamp(1, cfg.episodes.max(1)),
         match &cfg.policy {
             PolicySource::Serve(p) => format!("a policy server of {}", p.display()),
-            PolicySource::Remote { endpoint, name } => format!("policy {name:?} on {endpoint}"),
+            PolicySource::Remote { endpoint, name, .. } => format!("policy {name:?} on {endpoint}"),
         }
     );
     // --foxglove: a ground session carrying the forwarder, which both the virtual drones' and
     // the bridges' sessions reach because they connect to the policy endpoint.
     let ground = match args.foxglove.foxglove {
         Some(_) => {
-            let (ground, policy) = rt.block_on(open_ground(&cfg.policy))?;
-            cfg.policy = policy;
+            let ground = rt.block_on(sitl::Ground::open(&cfg.policy)).context("--foxglove")?;
+            cfg.policy = ground.policy();
             Some(ground)
         }
         None => None,
@@ -132,51 +138,6 @@ pub fn run_sitl(args: SitlArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// The `--foxglove` ground session of `dynav sitl`, and the policy server it carries.
-struct Ground {
-    session: zenoh::Session,
-    server: Option<dynav_policy::server::Server>,
-}
-
-impl Ground {
-    async fn close(self) {
-        if let Some(s) = self.server {
-            s.shutdown().await;
-        }
-        let _ = self.session.close().await;
-    }
-}
-
-/// Opens the ground session on a free loopback port and returns it with the policy source the
-/// flight stack then uses: this session's endpoint. A model to serve is served on it; a remote
-/// server is reached through it, a router, so that the bridges' queries pass on to the server.
-async fn open_ground(policy: &PolicySource) -> Result<(Ground, PolicySource)> {
-    let port = bus::free_loopback_port().context("--foxglove: no free loopback port")?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    match policy {
-        PolicySource::Serve(model) => {
-            let session = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await?;
-            dynav_policy::runtime::environment(None)?;
-            let name = dynav_policy::model::PolicyModel::from_file(model, &Default::default())
-                .with_context(|| format!("loading {}", model.display()))?
-                .meta()
-                .name
-                .clone();
-            let server = dynav_eval::serve_model(&session, &name, model).await?;
-            Ok((Ground { session, server: Some(server) }, PolicySource::Remote { endpoint, name }))
-        }
-        PolicySource::Remote { endpoint: remote, name } => {
-            let mut config = bus::zenoh_config(&BusConfig::peer(vec![endpoint.clone()], vec![remote.clone()]))?;
-            config.insert_json5("mode", "\"router\"").map_err(|e| anyhow::anyhow!("zenoh router mode: {e}"))?;
-            let session = zenoh::open(config)
-                .await
-                .map_err(|e| anyhow::anyhow!("{e}"))
-                .context("--foxglove: the ground session")?;
-            Ok((Ground { session, server: None }, PolicySource::Remote { endpoint, name: name.clone() }))
-        }
-    }
 }
 
 /// The virtual drone's settings from `dynav sim --virtual-drone` arguments.

@@ -15,7 +15,7 @@ use dynav_bridge::failsafe::Mode;
 use dynav_bridge::ros::RosLayout;
 use dynav_eval::{evaluate, serve_model, EvalSet};
 use dynav_policy::PolicyClient;
-use dynav_proto::bus::{self, BusConfig, OpenError};
+use dynav_proto::bus::{self, BusConfig, OpenError, TlsConfig};
 use dynav_proto::stop::Stop;
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::EpisodeMetrics;
@@ -40,6 +40,8 @@ pub enum PolicySource {
         endpoint: String,
         /// The policy name.
         name: String,
+        /// The certificates for a `tls/` endpoint (mutual authentication; `None` for `tcp/`).
+        tls: Option<TlsConfig>,
     },
 }
 
@@ -160,6 +162,70 @@ pub enum SitlError {
     Panicked(u32),
 }
 
+/// The ground session of a SITL run: the session the flight stack asks for the policy. [`run`]
+/// opens one to serve a model; `dynav sitl --foxglove` opens one for its Foxglove forwarder to
+/// subscribe on (the virtual drones' and the bridges' sessions reach it because it is their
+/// policy endpoint), flies [`run`] with [`Ground::policy`], then [`Ground::close`]s it.
+pub struct Ground {
+    /// The session (listening on a free loopback port).
+    pub session: zenoh::Session,
+    server: Option<dynav_policy::server::Server>,
+    endpoint: String,
+    name: String,
+}
+
+impl std::fmt::Debug for Ground {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Ground").field("serves", &self.server.is_some()).finish_non_exhaustive()
+    }
+}
+
+impl Ground {
+    /// Opens the ground session on a free loopback port. A model to serve is served on it; a
+    /// remote server is reached through it as a Zenoh router, so that the bridges' queries pass
+    /// on to the server.
+    ///
+    /// # Errors
+    /// [`SitlError`] if no port is free, the session does not open or the model cannot be served.
+    pub async fn open(policy: &PolicySource) -> Result<Ground, SitlError> {
+        let port = bus::free_loopback_port().map_err(SitlError::Port)?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        match policy {
+            PolicySource::Serve(model) => {
+                let bus_error = |source| SitlError::Bus { which: "policy server", source };
+                let name = model_name(model)?;
+                let session = bus::open(&BusConfig::peer(vec![endpoint.clone()], vec![])).await.map_err(bus_error)?;
+                let server = serve_model(&session, &name, model).await.map_err(|e| SitlError::Policy(e.into()))?;
+                Ok(Ground { session, server: Some(server), endpoint, name })
+            }
+            PolicySource::Remote { endpoint: remote, name, tls } => {
+                let bus_error = |source| SitlError::Bus { which: "ground router", source };
+                let bus_cfg =
+                    BusConfig { tls: tls.clone(), ..BusConfig::peer(vec![endpoint.clone()], vec![remote.clone()]) };
+                let mut config = bus::zenoh_config(&bus_cfg).map_err(bus_error)?;
+                config
+                    .insert_json5("mode", "\"router\"")
+                    .map_err(|source| bus_error(OpenError::Insert { key: "mode", value: "router".into(), source }))?;
+                let session = zenoh::open(config).await.map_err(|e| bus_error(OpenError::Open(e)))?;
+                Ok(Ground { session, server: None, endpoint, name: name.clone() })
+            }
+        }
+    }
+
+    /// The policy source the flight stack then uses: this session's endpoint and the policy name.
+    pub fn policy(&self) -> PolicySource {
+        PolicySource::Remote { endpoint: self.endpoint.clone(), name: self.name.clone(), tls: None }
+    }
+
+    /// Stops the policy server it carries and closes the session.
+    pub async fn close(self) {
+        if let Some(s) = self.server {
+            s.shutdown().await;
+        }
+        let _ = self.session.close().await;
+    }
+}
+
 /// Flies `cfg` until every drone has flown its episodes or `stop` is set (the drones then finish
 /// at once; the summary holds what finished).
 ///
@@ -172,20 +238,21 @@ pub async fn run(cfg: &SitlConfig, stop: &Stop) -> Result<SitlSummary, SitlError
     let open = |which: &'static str, b: BusConfig| async move {
         bus::open(&b).await.map_err(|source| SitlError::Bus { which, source })
     };
-    let ground = format!("tcp/127.0.0.1:{}", port()?);
-    let (server_session, server, policy, policy_ep) = match &cfg.policy {
-        PolicySource::Remote { endpoint, name } => (None, None, name.clone(), endpoint.clone()),
-        PolicySource::Serve(model) => {
-            let name = model_name(model)?;
-            let s = open("policy server", BusConfig::peer(vec![ground.clone()], vec![])).await?;
-            let srv = serve_model(&s, &name, model).await.map_err(|e| SitlError::Policy(e.into()))?;
-            (Some(s), Some(srv), name, ground.clone())
+    let (ground, policy, policy_ep, tls) = match &cfg.policy {
+        PolicySource::Remote { endpoint, name, tls } => (None, name.clone(), endpoint.clone(), tls.clone()),
+        PolicySource::Serve(_) => {
+            let g = Ground::open(&cfg.policy).await?;
+            let (name, endpoint) = (g.name.clone(), g.endpoint.clone());
+            (Some(g), name, endpoint, None)
         }
     };
     let drone_ep = format!("tcp/127.0.0.1:{}", port()?);
+    // The certificates, where the policy endpoint is TLS, apply to that link only: the two
+    // sessions reach each other over loopback TCP.
+    let with_tls = |b: BusConfig| BusConfig { tls: tls.clone(), ..b };
     let drone_session =
-        open("virtual drones'", BusConfig::peer(vec![drone_ep.clone()], vec![policy_ep.clone()])).await?;
-    let bridge_session = open("bridges'", BusConfig::peer(vec![], vec![policy_ep.clone(), drone_ep])).await?;
+        open("virtual drones'", with_tls(BusConfig::peer(vec![drone_ep.clone()], vec![policy_ep.clone()]))).await?;
+    let bridge_session = open("bridges'", with_tls(BusConfig::peer(vec![], vec![policy_ep.clone(), drone_ep]))).await?;
     let mut bridges = Vec::new();
     let mut handles = Vec::new();
     for k in 0..drones {
@@ -249,11 +316,8 @@ pub async fn run(cfg: &SitlConfig, stop: &Stop) -> Result<SitlSummary, SitlError
     }
     let _ = bridge_session.close().await;
     let _ = drone_session.close().await;
-    if let Some(srv) = server {
-        srv.shutdown().await;
-    }
-    if let Some(s) = server_session {
-        let _ = s.close().await;
+    if let Some(g) = ground {
+        g.close().await;
     }
     match failure {
         Some(e) => Err(e),

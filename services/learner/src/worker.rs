@@ -49,7 +49,7 @@ pub struct WorkerSpec {
     /// Stop after this many chunks (`None` = until stopped).
     pub max_chunks: Option<u64>,
     /// Flow control: after this many chunks from one policy version, wait (up to
-    /// [`VERSION_WAIT`]) for the learner's `TrainStats` to announce a newer version. The learner
+    /// [`version_wait_limit`]) for the learner's `TrainStats` to announce a newer version. The learner
     /// is the slow part on a small machine; without this the workers' excess chunks go stale
     /// and are dropped, and their CPU time is taken from the learner. `None` = never wait.
     pub chunks_per_version: Option<u64>,
@@ -60,6 +60,32 @@ pub struct WorkerSpec {
 /// Longest wait for a newer policy version under [`WorkerSpec::chunks_per_version`]; after it
 /// the worker goes on (a learner that publishes no stats does not stall it for good).
 pub const VERSION_WAIT: Duration = Duration::from_secs(60);
+
+/// Shortest wait for a newer policy version (see [`version_wait_limit`]).
+pub const VERSION_WAIT_MIN: Duration = Duration::from_secs(2);
+
+/// How long a worker that has sent its share of chunks for one version waits for the next
+/// version before it goes on: four times what producing that share took plus three times its
+/// last wait that a new version ended, within [`VERSION_WAIT_MIN`]..[`VERSION_WAIT`];
+/// [`VERSION_WAIT`] until a version has ended a wait once.
+///
+/// The workers produce their shares side by side, so the learner's buffer is normally full
+/// about when this worker's share is done, and the next version follows one update later: the
+/// waits that versions end measure that update. When no version comes within a few of those, a
+/// worker is missing (killed, cut off, not yet rescheduled) and the learner waits for chunks
+/// that will not come: going on fills its buffer with this worker's chunks instead, where a
+/// fixed 60 s wait stalled the whole run for a minute per update for as long as one worker was
+/// gone. Waits that end by this limit are not remembered, so a missing worker does not
+/// lengthen the next limit. Going on too early costs little: the surplus chunk is of the current
+/// version and goes into the next buffer, or is dropped as stale.
+pub fn version_wait_limit(share_time: Duration, last_wait: Option<Duration>) -> Duration {
+    match last_wait {
+        None => VERSION_WAIT,
+        Some(w) => {
+            share_time.saturating_mul(4).saturating_add(w.saturating_mul(3)).clamp(VERSION_WAIT_MIN, VERSION_WAIT)
+        }
+    }
+}
 
 /// What a worker did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -141,22 +167,33 @@ pub fn run_worker(
         None => None,
     };
     let (mut version, mut at_version) = (0u64, 0u64);
+    // When this worker began its share of chunks for the current version, and its last wait
+    // that a new version ended.
+    let mut share_started = Instant::now();
+    let mut last_wait: Option<Duration> = None;
     tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
     let _running = spec.metrics.running();
     while !stop.is_stopped() && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
         if let Some(cap) = spec.chunks_per_version {
             if at_version >= cap {
+                let share_time = share_started.elapsed();
+                let limit = version_wait_limit(share_time, last_wait);
                 let since = Instant::now();
-                while announced.load(Ordering::Relaxed) <= version
-                    && since.elapsed() < VERSION_WAIT
-                    && !stop.is_stopped()
-                {
+                while announced.load(Ordering::Relaxed) <= version && since.elapsed() < limit && !stop.is_stopped() {
                     std::thread::sleep(Duration::from_millis(5));
                 }
-                if since.elapsed() >= VERSION_WAIT {
-                    tracing::warn!(worker = %spec.name, version, "no newer policy version announced within {VERSION_WAIT:?}: going on");
+                if announced.load(Ordering::Relaxed) > version {
+                    last_wait = Some(since.elapsed());
+                } else if !stop.is_stopped() {
+                    tracing::warn!(
+                        worker = %spec.name,
+                        version,
+                        "no newer policy version within {limit:?} (its share took {share_time:?}, the last update \
+                         {last_wait:?}): going on, another worker may be missing"
+                    );
                 }
                 at_version = 0;
+                share_started = Instant::now();
                 version = version.max(announced.load(Ordering::Relaxed));
             }
         }
@@ -225,6 +262,7 @@ pub fn run_worker(
         let oldest = c.policy_version.iter().copied().min().unwrap_or(0);
         if oldest > version {
             (version, at_version) = (oldest, 0);
+            share_started = Instant::now();
         }
         at_version += 1;
         c.header = Header::new(now_ns(), spec.name.clone());
@@ -236,4 +274,25 @@ pub fn run_worker(
     }
     tracing::info!(worker = %spec.name, chunks = summary.chunks, steps = summary.env_steps, "rollout worker stopped");
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_worker_waits_a_few_shares_and_updates_for_the_next_version_within_bounds() {
+        let ms = Duration::from_millis;
+        // Until a version has ended a wait (the first update, the model's export): the minute.
+        assert_eq!(version_wait_limit(ms(1500), None), VERSION_WAIT);
+        // A 1.5 s share and a 0.4 s update: 4 x 1.5 + 3 x 0.4 = 7.2 s.
+        assert_eq!(version_wait_limit(ms(1500), Some(ms(400))), ms(7200));
+        // In one process on 2 cores: 2 s shares, 10 s updates: 38 s, never cut short.
+        assert_eq!(version_wait_limit(ms(2000), Some(ms(10_000))), ms(38_000));
+        // Fast shares and updates still wait the floor of 2 s ...
+        assert_eq!(version_wait_limit(ms(100), Some(ms(100))), VERSION_WAIT_MIN);
+        // ... and slow ones at most the minute.
+        assert_eq!(version_wait_limit(Duration::from_secs(20), Some(ms(100))), VERSION_WAIT);
+        assert_eq!(version_wait_limit(Duration::MAX, Some(Duration::MAX)), VERSION_WAIT);
+    }
 }
