@@ -49,6 +49,8 @@ enum Command {
     Report(report_cmd::ReportArgs),
     /// The drone bridge: ROS 2 lidar and odometry in, policy queries, PX4 setpoints out (MAVLink).
     Bridge(bridge_cmd::BridgeArgs),
+    /// A Zenoh router (zenohd's config file; this build's TLS fix) until Ctrl-C or SIGTERM.
+    Router(dynav_cli::router_cmd::RouterArgs),
     /// Virtual drones + bridges + a policy server: a benchmark scenario through the flight stack.
     Sitl(sitl_cmd::SitlArgs),
     /// Record every sample on the bus to MCAP (ros2 profile) until Ctrl-C or SIGTERM.
@@ -229,6 +231,7 @@ fn main() -> Result<()> {
         Command::Eval(args) => train_cmd::eval(args, runtime()?),
         Command::Report(args) => report_cmd::report(args, runtime()?),
         Command::Bridge(args) => bridge_cmd::run_bridge(args, runtime()?),
+        Command::Router(args) => dynav_cli::router_cmd::run_router(args, runtime()?),
         Command::Sitl(args) => sitl_cmd::run_sitl(args, runtime()?),
         Command::Record(args) => record_cmd::record(args),
         Command::Replay(args) => record_cmd::replay(args),
@@ -319,6 +322,24 @@ mod tests {
         }
         let e = Cli::try_parse_from(["dynav", "train", "distill"]).expect_err("--config is required");
         assert_eq!(e.kind(), clap::error::ErrorKind::MissingRequiredArgument, "{e}");
+    }
+
+    #[test]
+    fn train_dqn_takes_a_config_or_resumes() {
+        let cli = Cli::try_parse_from(["dynav", "train", "dqn", "--config", "q.toml", "--steps", "1000"]).unwrap();
+        match cli.command {
+            Command::Train(train_cmd::TrainArgs { part: Some(train_cmd::TrainPart::Dqn(d)), .. }) => {
+                assert_eq!(
+                    (d.config, d.run_dir, d.resume, d.steps),
+                    (Some("q.toml".into()), "runs/dqn".into(), false, Some(1000))
+                );
+            }
+            other => panic!("parsed as {other:?}"),
+        }
+        assert!(Cli::try_parse_from(["dynav", "train", "dqn", "--resume", "--run-dir", "r"]).is_ok());
+        let e = Cli::try_parse_from(["dynav", "train", "dqn"]).expect_err("--config or --resume");
+        assert_eq!(e.kind(), clap::error::ErrorKind::MissingRequiredArgument, "{e}");
+        assert!(Cli::try_parse_from(["dynav", "train", "dqn", "--resume", "--config", "q.toml"]).is_err());
     }
 
     #[test]

@@ -39,6 +39,24 @@ pub struct ReportArgs {
     /// Baselines, comma-separated.
     #[arg(long, default_value = "hover,straight,sensor,fapp,privileged", value_delimiter = ',')]
     pub planners: Vec<String>,
+    /// Learned baselines of Table III, `NAME=FILE` (ONNX models trained by the project's own
+    /// commands, models/baselines/); a file that does not exist yet is listed as not trained.
+    #[arg(
+        long,
+        value_name = "NAME=FILE",
+        value_delimiter = ',',
+        default_value = "DRL-VO-style PPO=models/baselines/drl-vo/policy.onnx,Double-DQN=models/baselines/dqn/policy.onnx"
+    )]
+    pub learned: Vec<String>,
+    /// The Table IV reward ablation, `R_D_MODEL,STATIC_FORM_MODEL`: the same recipe trained with
+    /// the paper's r_d and with `dynamic_penalty = "static_form"`, both swept like the model.
+    #[arg(
+        long,
+        value_name = "FILE,FILE",
+        value_delimiter = ',',
+        default_value = "models/experiments/base-5m/policy.onnx,models/baselines/ablation-static-form/policy.onnx"
+    )]
+    pub ablation: Vec<PathBuf>,
     /// Mean dynamic-obstacle speeds of the Table IV sweep (scenario 3), m/s.
     #[arg(long, default_value = "1,2,3", value_delimiter = ',')]
     pub speeds: Vec<f64>,
@@ -93,6 +111,22 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             })
             .collect(),
     }];
+    let mut untrained = Vec::new();
+    for entry in args.learned.iter().filter(|e| !e.trim().is_empty()) {
+        let (name, file) = entry.split_once('=').with_context(|| format!("--learned {entry:?}: expected NAME=FILE"))?;
+        let file = PathBuf::from(file);
+        if !file.exists() {
+            untrained.push(format!("{name} (`{}` not trained yet)", file.display()));
+            continue;
+        }
+        let (policy, evals) =
+            evaluate_model_file(&file, &sets(&base, 0, &scenarios), &stop, &rt, |e| progress(name, e))
+                .with_context(|| format!("evaluating {}", file.display()))?;
+        methods.push(Method {
+            name: format!("{name} `{policy}`"),
+            results: evals.into_iter().map(|e| e.result).collect(),
+        });
+    }
     for name in &args.planners {
         let pilot: Pilot = name.parse()?;
         let mut results = Vec::new();
@@ -104,15 +138,28 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         }
         methods.push(Method { name: format!("`{name}` planner"), results });
     }
-    let mut sweep = Vec::new();
-    for &speed in &args.speeds {
-        let mut s = sim.clone();
-        s.benchmark = BenchmarkConfig::with_mean_speed(speed as f32);
-        let (_, e) =
-            evaluate_model_file(&args.model, &sets(&Arc::new(s), 0, &[Scenario::Benchmark(3)]), &stop, &rt, |e| {
-                progress(&format!("model at {speed} m/s"), e)
-            })?;
-        sweep.extend(e.into_iter().map(|e| (speed, e.result)));
+    // Table IV: the model, then the reward-ablation pair when both are trained.
+    let sweep_of = |model: &Path, who: &str| -> Result<Vec<(f64, dynav_eval::ScenarioResult)>> {
+        let mut sweep = Vec::new();
+        for &speed in &args.speeds {
+            let mut s = sim.clone();
+            s.benchmark = BenchmarkConfig::with_mean_speed(speed as f32);
+            let (_, e) =
+                evaluate_model_file(model, &sets(&Arc::new(s), 0, &[Scenario::Benchmark(3)]), &stop, &rt, |e| {
+                    progress(&format!("{who} at {speed} m/s"), e)
+                })
+                .with_context(|| format!("evaluating {}", model.display()))?;
+            sweep.extend(e.into_iter().map(|e| (speed, e.result)));
+        }
+        Ok(sweep)
+    };
+    let mut sweeps = vec![(ours_name.clone(), sweep_of(&args.model, "model")?)];
+    anyhow::ensure!(args.ablation.len() == 2, "--ablation takes two models, R_D_MODEL,STATIC_FORM_MODEL");
+    let ablation_trained = args.ablation.iter().all(|p| p.exists());
+    if ablation_trained {
+        for (label, file) in ["with r_d", "static form (no r_d)"].iter().zip(&args.ablation) {
+            sweeps.push((format!("ablation: {label} (`{}`)", file.display()), sweep_of(file, label)?));
+        }
     }
     // Ball dodge: the model (one policy server for every speed), then the baseline that does not
     // dodge (hovering: `hover`; flying: `straight`) and the sensor-only `fapp` planner, on the same
@@ -139,7 +186,8 @@ pub fn report(args: ReportArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         }
         dodge.push(DodgeTable { flying, methods, rows });
     }
-    write(&args, &methods, &sweep, &dodge, &traces, &ours_name)?;
+    let tables = Tables { methods: &methods, untrained: &untrained, sweeps: &sweeps, ablation_trained, dodge: &dodge };
+    write(&args, &tables, &traces, &ours_name)?;
     outln!("report written to {}", args.out.display());
     Ok(())
 }
@@ -157,14 +205,22 @@ struct DodgeTable {
     rows: Vec<(u8, Vec<dynav_eval::ScenarioResult>)>,
 }
 
-fn write(
-    args: &ReportArgs,
-    methods: &[Method],
-    sweep: &[(f64, dynav_eval::ScenarioResult)],
-    dodge: &[DodgeTable],
-    traces: &[dynav_eval::plot::Trace],
-    ours: &str,
-) -> Result<()> {
+/// Everything measured, for the writer.
+struct Tables<'a> {
+    /// Table III: the model, the learned baselines, the planners.
+    methods: &'a [Method],
+    /// Learned baselines whose model does not exist yet.
+    untrained: &'a [String],
+    /// Table IV: the model's sweep, then the ablation pair's if trained.
+    sweeps: &'a [(String, Vec<(f64, dynav_eval::ScenarioResult)>)],
+    /// The ablation pair is in `sweeps`.
+    ablation_trained: bool,
+    /// The ball dodge.
+    dodge: &'a [DodgeTable],
+}
+
+fn write(args: &ReportArgs, tables: &Tables<'_>, traces: &[dynav_eval::plot::Trace], ours: &str) -> Result<()> {
+    let (methods, dodge) = (tables.methods, tables.dodge);
     let out = &args.out;
     let pics = out.join("trajectories");
     std::fs::create_dir_all(&pics).with_context(|| format!("creating {}", pics.display()))?;
@@ -223,18 +279,32 @@ fn write(
         }
         md.push('\n');
     }
+    if !tables.untrained.is_empty() {
+        let _ = writeln!(
+            md,
+            "Not yet in the table: {}. The paper's rows for them are shown.\n",
+            tables.untrained.join(", ")
+        );
+    }
     let _ = writeln!(
         md,
-        "Not yet in the table: the DRL-VO-style and Double-DQN baselines (they need their own \
-         trainings). The paper's rows for them are shown.\n\n![success against obstacle density](density.svg)\n"
+        "The learned baselines are trained by this repository's own commands with the configs in \
+         `models/baselines/` (their README gives each reward as weights of ours).\n\n\
+         ![success against obstacle density](density.svg)\n"
     );
     let _ = writeln!(
         md,
         "## Table IV: scenario 3 at other obstacle speeds\n\nThe speeds of the dynamic obstacles are \
-         drawn from [0, 2 × mean] (`dynav eval --obstacle-speed MEAN`). Our column is the model above. \
-         The reward ablation (the same recipe trained with `dynamic_penalty = \"static_form\"`) has \
-         not been trained yet, so only the paper has that column.\n\n{}",
-        table_iv(ours, sweep)
+         drawn from [0, 2 × mean] (`dynav eval --obstacle-speed MEAN`). The first column is the model above. {}\n\n{}",
+        if tables.ablation_trained {
+            "The ablation pair is the paper-faithful PPO recipe trained twice at the same seed and budget, \
+             with the paper's r_d and with `dynamic_penalty = \"static_form\"` (r_o's form for the dynamic \
+             obstacles)."
+        } else {
+            "The reward ablation (the same recipe trained with `dynamic_penalty = \"static_form\"`, \
+             `models/baselines/ablation-static-form/`) has not been trained yet, so only the paper has that column."
+        },
+        table_iv(tables.sweeps)
     );
     let _ = writeln!(md, "## Trajectories\n\nThe first episodes of each scenario flown by {ours} (grey: static obstacles, orange: dynamic obstacle tracks, blue: the drone, red cross: a collision).\n");
     for p in &pictures {
@@ -276,7 +346,11 @@ fn write(
         "commit": commit,
         "dirty": dirty,
         "methods": methods.iter().map(|m| serde_json::json!({ "name": m.name, "results": m.results })).collect::<Vec<_>>(),
-        "table_iv": sweep.iter().map(|(s, r)| serde_json::json!({ "mean_speed": s, "result": r })).collect::<Vec<_>>(),
+        "table_iv": tables.sweeps.first().map(|(_, rows)| rows.iter().map(|(s, r)| serde_json::json!({ "mean_speed": s, "result": r })).collect::<Vec<_>>()),
+        "table_iv_ablation": tables.sweeps.iter().skip(1).map(|(name, rows)| serde_json::json!({
+            "name": name,
+            "rows": rows.iter().map(|(s, r)| serde_json::json!({ "mean_speed": s, "result": r })).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
         "ball_dodge": ball_dodge,
     });
     write_file(&out.join("results.json"), &serde_json::to_string_pretty(&json)?)

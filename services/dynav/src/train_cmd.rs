@@ -47,6 +47,9 @@ pub enum TrainPart {
     /// DAgger from a hand-written pilot into the network ([distill] of the config): writes a
     /// checkpoint.bin that a PPO run starts from with --init-from.
     Distill(DistillArgs),
+    /// The Double-DQN baseline ([dqn] of the config, [net] head = "q"): replay buffer, target
+    /// network, double-Q targets; writes policy.onnx (the greedy policy) like a PPO run.
+    Dqn(DqnArgs),
     /// Draw a run's learning curve (curve.svg) from its log.jsonl.
     Plot {
         /// The run directory.
@@ -108,6 +111,26 @@ pub struct DistillArgs {
     /// Start the student from this checkpoint (overrides [run] init_from; the networks must match).
     #[arg(long, value_name = "CHECKPOINT")]
     pub init_from: Option<PathBuf>,
+}
+
+/// `dynav train dqn`.
+#[derive(Args, Debug)]
+pub struct DqnArgs {
+    /// Training config (TOML) with a [dqn] section and [net] head = "q" (required unless --resume).
+    #[arg(long, value_name = "FILE", required_unless_present = "resume")]
+    pub config: Option<PathBuf>,
+    /// Simulator config (TOML), where the baseline's reward is set; default: the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+    /// Run directory (config, checkpoint, policy.onnx, log.jsonl, curve.svg).
+    #[arg(long, default_value = "runs/dqn")]
+    pub run_dir: PathBuf,
+    /// Go on from the run directory's checkpoint (the replay buffer refills).
+    #[arg(long, conflicts_with_all = ["config", "sim_config"])]
+    pub resume: bool,
+    /// Env-step budget (overrides [run] total_env_steps; on resume, raises it).
+    #[arg(long)]
+    pub steps: Option<u64>,
 }
 
 /// `dynav train learner`.
@@ -320,6 +343,7 @@ pub fn run(args: TrainArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         Some(TrainPart::Learner(a)) => learner(a, rt),
         Some(TrainPart::Worker(a)) => worker(a, rt),
         Some(TrainPart::Distill(a)) => distill(a, rt),
+        Some(TrainPart::Dqn(a)) => dqn(a, rt),
         Some(TrainPart::Plot { run_dir }) => {
             let run = RunDir { dir: run_dir };
             let name = run.dir.file_name().and_then(|s| s.to_str()).unwrap_or("run").to_string();
@@ -370,6 +394,54 @@ fn distill(args: DistillArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         s.decisions,
         s.wall_s,
         s.checkpoint.display()
+    );
+    Ok(())
+}
+
+fn dqn(args: DqnArgs, rt: tokio::runtime::Runtime) -> Result<()> {
+    use dynav_learner::dqn::{run, DqnOptions};
+    let (config, sim) = match &args.config {
+        Some(path) => {
+            let mut config = TrainConfig::from_file(path)?;
+            if let Some(s) = args.steps {
+                config.run.total_env_steps = s;
+            }
+            config.validate()?;
+            (config, load_sim(&args.sim_config)?)
+        }
+        // On resume both come from the run directory.
+        None => (TrainConfig::embedded()?, SimConfig::default()),
+    };
+    let stop = stop_on_signals_checkpointing();
+    let opts = DqnOptions { run_dir: args.run_dir.clone(), config, sim, resume: args.resume, steps: args.steps };
+    let s = run(opts, &rt, &stop, |l| {
+        eprintln!(
+            "dynav train dqn: {} steps ({:.0}/s), {} updates, epsilon {:.2}, replay {}, loss {:.4}, Q {:.2} | \
+             {} episodes: return {:.2}, success {:.0} %, collision {:.0} % | time: act {:.0} %, envs {:.0} %, learn {:.0} %",
+            l.env_steps,
+            l.env_steps_per_s,
+            l.updates,
+            l.epsilon,
+            l.replay,
+            l.loss,
+            l.mean_q,
+            l.episodes,
+            l.mean_return,
+            100.0 * l.success_rate,
+            100.0 * l.collision_rate,
+            100.0 * l.time_share[0],
+            100.0 * l.time_share[1],
+            100.0 * l.time_share[2]
+        )
+    })?;
+    outln!(
+        "{} at {} env steps, {} updates, {:.0} s in all; checkpoint {}, model {}",
+        if s.finished { "finished" } else { "stopped" },
+        s.env_steps,
+        s.updates,
+        s.wall_s,
+        s.checkpoint.display(),
+        RunDir { dir: args.run_dir }.model().display()
     );
     Ok(())
 }

@@ -166,6 +166,12 @@ fn report_writes_the_tables_pictures_and_json() {
         .args(["--dodge-speeds", "5"])
         .arg("--model")
         .arg(&model)
+        // A learned baseline that exists and one that does not; the ablation pair (the same file
+        // twice, so that its columns are filled).
+        .arg("--learned")
+        .arg(format!("again={},later=does/not/exist.onnx", model.display()))
+        .arg("--ablation")
+        .arg(format!("{},{}", model.display(), model.display()))
         .arg("--out")
         .arg(dir.path())
         .output()
@@ -178,7 +184,15 @@ fn report_writes_the_tables_pictures_and_json() {
     assert_eq!(table_iii.matches("| PPO `dynav-default` |").count(), 5, "{md}");
     assert_eq!(table_iii.matches("| `straight` planner |").count(), 5, "{md}");
     assert_eq!(table_iii.matches("| paper: FAPP |").count(), 5, "{md}");
+    assert_eq!(table_iii.matches("| again `dynav-default` |").count(), 5, "{md}");
+    assert!(table_iii.contains("Not yet in the table: later (`does/not/exist.onnx` not trained yet)"), "{md}");
     assert!(rest.contains("| 2 m/s |"), "{md}");
+    assert!(rest.contains("| ablation: with r_d (`") && rest.contains("| ablation: static form (no r_d) (`"), "{md}");
+    assert_eq!(
+        rest.split("| 2 m/s |").nth(1).map(|row| row.lines().next().unwrap_or("").matches(" % [").count()),
+        Some(3),
+        "{md}"
+    );
     // The ball dodge: a hovering and a flying table, one row for 5 m/s each, the model beside
     // the baseline that keeps its course and fapp.
     let (_, dodge) = rest.split_once("## Ball dodge").expect("the ball-dodge section");
@@ -190,7 +204,8 @@ fn report_writes_the_tables_pictures_and_json() {
     assert!(std::fs::read_to_string(dir.path().join("density.svg")).expect("density").contains("<polyline"));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).expect("json")).expect("parse");
-    assert_eq!(v["methods"].as_array().map(Vec::len), Some(2));
+    assert_eq!(v["methods"].as_array().map(Vec::len), Some(3));
+    assert_eq!(v["table_iv_ablation"].as_array().map(Vec::len), Some(2));
     assert_eq!(v["methods"][0]["results"][0]["episodes"], 2);
     assert_eq!(v["table_iv"][0]["mean_speed"], 2.0);
     assert_eq!(v["ball_dodge"][0]["mode"], "hovering");

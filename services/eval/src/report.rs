@@ -134,21 +134,34 @@ pub fn below_paper(ours: &Method) -> Vec<String> {
         .collect()
 }
 
-/// The obstacle-speed sweep: success on scenario 3 per mean speed, ours beside the paper's two
-/// reward variants.
-pub fn table_iv(ours: &str, rows: &[(f64, ScenarioResult)]) -> String {
-    let mut s = format!(
-        "| mean dynamic-obstacle speed | {ours} [95 % interval] | paper: original reward | paper: without r_d |\n|---|---|---|---|\n"
-    );
-    for (speed, r) in rows {
-        let (lo, hi) = r.success_interval();
+/// The obstacle-speed sweep: success on scenario 3 per mean speed, one column per named sweep
+/// (the speeds are the first column's; a sweep without a speed gets a dash), beside the paper's
+/// two reward variants.
+pub fn table_iv(columns: &[(String, Vec<(f64, ScenarioResult)>)]) -> String {
+    let mut s = String::from("| mean dynamic-obstacle speed |");
+    for (name, _) in columns {
+        let _ = write!(s, " {name} [95 % interval] |");
+    }
+    s.push_str(" paper: original reward | paper: without r_d |\n|---|");
+    s.push_str(&"---|".repeat(columns.len() + 2));
+    s.push('\n');
+    let speeds: Vec<f64> = columns.first().map(|(_, rows)| rows.iter().map(|r| r.0).collect()).unwrap_or_default();
+    for speed in speeds {
+        let _ = write!(s, "| {speed:.0} m/s |");
+        for (_, rows) in columns {
+            match rows.iter().find(|(v, _)| (v - speed).abs() < 1e-9) {
+                Some((_, r)) => {
+                    let (lo, hi) = r.success_interval();
+                    let _ =
+                        write!(s, " {:.0} % [{:.0}, {:.0}] |", r.summary.success_rate * 100.0, lo * 100.0, hi * 100.0);
+                }
+                None => s.push_str(" – |"),
+            }
+        }
         let paper = PAPER_TABLE_IV.iter().find(|p| (p.0 - speed).abs() < 1e-9);
         let _ = writeln!(
             s,
-            "| {speed:.0} m/s | {:.0} % [{:.0}, {:.0}] | {} | {} |",
-            r.summary.success_rate * 100.0,
-            lo * 100.0,
-            hi * 100.0,
+            " {} | {} |",
             paper.map_or("–".into(), |p| format!("{:.0} %", p.1)),
             paper.map_or("–".into(), |p| format!("{:.0} %", p.2)),
         );
@@ -239,9 +252,17 @@ mod tests {
 
     #[test]
     fn table_iv_lines_up_with_the_papers_speeds() {
-        let t = table_iv("PPO", &[(1.0, result("s3", 30, 100)), (2.5, result("s3", 20, 100))]);
+        let ours = ("PPO".to_string(), vec![(1.0, result("s3", 30, 100)), (2.5, result("s3", 20, 100))]);
+        let t = table_iv(std::slice::from_ref(&ours));
         assert!(t.contains("| 1 m/s | 30 % ["), "{t}");
         assert!(t.contains("| 60 % | 50 % |"), "{t}");
         assert!(t.contains("| – | – |"), "a speed the paper did not measure: {t}");
+        // A second column, missing one speed.
+        let ablation = ("static form".to_string(), vec![(1.0, result("s3", 10, 100))]);
+        let t = table_iv(&[ours, ablation]);
+        assert!(t.starts_with("| mean dynamic-obstacle speed | PPO [95 % interval] | static form [95 % interval] |"));
+        assert!(t.contains("|---|---|---|---|---|\n"), "{t}");
+        assert!(t.contains("| 1 m/s | 30 % [") && t.contains("| 10 % ["), "{t}");
+        assert_eq!(t.matches(" – |").count(), 3, "the missing speed and the paper's two: {t}");
     }
 }

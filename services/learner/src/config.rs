@@ -88,6 +88,19 @@ pub enum Frame {
     Goal,
 }
 
+/// What the network's head computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Head {
+    /// PPO's actor-critic: a tanh-squashed Gaussian mean with a learned log-std, and a value.
+    #[default]
+    Gaussian,
+    /// The Double-DQN baseline's: one Q-value per action of [`crate::net::DQN_ACTIONS`] (hover and
+    /// eight directions at `a_max`, in the network's frame). The exported model flies the greedy
+    /// action (`accel_mean`) and reports its Q-value as `value`; trained by `dynav train dqn`.
+    Q,
+}
+
 /// The named network sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -176,6 +189,8 @@ pub struct NetConfig {
     /// simulator's privileged observation (`dynav_sim::privileged`) beside the trunk's features
     /// during training; empty = off. The actor, and the exported model, never read it.
     pub privileged_critic: Vec<usize>,
+    /// What the head computes: PPO's Gaussian actor-critic or the DQN baseline's Q-values.
+    pub head: Head,
 }
 
 impl Default for NetConfig {
@@ -201,6 +216,7 @@ impl NetConfig {
             map_skip: 0,
             frame: Frame::World,
             privileged_critic: Vec::new(),
+            head: Head::Gaussian,
         }
     }
 
@@ -243,6 +259,9 @@ impl NetConfig {
         }
         if self.privileged_critic.len() > 4 || self.privileged_critic.iter().any(|&w| w == 0 || w > 4096) {
             return bad("privileged_critic", "needs 0 to 4 layers, each of width 1..=4096");
+        }
+        if self.head == Head::Q && !self.privileged_critic.is_empty() {
+            return bad("privileged_critic", "is a critic branch; a Q head has no critic");
         }
         Ok(())
     }
@@ -288,6 +307,8 @@ struct RawNetConfig {
     frame: Option<Frame>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     privileged_critic: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    head: Option<Head>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -331,6 +352,9 @@ impl TryFrom<RawNetConfig> for NetConfig {
             c.frame = v;
         }
         c.privileged_critic = r.privileged_critic;
+        if let Some(v) = r.head {
+            c.head = v;
+        }
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -357,6 +381,8 @@ impl From<NetConfig> for RawNetConfig {
             map_skip: Some(c.map_skip),
             frame: Some(c.frame),
             privileged_critic: c.privileged_critic,
+            // Written only when it is not the default, so PPO configs read as before.
+            head: (c.head != Head::Gaussian).then_some(c.head),
         }
     }
 }
@@ -403,7 +429,12 @@ mod tests {
         assert_eq!((goal.label(), goal.frame), ("tiny", Frame::Goal));
         assert_eq!(NetConfig::default().frame, Frame::World);
         assert!(NetConfig::from_toml("frame = \"body\"").unwrap_err().to_string().contains("body"));
-        for c in [NetConfig::preset(Preset::Paper), c, goal] {
+        let q = NetConfig::from_toml("preset = \"tiny\"\nhead = \"q\"").unwrap();
+        assert_eq!((q.label(), q.head), ("tiny", Head::Q));
+        assert_eq!(NetConfig::default().head, Head::Gaussian);
+        assert!(!toml::to_string(&goal).unwrap().contains("head"), "the default head is not written");
+        assert!(NetConfig::from_toml("head = \"q\"\nprivileged_critic = [64]").is_err());
+        for c in [NetConfig::preset(Preset::Paper), c, goal, q] {
             let text = toml::to_string(&c).unwrap();
             assert_eq!(NetConfig::from_toml(&text).unwrap(), c, "{text}");
         }

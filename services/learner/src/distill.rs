@@ -631,8 +631,7 @@ pub fn run(
 ) -> Result<DistillSummary, TrainError> {
     use crate::export::{write_onnx, ExportMeta};
     use crate::learner::RunDir;
-    use dynav_eval::{evaluate_model_file, EvalSet};
-    use dynav_sim::scenario::Scenario;
+    use dynav_eval::evaluate_model_file;
     use std::io::Write;
     let started = std::time::Instant::now();
     let cfg = &opts.config;
@@ -709,15 +708,7 @@ pub fn run(
         write_onnx(&student.inference(), &meta, &run.model())?;
         let mut eval = Vec::new();
         if cfg.eval.every_updates > 0 && cfg.eval.episodes > 0 && !stop.is_stopped() {
-            let sets: Vec<EvalSet> = cfg
-                .eval
-                .scenarios
-                .iter()
-                .map(|&s| {
-                    EvalSet::new(sim.clone(), Scenario::Benchmark(s), cfg.eval.episodes, cfg.eval.envs, cfg.eval.seed)
-                })
-                .collect();
-            let (_, results) = evaluate_model_file(&run.model(), &sets, stop, rt, |_| {})?;
+            let (_, results) = evaluate_model_file(&run.model(), &cfg.eval.sets(&sim), stop, rt, |_| {})?;
             eval = results.iter().map(|e| (e.result.scenario.clone(), e.result.summary.success_rate)).collect();
         }
         let line = IterationLog {

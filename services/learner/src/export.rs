@@ -16,12 +16,17 @@
 //!   sector centres, ArgMax, Add + Mod of the row offsets, Reshape + Expand + GatherElements of
 //!   the map rows, Gather of the rotation tables, and Reshape + MatMul + Reshape of the state, the
 //!   command and, at the end, the actor's pre-tanh mean;
+//! * with `head = "q"` (the DQN baseline) the actor Gemm gives the Q-values `[N, 9]`: ArgMax
+//!   (keepdims 0) and Gather of the action table [`DQN_ACTIONS`] give the greedy acceleration (no
+//!   Tanh), turned back from the goal frame like the mean; `value` is their ReduceMax;
 //! * opset 17, IR version 8;
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
 
-use crate::config::{Frame, MapInput, SectorPadding};
-use crate::net::{command_scale, goal_frame_tables, sector_centres, state_scale, PolicyNet, GOAL_ROW};
+use crate::config::{Frame, Head, MapInput, SectorPadding};
+use crate::net::{
+    command_scale, dqn_action_table, goal_frame_tables, sector_centres, state_scale, PolicyNet, DQN_ACTIONS, GOAL_ROW,
+};
 use burn::module::Param;
 use burn::tensor::Tensor;
 use dynav_proto::encoder::EncoderConfig;
@@ -379,11 +384,25 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
         z = g.relu(&h, &format!("mlp{i}.relu"));
     }
     let mut pre = g.gemm(&z, "actor", &net.actor, None)?;
-    if let Some(f) = &frame {
-        pre = g.turn(&pre, &f.back, 2, "goal.mean");
+    match net.config.head {
+        Head::Gaussian => {
+            if let Some(f) = &frame {
+                pre = g.turn(&pre, &f.back, 2, "goal.mean");
+            }
+            g.op("Tanh", "actor.tanh", &[&pre], OUTPUT_MEAN, vec![]);
+            g.gemm(&z, "critic", &net.critic, Some(OUTPUT_VALUE))?;
+        }
+        Head::Q => {
+            let best = g.op("ArgMax", "q.best", &[&pre], "q.best.out", vec![int("axis", 1), int("keepdims", 0)]);
+            let table = g.init("q.actions", &[DQN_ACTIONS.len(), 2], dqn_action_table());
+            let mut a = g.op("Gather", "q.action", &[&table, &best], "q.action.out", vec![int("axis", 0)]);
+            if let Some(f) = &frame {
+                a = g.turn(&a, &f.back, 2, "goal.mean");
+            }
+            g.op("Identity", "q.accel", &[&a], OUTPUT_MEAN, vec![]);
+            g.op("ReduceMax", "q.value", &[&pre], OUTPUT_VALUE, vec![ints("axes", &[1]), int("keepdims", 1)]);
+        }
     }
-    g.op("Tanh", "actor.tanh", &[&pre], OUTPUT_MEAN, vec![]);
-    g.gemm(&z, "critic", &net.critic, Some(OUTPUT_VALUE))?;
     let ls = g.param("log_std_param", &net.log_std)?;
     g.op("Identity", "log_std", &[&ls], OUTPUT_LOG_STD, vec![]);
 

@@ -18,7 +18,7 @@ use crate::ppo::{explained_variance, gae, RolloutBuffer, Trainer, UpdateStats, V
 use crate::train::{TrainConfig, TrainError};
 use crate::{curve, export_onnx, ExportMeta};
 use burn::tensor::Device;
-use dynav_eval::{evaluate, EvalSet, ScenarioResult};
+use dynav_eval::{evaluate, ScenarioResult};
 use dynav_policy::PolicyClient;
 use dynav_proto::bus::{ZenohContext, ZenohError};
 use dynav_proto::msg::dynav_msgs::{PolicyUpdate, RolloutChunk, TrainStats};
@@ -27,7 +27,6 @@ use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::privileged::PRIVILEGED_LEN;
-use dynav_sim::scenario::Scenario;
 use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -549,8 +548,7 @@ impl Learner {
             .name("dynav-eval".into())
             .spawn(move || {
                 let mut results = Vec::new();
-                for &s in &ecfg.scenarios {
-                    let set = EvalSet::new(sim.clone(), Scenario::Benchmark(s), ecfg.episodes, ecfg.envs, ecfg.seed);
+                for set in ecfg.sets(&sim) {
                     match evaluate(&client, &rt, &set, &stop, None) {
                         Ok(Some(e)) => results.push(e.result),
                         Ok(None) => return,
@@ -572,14 +570,7 @@ impl Learner {
         env_steps: u64,
         results: &[ScenarioResult],
     ) -> Result<(), TrainError> {
-        let line = serde_json::json!({
-            "kind": "eval",
-            "policy_version": version,
-            "env_steps": env_steps,
-            "episodes_per_scenario": self.cfg.eval.episodes,
-            "seed": self.cfg.eval.seed,
-            "results": results,
-        });
+        let line = self.cfg.eval.log_line(version, env_steps, results);
         writeln!(log, "{line}").map_err(|e| TrainError::io(&self.run.log(), e))?;
         let summary: Vec<String> =
             results.iter().map(|r| format!("{} {:.0}%", r.scenario, r.summary.success_rate * 100.0)).collect();

@@ -17,7 +17,8 @@
 //! * evaluation is `dynav_eval`'s harness (the learner calls it for its periodic evaluations);
 //!   [`checkpoint`]: the checkpoint file; [`curve`]: the learning-curve SVG; [`bench`]: the
 //!   learner and whole-loop throughput table; [`distill`]: DAgger from a hand-written pilot into
-//!   the network, the start of a PPO fine-tune.
+//!   the network, the start of a PPO fine-tune; [`dqn`]: the Double-DQN baseline (replay buffer,
+//!   target network, double-Q targets) on the same network with a Q head.
 //!
 //! **Default preset.** [`DEFAULT_PRESET`] is `tiny`, the preset whose training run met the
 //! training-time target on this project's 2-core machine (models/dynav-default/README.md).
@@ -37,6 +38,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod curve;
 pub mod distill;
+pub mod dqn;
 pub mod export;
 pub mod learner;
 pub mod local;

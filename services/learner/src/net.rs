@@ -15,6 +15,10 @@
 //! value += linear0(mlp_p x [ linear -> relu ](concat(z, privileged)))  (last layer zero at init)
 //! ```
 //!
+//! With [`Head::Q`] (the Double-DQN baseline) the actor layer has one output per action of
+//! [`DQN_ACTIONS`] instead: `q = linear(z) [N,9]`, `accel_mean = DQN_ACTIONS[argmax q]` (turned
+//! back from the goal frame), `value = max q`; the critic layer and the log-std are unused.
+//!
 //! The stacks are Unity ML-Agents' `resnet` encoder, except that the max-pool pads by 1 (as the
 //! project's independent Python writer of contract models does): 36 -> 18 -> 9 -> 5.
 //!
@@ -26,7 +30,7 @@
 //! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
 //! config, `a_max` and seed give the same weights, bit for bit.
 
-use crate::config::{ConfigError, Frame, MapInput, NetConfig, SectorPadding};
+use crate::config::{ConfigError, Frame, Head, MapInput, NetConfig, SectorPadding};
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
@@ -43,6 +47,19 @@ use rand_chacha::ChaCha8Rng;
 pub const VELOCITY_SCALE: f32 = 6.0;
 /// Command scale in m: the goal vector is divided by it (the encoder's 10 m range `d_max`).
 pub const COMMAND_SCALE: f32 = 10.0;
+
+/// The Double-DQN baseline's discrete actions ([`Head::Q`]), as network outputs (1 = `a_max`) in
+/// the network's frame: action 0 hovers (no acceleration), action `k` in 1..=8 accelerates at
+/// `a_max` towards `(k - 1) * 45` degrees from the frame's x axis.
+pub const DQN_ACTIONS: [[f32; 2]; 9] = {
+    const H: f32 = std::f32::consts::FRAC_1_SQRT_2;
+    [[0.0, 0.0], [1.0, 0.0], [H, H], [0.0, 1.0], [-H, H], [-1.0, 0.0], [-H, -H], [0.0, -1.0], [H, -H]]
+};
+
+/// [`DQN_ACTIONS`] row-major, `[9, 2]`, as the forward pass and the exported graph gather them.
+pub fn dqn_action_table() -> Vec<f32> {
+    DQN_ACTIONS.iter().flatten().copied().collect()
+}
 
 /// Errors of building or running the network.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -341,7 +358,10 @@ impl PolicyNet {
             mlp.push(init.hidden(width, w, device));
             width = w;
         }
-        let actor = init.linear(width, 2, config.actor_gain * (1.0 / width as f32).sqrt(), 0.0, device);
+        let actor = match config.head {
+            Head::Gaussian => init.linear(width, 2, config.actor_gain * (1.0 / width as f32).sqrt(), 0.0, device),
+            Head::Q => init.linear(width, DQN_ACTIONS.len(), (1.0 / width as f32).sqrt(), 0.0, device),
+        };
         let critic = init.linear(width, 1, (1.0 / width as f32).sqrt(), 0.0, device);
         let log_std = Param::from_data(TensorData::new(vec![config.init_log_std; 2], [2]), device);
         // Drawn after everything else: the same seed gives the same trunk and heads either way.
@@ -367,7 +387,11 @@ impl PolicyNet {
     }
 
     /// The forward pass on raw SI observations: `map` [N,1,36,36], `state` [N,4], `command` [N,2].
+    /// A [`Head::Q`] network gives its greedy action and its Q-value (see the module docs).
     pub fn forward(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> NetOutput {
+        if self.config.head == Head::Q {
+            return self.forward_greedy(map, state, command);
+        }
         let (mu, log_std, value) = self.forward_heads(map, state, command);
         NetOutput { accel_mean: mu.tanh(), log_std, value }
     }
@@ -394,6 +418,68 @@ impl PolicyNet {
         command: Tensor<2>,
         privileged: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
+        let device = state.device();
+        let (z, frame) = self.trunk(map, state, command);
+        let mu = self.actor.forward(z.clone());
+        let mu = match &frame {
+            Some(f) => f.turn_back(mu),
+            None => mu,
+        };
+        let mut value = self.critic.forward(z.clone());
+        if let (Some(pc), Some(x)) = (&self.privileged, privileged) {
+            let n = x.dims()[0];
+            let scale =
+                Tensor::<2>::from_data(TensorData::new(privileged_scale().to_vec(), [1, PRIVILEGED_LEN]), &device);
+            let x = x * scale;
+            let x = match &frame {
+                Some(f) => {
+                    let vectors = x.clone().slice([0..n, 0..2 * PRIVILEGED_VECTORS]);
+                    let scalars = x.slice([0..n, 2 * PRIVILEGED_VECTORS..PRIVILEGED_LEN]);
+                    Tensor::cat(vec![f.turn(vectors), scalars], 1)
+                }
+                None => x,
+            };
+            let mut h = Tensor::cat(vec![z, x], 1);
+            for layer in &pc.hidden {
+                h = relu(layer.forward(h));
+            }
+            value = value + pc.out.forward(h);
+        }
+        (mu, self.log_std.val(), value)
+    }
+
+    /// The Q-values `[N, 9]` of a [`Head::Q`] network, one per action of [`DQN_ACTIONS`] (for a
+    /// Gaussian head this is the pre-tanh mean in the network's frame, `[N, 2]`).
+    pub fn forward_q(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> Tensor<2> {
+        let (z, _) = self.trunk(map, state, command);
+        self.actor.forward(z)
+    }
+
+    /// The accelerations (network outputs, 1 = `a_max`) of the discrete actions `index` `[N]`
+    /// of [`DQN_ACTIONS`], turned back from the goal frame of `command` `[N, 2]` when the
+    /// network reads the goal frame: what the drone flies for those actions.
+    pub fn q_actions(&self, command: &Tensor<2>, index: Tensor<1, Int>) -> Tensor<2> {
+        let device = command.device();
+        let a = Tensor::<2>::from_data(TensorData::new(dqn_action_table(), [DQN_ACTIONS.len(), 2]), &device)
+            .select(0, index);
+        match self.config.frame {
+            Frame::Goal => GoalFrame::new(command).turn_back(a),
+            Frame::World => a,
+        }
+    }
+
+    /// The greedy outputs of a [`Head::Q`] network: the best action's acceleration, the
+    /// log-std parameter (unused) and the best Q-value as the value.
+    fn forward_greedy(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> NetOutput {
+        let q = self.forward_q(map, state, command.clone());
+        let [n, _] = q.dims();
+        let best = q.clone().argmax(1).reshape([n]);
+        NetOutput { accel_mean: self.q_actions(&command, best), log_std: self.log_std.val(), value: q.max_dim(1) }
+    }
+
+    /// The shared trunk: encoder, dense layer, scaled state and command, MLP; `z` `[N, width]`
+    /// and the goal frame the inputs were turned into (if the network reads the goal frame).
+    fn trunk(&self, map: Tensor<4>, state: Tensor<2>, command: Tensor<2>) -> (Tensor<2>, Option<GoalFrame>) {
         let device = state.device();
         let frame = (self.config.frame == Frame::Goal).then(|| GoalFrame::new(&command));
         let (map, state, command) = match &frame {
@@ -429,32 +515,7 @@ impl PolicyNet {
         for layer in &self.mlp {
             z = relu(layer.forward(z));
         }
-        let mu = self.actor.forward(z.clone());
-        let mu = match &frame {
-            Some(f) => f.turn_back(mu),
-            None => mu,
-        };
-        let mut value = self.critic.forward(z.clone());
-        if let (Some(pc), Some(x)) = (&self.privileged, privileged) {
-            let n = x.dims()[0];
-            let scale =
-                Tensor::<2>::from_data(TensorData::new(privileged_scale().to_vec(), [1, PRIVILEGED_LEN]), &device);
-            let x = x * scale;
-            let x = match &frame {
-                Some(f) => {
-                    let vectors = x.clone().slice([0..n, 0..2 * PRIVILEGED_VECTORS]);
-                    let scalars = x.slice([0..n, 2 * PRIVILEGED_VECTORS..PRIVILEGED_LEN]);
-                    Tensor::cat(vec![f.turn(vectors), scalars], 1)
-                }
-                None => x,
-            };
-            let mut h = Tensor::cat(vec![z, x], 1);
-            for layer in &pc.hidden {
-                h = relu(layer.forward(h));
-            }
-            value = value + pc.out.forward(h);
-        }
-        (mu, self.log_std.val(), value)
+        (z, frame)
     }
 
     /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2
@@ -499,8 +560,12 @@ impl PolicyNet {
         let command = Tensor::<2>::from_data(TensorData::new(commands.to_vec(), [n, COMMAND_LEN]), device);
         let privileged =
             privileged.map(|p| Tensor::<2>::from_data(TensorData::new(p.to_vec(), [n, PRIVILEGED_LEN]), device));
-        let (mu, log_std, value) = self.forward_heads_privileged(map, state, command, privileged);
-        let out = NetOutput { accel_mean: mu.tanh(), log_std, value };
+        let out = if self.config.head == Head::Q {
+            self.forward_greedy(map, state, command)
+        } else {
+            let (mu, log_std, value) = self.forward_heads_privileged(map, state, command, privileged);
+            NetOutput { accel_mean: mu.tanh(), log_std, value }
+        };
         let read = |d: TensorData| d.try_into_vec::<f32>().map_err(|e| NetError::Read(format!("{e:?}")));
         let log_std = read(out.log_std.into_data())?;
         Ok(HostOutput {

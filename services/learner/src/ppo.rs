@@ -523,14 +523,28 @@ pub fn observation_tensors(
     idx: &[usize],
     dev: &Device,
 ) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
-    let n = idx.len();
+    batch_tensors(
+        gather_rows(maps, OBS_MAP_LEN, idx),
+        gather_rows(states, STATE_LEN, idx),
+        gather_rows(commands, COMMAND_LEN, idx),
+        dev,
+    )
+}
+
+/// A whole batch of row-major observations (`maps` `[N, 1296]`, `states` `[N, 4]`, `commands`
+/// `[N, 2]`) as tensors on `dev`.
+pub fn batch_tensors(
+    maps: impl Into<Vec<f32>>,
+    states: impl Into<Vec<f32>>,
+    commands: impl Into<Vec<f32>>,
+    dev: &Device,
+) -> (Tensor<4>, Tensor<2>, Tensor<2>) {
+    let states = states.into();
+    let n = states.len() / STATE_LEN;
     (
-        Tensor::<4>::from_data(
-            TensorData::new(gather_rows(maps, OBS_MAP_LEN, idx), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]),
-            dev,
-        ),
-        Tensor::<2>::from_data(TensorData::new(gather_rows(states, STATE_LEN, idx), [n, STATE_LEN]), dev),
-        Tensor::<2>::from_data(TensorData::new(gather_rows(commands, COMMAND_LEN, idx), [n, COMMAND_LEN]), dev),
+        Tensor::<4>::from_data(TensorData::new(maps.into(), [n, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), dev),
+        Tensor::<2>::from_data(TensorData::new(states, [n, STATE_LEN]), dev),
+        Tensor::<2>::from_data(TensorData::new(commands.into(), [n, COMMAND_LEN]), dev),
     )
 }
 

@@ -240,6 +240,36 @@ pub struct EvalConfig {
     pub envs: usize,
 }
 
+impl EvalConfig {
+    /// One evaluation set per `[eval] scenarios` entry, on `sim`: the fixed episodes every
+    /// periodic evaluation of a run flies.
+    pub fn sets(&self, sim: &std::sync::Arc<dynav_sim::config::SimConfig>) -> Vec<dynav_eval::EvalSet> {
+        self.scenarios
+            .iter()
+            .map(|&s| {
+                dynav_eval::EvalSet::new(sim.clone(), Scenario::Benchmark(s), self.episodes, self.envs, self.seed)
+            })
+            .collect()
+    }
+
+    /// The run log's `"kind":"eval"` line of `results` (the learning curve reads it).
+    pub fn log_line(
+        &self,
+        policy_version: u64,
+        env_steps: u64,
+        results: &[dynav_eval::ScenarioResult],
+    ) -> serde_json::Value {
+        serde_json::json!({
+            "kind": "eval",
+            "policy_version": policy_version,
+            "env_steps": env_steps,
+            "episodes_per_scenario": self.episodes,
+            "seed": self.seed,
+            "results": results,
+        })
+    }
+}
+
 impl Default for EvalConfig {
     fn default() -> Self {
         Self { every_updates: 40, episodes: 10, seed: 1000, scenarios: vec![1, 2, 3, 4, 5], envs: 10 }
@@ -280,6 +310,10 @@ pub struct TrainConfig {
     /// PPO config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub distill: Option<crate::distill::DistillConfig>,
+    /// `[dqn]`: the Double-DQN baseline (`dynav train dqn`, with `[net] head = "q"`); absent in a
+    /// PPO config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dqn: Option<crate::dqn::DqnConfig>,
 }
 
 impl TrainConfig {
@@ -354,6 +388,16 @@ impl TrainConfig {
         }
         if let Some(d) = &self.distill {
             d.validate()?;
+        }
+        if let Some(d) = &self.dqn {
+            d.validate()?;
+        }
+        if (self.net.head == crate::config::Head::Q) != self.dqn.is_some() {
+            return bad(
+                "[net] head = \"q\" and a [dqn] section go together: a Q network is trained by `dynav train dqn`, \
+                 a Gaussian one by PPO or distillation"
+                    .into(),
+            );
         }
         Ok(())
     }

@@ -108,3 +108,40 @@ fn the_contract_check_accepts_the_export_and_the_names_match_the_spec() {
         assert_eq!(k, want);
     }
 }
+
+#[test]
+fn a_q_head_exports_its_greedy_action_and_best_value() {
+    use dynav_learner::config::Head;
+    let dev = dynav_learner::cpu_device();
+    for (k, frame) in [Frame::World, Frame::Goal].into_iter().enumerate() {
+        let cfg = NetConfig { head: Head::Q, frame, ..NetConfig::preset(Preset::Tiny) };
+        let net = PolicyNet::new(&cfg, 6.0, 21 + k as u64, &dev).expect("net");
+        let bytes = export_onnx(&net, &ExportMeta::new("parity-q", 1)).expect("export");
+        let mut model =
+            PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("the export meets the contract");
+        let n = 16;
+        let (m, s, c) = inputs(n, 300 + k as u64);
+        let ort = model.run(n, &m, &s, &c).expect("ort run");
+        let burn = net.forward_host(n, &m, &s, &c, &dev).expect("burn forward");
+        let d = [max_diff(&ort.accel_mean, &burn.accel_mean), max_diff(&ort.value, &burn.value)];
+        assert!(d.iter().all(|&x| x <= 1e-5), "{frame:?}: {d:?}");
+        // Each action is hovering or a unit direction, and the batch does not pick one action only.
+        let lengths: Vec<f32> = burn.accel_mean.chunks(2).map(|a| (a[0] * a[0] + a[1] * a[1]).sqrt()).collect();
+        assert!(lengths.iter().all(|l| *l < 1e-6 || (l - 1.0).abs() < 1e-5), "{lengths:?}");
+        assert!(burn.accel_mean.chunks(2).any(|a| a != &burn.accel_mean[..2]), "{:?}", burn.accel_mean);
+        // The value is the best Q-value.
+        let q = net
+            .forward_q(
+                burn::tensor::Tensor::<4>::from_data(burn::tensor::TensorData::new(m.clone(), [n, 1, 36, 36]), &dev),
+                burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(s.clone(), [n, 4]), &dev),
+                burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(c.clone(), [n, 2]), &dev),
+            )
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("q");
+        for (i, v) in burn.value.iter().enumerate() {
+            let best = q[9 * i..9 * i + 9].iter().copied().fold(f32::MIN, f32::max);
+            assert!((v - best).abs() < 1e-6);
+        }
+    }
+}
