@@ -182,6 +182,11 @@ pub struct WorkerArgs {
     /// (e.g. buffer / (envs x time_horizon x workers)); default: never wait.
     #[arg(long)]
     pub chunks_per_version: Option<u64>,
+    /// Curriculum: raise the `mix` worlds' difficulty from 0 to 1 over this many policy
+    /// versions (the learner's `[run] curriculum_env_steps` / `[ppo] buffer`; the sim config's
+    /// `[mix] curriculum_*` give the starts); default: none.
+    #[arg(long, value_name = "VERSIONS", value_parser = clap::value_parser!(u64).range(1..))]
+    pub curriculum_versions: Option<u64>,
     /// Simulator config (TOML); default: the embedded one.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
@@ -514,6 +519,7 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         scenario: args.scenario.parse()?,
         max_chunks: args.max_chunks,
         chunks_per_version: args.chunks_per_version,
+        curriculum_versions: args.curriculum_versions,
         metrics: Default::default(),
     };
     if spec.envs == 0 {

@@ -31,13 +31,17 @@ pub fn run_local(
     let (learner_session, worker_session, endpoint) = rt.block_on(bus::loopback_pair())?;
     let srv = rt.block_on(dynav_eval::serve_model(&learner_session, &cfg.run.policy, &learner.run_dir().model()))?;
     announce(&format!(
-        "run {:?} in {}, preset {}, {} workers x {} envs on {}, policy server and learner on {endpoint}; budget {} env steps",
+        "run {:?} in {}, preset {}, {} workers x {} envs on {}{}, policy server and learner on {endpoint}; budget {} env steps",
         cfg.run.name,
         learner.run_dir().dir.display(),
         cfg.net.label(),
         n_workers,
         cfg.workers.envs,
         cfg.run.scenario,
+        match cfg.curriculum_versions() {
+            Some(n) => format!(" (curriculum over {n} policy versions)"),
+            None => String::new(),
+        },
         cfg.run.total_env_steps,
     ));
     let scenario = cfg.scenario()?;
@@ -58,6 +62,7 @@ pub fn run_local(
             scenario,
             max_chunks: None,
             chunks_per_version: Some(per_version),
+            curriculum_versions: cfg.curriculum_versions(),
             metrics: Default::default(),
         };
         let (session, sim, stop, handle) = (worker_session.clone(), sim.clone(), stop.clone(), rt.handle().clone());

@@ -189,6 +189,16 @@ pub struct RunConfig {
     /// Ignored on resume (the run's own checkpoint holds the weights then).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub init_from: Option<String>,
+    /// Curriculum (issue 10 item 5): the workers raise the difficulty of the `mix` scenario's
+    /// wandering worlds linearly from 0 to 1 over this many env steps of the run (by the policy
+    /// version they fly: `version x buffer / curriculum_env_steps`), from the sim config's
+    /// `[mix] curriculum_*` starts to its ranges. 0 = no curriculum (the worlds as configured).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub curriculum_env_steps: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 impl Default for RunConfig {
@@ -200,6 +210,7 @@ impl Default for RunConfig {
             total_env_steps: 3_000_000,
             scenario: "train".into(),
             init_from: None,
+            curriculum_env_steps: 0,
         }
     }
 }
@@ -362,6 +373,15 @@ impl TrainConfig {
             .map_err(|source| TrainError::Scenario { value: self.run.scenario.clone(), source })
     }
 
+    /// The policy versions over which the workers' curriculum difficulty goes from 0 to 1
+    /// (`[run] curriculum_env_steps` in PPO updates of `[ppo] buffer` env steps), or `None`
+    /// without a curriculum.
+    #[must_use]
+    pub fn curriculum_versions(&self) -> Option<u64> {
+        (self.run.curriculum_env_steps > 0)
+            .then(|| self.run.curriculum_env_steps.div_ceil((self.ppo.buffer as u64).max(1)).max(1))
+    }
+
     /// Checks every section.
     ///
     /// # Errors
@@ -376,6 +396,12 @@ impl TrainConfig {
             .map_err(|source| TrainError::PolicyName { value: self.run.policy.clone(), source })?;
         if self.run.total_env_steps == 0 {
             return bad("[run] total_env_steps must be at least 1".into());
+        }
+        if self.run.curriculum_env_steps > 0 && self.scenario()? != Scenario::Mix {
+            return bad(format!(
+                "[run] curriculum_env_steps ramps the \"mix\" scenario's worlds; scenario {:?} has none",
+                self.run.scenario
+            ));
         }
         if self.workers.envs == 0 || self.workers.act_timeout_ms == 0 {
             return bad("[workers] envs and act_timeout_ms must be at least 1".into());
@@ -452,6 +478,19 @@ mod tests {
         let e = TrainConfig::from_toml("[run]\npolicy = \"a/b\"\n").unwrap_err();
         assert!(e.to_string().contains("[run] policy"), "{e}");
         assert!(std::error::Error::source(&e).is_some_and(|s| s.to_string().contains("'/'")), "{}", chain(&e));
+    }
+
+    #[test]
+    fn the_curriculum_ramps_over_whole_updates_of_the_mix_only() {
+        assert_eq!(TrainConfig::default().curriculum_versions(), None);
+        let c =
+            TrainConfig::from_toml("[run]\nscenario = \"mix\"\ncurriculum_env_steps = 512000\n[ppo]\nbuffer = 10240\n")
+                .unwrap();
+        assert_eq!(c.curriculum_versions(), Some(50));
+        let c = TrainConfig::from_toml("[run]\nscenario = \"mix\"\ncurriculum_env_steps = 1\n").unwrap();
+        assert_eq!(c.curriculum_versions(), Some(1));
+        let e = TrainConfig::from_toml("[run]\ncurriculum_env_steps = 512000\n").unwrap_err();
+        assert!(e.to_string().contains("curriculum_env_steps") && e.to_string().contains("\"train\""), "{e}");
     }
 
     #[test]

@@ -53,8 +53,21 @@ pub struct WorkerSpec {
     /// is the slow part on a small machine; without this the workers' excess chunks go stale
     /// and are dropped, and their CPU time is taken from the learner. `None` = never wait.
     pub chunks_per_version: Option<u64>,
+    /// Curriculum: the envs' difficulty rises from 0 to 1 over this many policy versions
+    /// ([`curriculum_difficulty`]); `None` = always 1, the worlds as configured.
+    pub curriculum_versions: Option<u64>,
     /// Its Prometheus metrics (exposed only where a command registers them).
     pub metrics: crate::metrics::WorkerMetrics,
+}
+
+/// The curriculum difficulty of the episodes a worker starts while it flies policy `version`:
+/// `version / ramp_versions`, at most 1 (1 without a curriculum).
+#[must_use]
+pub fn curriculum_difficulty(version: u64, ramp_versions: Option<u64>) -> f32 {
+    match ramp_versions {
+        Some(n) if n > 0 => (version as f64 / n as f64).min(1.0) as f32,
+        _ => 1.0,
+    }
 }
 
 /// Longest wait for a newer policy version under [`WorkerSpec::chunks_per_version`]; after it
@@ -138,6 +151,10 @@ pub fn run_worker(
         .zenoh(|| format!("declare a publisher on {key}"))?;
     let a_max = sim.drone.a_max;
     let mut venv = VecEnv::new(sim, spec.scenario, spec.envs, spec.seed, spec.env_threads)?;
+    // The first episodes were drawn at difficulty 1; with a curriculum they end at their first
+    // collision, success or step limit like any other, and every later episode is drawn at the
+    // difficulty of the version the worker flies.
+    let mut difficulty = f32::NAN;
     let n = venv.len();
     let t_len = spec.time_horizon.max(1);
     let mut summary = WorkerSummary::default();
@@ -195,6 +212,14 @@ pub fn run_worker(
                 at_version = 0;
                 share_started = Instant::now();
                 version = version.max(announced.load(Ordering::Relaxed));
+            }
+        }
+        if spec.curriculum_versions.is_some() {
+            let d = curriculum_difficulty(version, spec.curriculum_versions);
+            if d != difficulty {
+                venv.set_difficulty(d);
+                difficulty = d;
+                tracing::debug!(worker = %spec.name, version, difficulty = d, "curriculum");
             }
         }
         let map_len = venv.batch().maps.len() / n;
@@ -279,6 +304,16 @@ pub fn run_worker(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_curriculum_difficulty_is_the_version_over_the_ramp_capped_at_one() {
+        assert_eq!(curriculum_difficulty(0, Some(50)), 0.0);
+        assert_eq!(curriculum_difficulty(10, Some(50)), 0.2);
+        assert_eq!(curriculum_difficulty(50, Some(50)), 1.0);
+        assert_eq!(curriculum_difficulty(400, Some(50)), 1.0);
+        assert_eq!(curriculum_difficulty(0, None), 1.0);
+        assert_eq!(curriculum_difficulty(0, Some(0)), 1.0);
+    }
 
     #[test]
     fn a_worker_waits_a_few_shares_and_updates_for_the_next_version_within_bounds() {

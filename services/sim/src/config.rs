@@ -120,6 +120,12 @@ impl SimConfig {
         if m.dynamic_count[0] > m.dynamic_count[1] || m.static_count[0] > m.static_count[1] {
             return bad("mix.dynamic_count and mix.static_count must be [min, max] with min <= max".into());
         }
+        if m.curriculum_dynamic_speed.is_some_and(|v| !(v >= 0.0 && v.is_finite())) {
+            return bad(format!(
+                "mix.curriculum_dynamic_speed must be a finite speed >= 0, got {:?}",
+                m.curriculum_dynamic_speed
+            ));
+        }
         for (name, r) in [
             ("randomization.lag_s", self.randomization.lag_s),
             ("randomization.drag", self.randomization.drag),
@@ -302,11 +308,51 @@ pub struct MixConfig {
     pub static_count: [u32; 2],
     /// Speed range of the wandering obstacles, m/s.
     pub dynamic_speed: [f32; 2],
+    /// Curriculum (issue 10 item 5): the upper end of `dynamic_count` at difficulty 0. A
+    /// training run's workers raise the difficulty from 0 to 1 over `[run]
+    /// curriculum_env_steps` of the training config, and a wandering world's count range is then
+    /// `[min, start + d (max - start)]` (rounded). Unset: no ramp for the count.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub curriculum_dynamic_count: Option<u32>,
+    /// Curriculum: the upper end of `dynamic_speed` at difficulty 0, m/s (ramped like the count).
+    /// Unset: no ramp for the speed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub curriculum_dynamic_speed: Option<f32>,
 }
 
 impl Default for MixConfig {
     fn default() -> Self {
-        Self { arena_probability: 0.25, dynamic_count: [0, 40], static_count: [0, 30], dynamic_speed: [0.0, 4.0] }
+        Self {
+            arena_probability: 0.25,
+            dynamic_count: [0, 40],
+            static_count: [0, 30],
+            dynamic_speed: [0.0, 4.0],
+            curriculum_dynamic_count: None,
+            curriculum_dynamic_speed: None,
+        }
+    }
+}
+
+impl MixConfig {
+    /// The ranges a wandering world is drawn from at curriculum `difficulty` (clamped to [0, 1]):
+    /// each ramped upper end moves linearly from its curriculum start (difficulty 0) to the
+    /// configured maximum (difficulty 1, the ranges as written); the lower ends stay. A start
+    /// above the maximum is capped at it, so the ramp never makes a world harder than configured.
+    #[must_use]
+    pub fn at(&self, difficulty: f32) -> MixConfig {
+        let d = if difficulty.is_nan() { 1.0 } else { difficulty.clamp(0.0, 1.0) };
+        let mut m = self.clone();
+        if let Some(start) = self.curriculum_dynamic_count {
+            let (lo, hi) = (self.dynamic_count[0], self.dynamic_count[1]);
+            let start = start.clamp(lo, hi) as f32;
+            m.dynamic_count[1] = (start + d * (hi as f32 - start)).round() as u32;
+        }
+        if let Some(start) = self.curriculum_dynamic_speed {
+            let (lo, hi) = (self.dynamic_speed[0], self.dynamic_speed[1]);
+            let start = start.clamp(lo, hi);
+            m.dynamic_speed[1] = start + d * (hi - start);
+        }
+        m
     }
 }
 

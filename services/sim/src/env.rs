@@ -131,6 +131,8 @@ pub struct Env {
     throws: Vec<Throw>,
     next_throw: usize,
     trial_end: f32,
+    /// Curriculum difficulty of the next episodes (see [`Env::set_difficulty`]).
+    difficulty: f32,
 }
 
 /// Time spent in each part of [`Env::step`] while profiling is on (see [`Env::set_profiling`]).
@@ -201,9 +203,22 @@ impl Env {
             throws: layout.throws,
             next_throw: 0,
             trial_end: f32::INFINITY,
+            difficulty: 1.0,
         };
         env.begin_episode();
         Ok(env)
+    }
+
+    /// Sets the curriculum difficulty in [0, 1] of the episodes that [`Env::reset`] starts from
+    /// now on (the `mix` scenario's wandering worlds, [`crate::config::MixConfig::at`]); a new env
+    /// starts at 1, the worlds as configured. Same seed and difficulty, same episode.
+    pub fn set_difficulty(&mut self, difficulty: f32) {
+        self.difficulty = if difficulty.is_nan() { 1.0 } else { difficulty.clamp(0.0, 1.0) };
+    }
+
+    /// The curriculum difficulty of the next episodes.
+    pub fn difficulty(&self) -> f32 {
+        self.difficulty
     }
 
     /// Starts the episode of `seed` (same seed, same episode).
@@ -211,7 +226,7 @@ impl Env {
         let t0 = self.profile.is_some().then(std::time::Instant::now);
         self.seed = seed;
         self.rng = ChaCha8Rng::seed_from_u64(seed);
-        let layout = scenario::generate(self.scenario, &self.cfg, &mut self.rng)?;
+        let layout = scenario::generate_at(self.scenario, &self.cfg, self.difficulty, &mut self.rng)?;
         self.world = layout.world;
         self.motion = layout.motion;
         self.start = layout.start;

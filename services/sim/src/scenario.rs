@@ -266,8 +266,20 @@ fn dodge<R: Rng>(d: Dodge, rng: &mut R) -> Layout {
     Layout { world: World::new(DODGE_SIDE), start, goal, motion: Motion::Thrown, throws }
 }
 
-/// Draws an episode layout for `scenario`.
+/// Draws an episode layout for `scenario` (at full curriculum difficulty, see [`generate_at`]).
 pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Result<Layout, SimError> {
+    generate_at(scenario, cfg, 1.0, rng)
+}
+
+/// Draws an episode layout for `scenario` at curriculum `difficulty` in [0, 1]: the `mix`
+/// scenario's wandering worlds use [`crate::config::MixConfig::at`]; every other world, and the
+/// mix's arena episodes, are the same at any difficulty.
+pub fn generate_at<R: Rng>(
+    scenario: Scenario,
+    cfg: &SimConfig,
+    difficulty: f32,
+    rng: &mut R,
+) -> Result<Layout, SimError> {
     let a = &cfg.arena;
     let alt = cfg.drone.altitude;
     let clearance = a.goal_clearance.max(cfg.drone.radius);
@@ -278,7 +290,7 @@ pub fn generate<R: Rng>(scenario: Scenario, cfg: &SimConfig, rng: &mut R) -> Res
         };
         let (side, n_static, n_dynamic, motion, min_goal) = match world_kind {
             Scenario::Mix => {
-                let m = &cfg.mix;
+                let m = &cfg.mix.at(difficulty);
                 let st = rng.random_range(m.static_count[0]..=m.static_count[1].max(m.static_count[0]));
                 let dy = rng.random_range(m.dynamic_count[0]..=m.dynamic_count[1].max(m.dynamic_count[0]));
                 (BENCHMARK_SIDE, st, dy, wander(m.dynamic_speed), BENCHMARK_MIN_GOAL_DISTANCE)
@@ -569,6 +581,38 @@ mod tests {
         assert!(matches!(l.motion, Motion::EdgeSpawn { .. }));
         assert_eq!("mix".parse::<Scenario>().unwrap(), Scenario::Mix);
         assert_eq!(Scenario::Mix.to_string(), "mix");
+    }
+
+    #[test]
+    fn the_mix_curriculum_ramps_the_upper_ends_from_their_starts_to_the_configured_ranges() {
+        let m = MixConfig {
+            dynamic_count: [0, 40],
+            dynamic_speed: [0.0, 4.0],
+            curriculum_dynamic_count: Some(5),
+            curriculum_dynamic_speed: Some(1.0),
+            ..MixConfig::default()
+        };
+        // Hand-computed: 5 + d (40 - 5) and 1 + d (4 - 1).
+        for (d, count, speed) in [(0.0, 5, 1.0), (0.5, 23, 2.5), (1.0, 40, 4.0), (-1.0, 5, 1.0), (2.0, 40, 4.0)] {
+            let at = m.at(d);
+            assert_eq!((at.dynamic_count, at.dynamic_speed), ([0, count], [0.0, speed]), "difficulty {d}");
+            assert_eq!((at.static_count, at.arena_probability), (m.static_count, m.arena_probability));
+        }
+        // No curriculum: the ranges as written at every difficulty; a start above the maximum is capped.
+        assert_eq!(MixConfig::default().at(0.0), MixConfig::default());
+        let over = MixConfig { curriculum_dynamic_count: Some(90), ..MixConfig::default() };
+        assert_eq!(over.at(0.0).dynamic_count, [0, 40]);
+        // The worlds drawn at difficulty 0 hold at most the start's count and speed.
+        let cfg = SimConfig { mix: MixConfig { arena_probability: 0.0, ..m }, ..SimConfig::default() };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut most = 0;
+        for _ in 0..60 {
+            let l = generate_at(Scenario::Mix, &cfg, 0.0, &mut rng).unwrap();
+            let Motion::Wander { speed, .. } = l.motion else { panic!("a wandering world") };
+            assert_eq!(speed, [0.0, 1.0]);
+            most = most.max(l.world.dynamics.len());
+        }
+        assert!((3..=5).contains(&most), "at most 5 dynamic obstacles at difficulty 0, the most drawn {most}");
     }
 
     #[test]

@@ -117,6 +117,13 @@ impl VecEnv {
         &self.slots[i].env
     }
 
+    /// Sets the curriculum difficulty of every env's next episodes (see [`Env::set_difficulty`]).
+    pub fn set_difficulty(&mut self, difficulty: f32) {
+        for s in &mut self.slots {
+            s.env.set_difficulty(difficulty);
+        }
+    }
+
     /// Turns per-part timing on or off in every env (see [`Env::set_profiling`]).
     pub fn set_profiling(&mut self, on: bool) {
         for s in &mut self.slots {
