@@ -114,7 +114,16 @@ impl ImpairedLink {
     /// # Panics
     /// If no port can be bound (a test setup failure).
     pub async fn start(upstream: SocketAddr, imp: Impairment) -> Self {
-        let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind the impairment proxy");
+        Self::start_on(SocketAddr::from(([127, 0, 0, 1], 0)), upstream, imp).await
+    }
+
+    /// Listens on `listen` (port 0: a free one) and forwards every connection to `upstream`:
+    /// e.g. on a veth address, between two network namespaces.
+    ///
+    /// # Panics
+    /// If `listen` cannot be bound (a test setup failure).
+    pub async fn start_on(listen: SocketAddr, upstream: SocketAddr, imp: Impairment) -> Self {
+        let listener = TcpListener::bind(listen).await.expect("bind the impairment proxy");
         let port = listener.local_addr().expect("proxy address").port();
         let ctl = Arc::new(Mutex::new(imp));
         let c = ctl.clone();

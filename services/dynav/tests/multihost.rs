@@ -10,7 +10,11 @@
 //! Then the trained model is served by `dynav serve` on the learner's host, and a drone host
 //! (a fourth namespace) flies two episodes of scenario 1 with `dynav sitl`: virtual drone and
 //! bridge on the drone host, every policy query through the router over TLS as the simulator
-//! `sim-0` of the ACL. The flight must complete with its episodes and the bridge's counts.
+//! `sim-0` of the ACL. The drone host's only link is to the test's own (root) namespace, where
+//! the user-space impairment proxy (`dynav_tests::netem`: 15 ms delay, 10 ms jitter, 2 % of
+//! chunks retransmitted after 200 ms) forwards it to the router over a second veth pair: the
+//! Wi-Fi hop (`tc netem` does not exist on this kernel). The flight must complete with its
+//! episodes and the bridge's counts.
 //!
 //! Needs root (`ip netns`, `ip link`, `tc`); without it the test says so and passes. Each
 //! namespace is deleted at the end, also when the test fails.
@@ -91,6 +95,25 @@ fn link(router: &Netns, host: &Netns, router_end: &str, host_end: &str, net: u8)
     }
 }
 
+/// Joins `host` to the test's own (root) namespace by a veth pair `root_end`/`host_end` on
+/// 10.213.`net`.0/24 (the root .1, the host .2), each end limited like [`link`]'s. The pair goes
+/// when `host` is deleted.
+fn link_root(host: &Netns, root_end: &str, host_end: &str, net: u8) {
+    ip(&["link", "add", root_end, "type", "veth", "peer", "name", host_end, "netns", &host.0]).expect("veth pair");
+    let tbf = ["root", "tbf", "rate", "50mbit", "burst", "256kb", "latency", "100ms"];
+    let root = format!("10.213.{net}.1/24");
+    ip(&["addr", "add", &root, "dev", root_end]).expect("root address");
+    ip(&["link", "set", root_end, "up"]).expect("root end up");
+    let out = Command::new("tc").args(["qdisc", "add", "dev", root_end]).args(tbf).output().expect("tc");
+    assert!(out.status.success(), "tc on {root_end}: {}", String::from_utf8_lossy(&out.stderr));
+    let host_addr = format!("10.213.{net}.2/24");
+    run(&host.0, &["ip", "addr", "add", &host_addr, "dev", host_end]);
+    run(&host.0, &["ip", "link", "set", host_end, "up"]);
+    let mut tc = vec!["tc", "qdisc", "add", "dev", host_end];
+    tc.extend(tbf);
+    run(&host.0, &tc);
+}
+
 fn updates(log: &Path) -> Vec<Value> {
     std::fs::read_to_string(log)
         .unwrap_or_default()
@@ -114,12 +137,28 @@ fn training_across_namespaces_over_tls_survives_a_cut_worker_link() {
     link(&router, &learner_ns, &format!("{tag}r1"), &format!("{tag}l1"), 1);
     link(&router, &workers_ns[0], &cut, &format!("{tag}w2"), 2);
     link(&router, &workers_ns[1], &format!("{tag}r3"), &format!("{tag}w3"), 3);
-    link(&router, &drone_ns, &format!("{tag}r4"), &format!("{tag}d4"), 4);
+    // The Wi-Fi hop: drone host -> (veth) -> the proxy in this namespace -> (veth) -> router.
+    link_root(&drone_ns, &format!("{tag}x5"), &format!("{tag}d5"), 5);
+    link_root(&router, &format!("{tag}x6"), &format!("{tag}r6"), 6);
+    let rt = tokio::runtime::Runtime::new().expect("runtime");
+    let wifi = dynav_tests::netem::Impairment {
+        delay: Duration::from_millis(15),
+        jitter: Duration::from_millis(10),
+        loss: 0.02,
+        rto: Duration::from_millis(200),
+        cut_until: None,
+    };
+    let _wifi = rt.block_on(dynav_tests::netem::ImpairedLink::start_on(
+        "10.213.5.1:7447".parse().expect("address"),
+        "10.213.6.2:7447".parse().expect("address"),
+        wifi,
+    ));
 
     let ca = TestCa::new("multihost");
     let dir = ca.dir();
+    // Every address a client dials: the drone dials the proxy, whose bytes are the router's.
     let router_tls =
-        ca.leaf_with_names("router", &["IP:10.213.1.1", "IP:10.213.2.1", "IP:10.213.3.1", "IP:10.213.4.1"]);
+        ca.leaf_with_names("router", &["IP:10.213.1.1", "IP:10.213.2.1", "IP:10.213.3.1", "IP:10.213.5.1"]);
     let example = std::fs::read_to_string(dynav_tests::workspace_root().join("deploy/zenoh/router-tls.json5"))
         .expect("router-tls.json5");
     let config = example
@@ -232,7 +271,7 @@ fn training_across_namespaces_over_tls_survives_a_cut_worker_link() {
     procs.push(Daemon::start("serve", &mut cmd, dir));
     let mut cmd = in_ns(&drone_ns);
     cmd.args(["sitl", "--scenario", "1", "--episodes", "2", "--drones", "1", "--seed", "1000"])
-        .args(["--policy-endpoint", "tls/10.213.4.1:7447", "--policy", "trained"])
+        .args(["--policy-endpoint", "tls/10.213.5.1:7447", "--policy", "trained"])
         .args(tls("sim-0"));
     let mut sitl = Daemon::start("sitl", &mut cmd, dir);
     let t0 = Instant::now();
