@@ -350,6 +350,7 @@ fn cases() -> Vec<Case> {
                 bootstrap_state: vec![0.5, 0.5, -0.25, 1.0, 2.0, -2.0, 0.0, 0.75],
                 bootstrap_command: vec![3.0, 1.0, -6.5, 0.5],
                 bootstrap_privileged: vec![1.0, 2.0, 3.0, -4.0, 5.0, 0.0],
+                reward_parts: vec![0.05, -0.01, 0.0, -0.004, 0.75, -0.02, -0.125, 0.0, -10.0],
             },
         ),
         case(

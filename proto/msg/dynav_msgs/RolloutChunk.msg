@@ -33,3 +33,4 @@ float32[] bootstrap_obstacle_map
 float32[] bootstrap_state
 float32[] bootstrap_command
 float32[] bootstrap_privileged
+float32[] reward_parts

@@ -643,6 +643,10 @@ pub struct RolloutChunk {
     pub bootstrap_command: Vec<f32>,
     /// `N * P` privileged observations after the last step.
     pub bootstrap_privileged: Vec<f32>,
+    /// The chunk's reward split by the parts of the reward equation, each summed over its
+    /// `T * N` steps, in the simulator's order (`dynav_sim::reward::REWARD_PARTS`; empty: not
+    /// reported). They sum to the sum of `reward`.
+    pub reward_parts: Vec<f32>,
 }
 
 impl RolloutChunk {
@@ -720,6 +724,7 @@ impl RolloutChunk {
             ("bootstrap_state", &self.bootstrap_state),
             ("bootstrap_command", &self.bootstrap_command),
             ("bootstrap_privileged", &self.bootstrap_privileged),
+            ("reward_parts", &self.reward_parts),
         ] {
             if let Some((i, v)) = first_non_finite(values) {
                 return bad(format!("{name}[{i}] is {v}: values must be finite"));

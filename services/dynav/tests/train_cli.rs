@@ -232,6 +232,13 @@ fn a_privileged_critic_fine_tunes_a_plain_checkpoint() {
     for u in &ups {
         let (ev, vl) = (u["explained_variance"].as_f64().expect("EV"), u["value_loss"].as_f64().expect("value loss"));
         assert!(ev.is_finite() && vl.is_finite() && vl > 0.0, "{u}");
+        // Every part of the reward, as its mean per step (issue 10 item 2's diagnostics).
+        let part = |name: &str| u[format!("reward_{name}")].as_f64().unwrap_or_else(|| panic!("reward_{name}: {u}"));
+        for name in dynav_sim::reward::REWARD_PARTS {
+            assert!(part(name).is_finite(), "{name}: {u}");
+        }
+        assert!((0.0..=0.05 + 1e-6).contains(&part("base")), "r_b = 0.05 on every step without a collision: {u}");
+        assert!(part("goal_distance") < 0.0 && part("accel") <= 0.0 && part("obstacles") <= 0.0, "{u}");
     }
     let onnx = std::fs::metadata(tmp.path().join("critic").join("policy.onnx")).expect("the model is exported");
     let plain_onnx = std::fs::metadata(tmp.path().join("plain").join("policy.onnx")).expect("plain model");

@@ -27,6 +27,7 @@ use dynav_proto::stop::Stop;
 use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::privileged::PRIVILEGED_LEN;
+use dynav_sim::reward::REWARD_PARTS;
 use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -464,12 +465,15 @@ impl Learner {
             let ts = self.train_stats(&stats, &ep, collected, since.elapsed().as_secs_f32(), wall, workers.len());
             since = Instant::now();
             workers.clear();
+            let ep_parts = ep.reward_fields();
             ep = EpisodeTally::default();
             if let Ok(p) = cdr::encode(&ts) {
                 let _ = stats_pub.put(p).wait();
             }
             metrics.observe(&ts);
-            write_json_line(&mut log, "update", &ts, &critic.fields(), &log_path)?;
+            let mut extra: Vec<(&str, f64)> = critic.fields().to_vec();
+            extra.extend(ep_parts.iter().map(|(k, v)| (k.as_str(), *v)));
+            write_json_line(&mut log, "update", &ts, &extra, &log_path)?;
             if self.opts.progress {
                 eprintln!("{}, EV {:.2}", progress_line(&ts), critic.explained_variance);
             }
@@ -700,6 +704,10 @@ struct EpisodeTally {
     timeout: u32,
     ret: f32,
     speed: f32,
+    /// Reward parts ([`REWARD_PARTS`]) summed over the steps of the chunks that report them.
+    reward_parts: [f64; REWARD_PARTS.len()],
+    /// Steps of those chunks.
+    part_steps: u64,
 }
 
 impl EpisodeTally {
@@ -714,6 +722,22 @@ impl EpisodeTally {
             self.ret += c.episode_return.get(i).copied().unwrap_or(0.0);
             self.speed += c.episode_speed.get(i).copied().unwrap_or(0.0);
         }
+        if c.reward_parts.len() == REWARD_PARTS.len() {
+            for (sum, &p) in self.reward_parts.iter_mut().zip(&c.reward_parts) {
+                *sum += f64::from(p);
+            }
+            self.part_steps += u64::from(c.steps) * u64::from(c.n_envs);
+        }
+    }
+
+    /// Each reward part's mean per step, as `reward_NAME` log fields (none when no chunk
+    /// reported them: older workers).
+    fn reward_fields(&self) -> Vec<(String, f64)> {
+        if self.part_steps == 0 {
+            return Vec::new();
+        }
+        let n = self.part_steps as f64;
+        REWARD_PARTS.iter().zip(self.reward_parts).map(|(name, sum)| (format!("reward_{name}"), sum / n)).collect()
     }
 }
 

@@ -19,6 +19,7 @@ use dynav_proto::{cdr, keys};
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::{EpisodeMetrics, Outcome};
 use dynav_sim::privileged::PRIVILEGED_LEN;
+use dynav_sim::reward::REWARD_PARTS;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::vec_env::{episode_seed, VecEnv};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -235,6 +236,7 @@ pub fn run_worker(
             privileged: Vec::with_capacity(t_len * n * PRIVILEGED_LEN),
             ..RolloutChunk::default()
         };
+        let mut reward_parts = [0.0f64; REWARD_PARTS.len()];
         for _ in 0..t_len {
             let reply = match pending.take() {
                 Some(r) => r,
@@ -264,6 +266,9 @@ pub fn run_worker(
             c.policy_version.push(reply.policy_version);
             let b = venv.step(&actions)?;
             c.reward.extend_from_slice(&b.rewards);
+            for (sum, p) in reward_parts.iter_mut().zip(b.reward_parts) {
+                *sum += p;
+            }
             c.terminated.extend(b.terminated.iter().map(|&x| x as u8));
             c.truncated.extend(b.truncated.iter().map(|&x| x as u8));
             for (_, m) in &b.finished {
@@ -278,6 +283,7 @@ pub fn run_worker(
         let req = request_for(venv.batch(), &spec.policy, ActRequest::MODE_STOCHASTIC, next_request_seed())?;
         let Some(reply) = act_retrying(&client, &req, rt, stop, &mut summary.act_retries) else { return Ok(summary) };
         c.bootstrap_value = reply.value.clone();
+        c.reward_parts = reward_parts.iter().map(|&p| p as f32).collect();
         let b = venv.batch();
         c.bootstrap_obstacle_map = b.maps.clone();
         c.bootstrap_state = b.states.clone();

@@ -176,7 +176,18 @@ pub struct RewardTerms {
     pub r_h: f32,
     /// The total reward `R` of the step.
     pub total: f32,
+    /// What each part of the equation added to `total`, weights and signs included, in the
+    /// order of [`REWARD_PARTS`]; they sum to `total`.
+    pub parts: [f32; REWARD_PARTS.len()],
 }
+
+/// The parts of the reward equation as [`RewardTerms::parts`] gives them (the learner logs each
+/// one's mean per step of an update as `reward_NAME`): `base` (`r_b` while not collided),
+/// `accel` (`-k_a |a|`), `velocity` (`-k_v r_v`), `goal_distance` (`-k_g g`), `progress`
+/// (`-k_p r_p`), `jerk` (`-k_j r_j`), `obstacles` (`-k_o (r_o + r_d)`), `reaching` (`k_h r_h`),
+/// `terminal` (`-collision_penalty` or `+success_bonus`).
+pub const REWARD_PARTS: [&str; 9] =
+    ["base", "accel", "velocity", "goal_distance", "progress", "jerk", "obstacles", "reaching", "terminal"];
 
 fn norm2(v: [f32; 2]) -> f32 {
     (v[0] * v[0] + v[1] * v[1]).sqrt()
@@ -239,6 +250,20 @@ pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
         })
         .sum::<f32>();
     let r_h = if g <= cfg.g_h { (cfg.g_h - g).exp() - 1.0 } else { 0.0 };
+    let base = if input.collided { 0.0 } else { cfg.r_b };
+    let terminal = if input.collided { -cfg.collision_penalty } else { 0.0 }
+        + if input.succeeded { cfg.success_bonus } else { 0.0 };
+    let parts = [
+        base,
+        -cfg.k_a * accel,
+        -cfg.k_v * r_v,
+        -cfg.k_g * g,
+        -cfg.k_p * r_p,
+        -cfg.k_j * r_j,
+        -cfg.k_o * (r_o + r_d),
+        cfg.k_h * r_h,
+        terminal,
+    ];
     let mut total =
         -cfg.k_a * accel - cfg.k_v * r_v - cfg.k_g * g - cfg.k_p * r_p - cfg.k_j * r_j - cfg.k_o * (r_o + r_d)
             + cfg.k_h * r_h;
@@ -250,7 +275,7 @@ pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
     if input.succeeded {
         total += cfg.success_bonus;
     }
-    RewardTerms { accel, r_v, g, r_p, r_j, r_o, r_d, r_h, total }
+    RewardTerms { accel, r_v, g, r_p, r_j, r_o, r_d, r_h, total, parts }
 }
 
 #[cfg(test)]
@@ -275,6 +300,42 @@ mod tests {
             collided: false,
             succeeded: false,
         }
+    }
+
+    #[test]
+    fn the_parts_are_the_weighted_terms_and_sum_to_the_total() {
+        let cfg = RewardConfig::default();
+        let mut i = quiet();
+        i.velocity = [7.0, 0.0];
+        i.accel = [6.0, 0.0];
+        i.goal_distance = 0.8;
+        i.goal_distance_prev = 1.0;
+        i.static_distance = 0.4;
+        i.succeeded = true;
+        let t = compute(&cfg, &i);
+        let (ka, kv, kg, kp, kj, ko, kh) = (cfg.k_a, cfg.k_v, cfg.k_g, cfg.k_p, cfg.k_j, cfg.k_o, cfg.k_h);
+        // Hand-computed: |a| = 1 (normalised), r_v = e^1 - 1, r_p = e^-0.2 - 1, r_j = e^1 - 1,
+        // r_o = e^0.6 - 1, r_h = e^0.2 - 1 (g_h = 1), success bonus, base reward.
+        let want = [
+            cfg.r_b,
+            -ka,
+            -kv * (E - 1.0),
+            -kg * 0.8,
+            -kp * ((-0.2f32).exp() - 1.0),
+            -kj * (E - 1.0),
+            -ko * (0.6f32.exp() - 1.0),
+            kh * (0.2f32.exp() - 1.0),
+            cfg.success_bonus,
+        ];
+        for (k, (&got, want)) in t.parts.iter().zip(want).enumerate() {
+            assert!((got - want).abs() < 1e-5, "{}: {got} != {want}", REWARD_PARTS[k]);
+        }
+        close(t.parts.iter().sum(), t.total);
+        i.collided = true;
+        i.succeeded = false;
+        let t = compute(&cfg, &i);
+        assert_eq!((t.parts[0], t.parts[8]), (0.0, -cfg.collision_penalty));
+        close(t.parts.iter().sum(), t.total);
     }
 
     #[test]

@@ -41,6 +41,8 @@ pub struct Batch {
     pub truncated: Vec<bool>,
     /// Metrics of the episodes that ended on the last step.
     pub finished: Vec<(usize, EpisodeMetrics)>,
+    /// The last step's reward parts ([`crate::reward::REWARD_PARTS`]) summed over the envs.
+    pub reward_parts: [f64; crate::reward::REWARD_PARTS.len()],
 }
 
 struct Slot {
@@ -91,6 +93,7 @@ impl VecEnv {
             terminated: vec![false; n],
             truncated: vec![false; n],
             finished: Vec::new(),
+            reward_parts: [0.0; crate::reward::REWARD_PARTS.len()],
         };
         let mut v = Self { slots, pool, base_seed: seed, map_len, batch };
         v.observe_all();
@@ -171,7 +174,8 @@ impl VecEnv {
         let m = self.map_len;
         let base = self.base_seed;
         let b = &mut self.batch;
-        let results: Vec<Result<Option<EpisodeMetrics>, SimError>> = self.pool.install(|| {
+        type Stepped = (Option<EpisodeMetrics>, [f32; crate::reward::REWARD_PARTS.len()]);
+        let results: Vec<Result<Stepped, SimError>> = self.pool.install(|| {
             self.slots
                 .par_iter_mut()
                 .enumerate()
@@ -191,13 +195,18 @@ impl VecEnv {
                         slot.env.reset(episode_seed(base, i as u64, slot.episode))?;
                     }
                     slot.env.observe(map, state, cmd);
-                    Ok(info.metrics)
+                    Ok((info.metrics, info.terms.parts))
                 })
                 .collect()
         });
         b.finished.clear();
+        b.reward_parts = [0.0; crate::reward::REWARD_PARTS.len()];
         for (i, r) in results.into_iter().enumerate() {
-            if let Some(m) = r? {
+            let (metrics, parts) = r?;
+            for (sum, p) in b.reward_parts.iter_mut().zip(parts) {
+                *sum += f64::from(p);
+            }
+            if let Some(m) = metrics {
                 b.finished.push((i, m));
             }
         }
@@ -225,6 +234,18 @@ mod tests {
             episodes += b.finished.len();
         }
         (trace, episodes)
+    }
+
+    #[test]
+    fn the_reward_parts_of_a_step_add_up_to_its_rewards() {
+        let mut v = VecEnv::new(Arc::new(SimConfig::default()), Scenario::Training, 4, 3, 1).unwrap();
+        for t in 0..200 {
+            let actions: Vec<[f32; 2]> = (0..4).map(|i| [((t + i) as f32 * 0.3).sin(), 0.8]).collect();
+            let b = v.step(&actions).unwrap();
+            let rewards: f64 = b.rewards.iter().map(|&r| f64::from(r)).sum();
+            let parts: f64 = b.reward_parts.iter().sum();
+            assert!((rewards - parts).abs() < 1e-4 * (1.0 + rewards.abs()), "step {t}: {rewards} != {parts}");
+        }
     }
 
     #[test]
