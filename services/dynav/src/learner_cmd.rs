@@ -65,8 +65,39 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
 
 /// `dynav bench probe`: records observations, then trains and scores each network variant on
 /// the nearest-obstacle and blocked-path probes.
-pub fn probe(sim: &SimConfig, presets: &[Preset], samples: usize, epochs: usize, scenario: u8) -> Result<()> {
-    use dynav_learner::config::{Frame, MapInput, SectorPadding};
+/// The network variants `dynav bench probe` compares: map input, sector padding, map skip, frame
+/// and pool (`dynav bench probe --frame goal` keeps the goal-frame ones).
+pub type ProbeVariant = (
+    dynav_learner::config::MapInput,
+    dynav_learner::config::SectorPadding,
+    usize,
+    dynav_learner::config::Frame,
+    dynav_learner::config::Pool,
+);
+
+/// Every probe variant, in the table's order.
+pub fn probe_variants() -> Vec<ProbeVariant> {
+    use dynav_learner::config::{Frame, MapInput, Pool, SectorPadding};
+    vec![
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time),
+        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time),
+    ]
+}
+
+pub fn probe(
+    sim: &SimConfig,
+    presets: &[Preset],
+    variants: &[ProbeVariant],
+    samples: usize,
+    epochs: usize,
+    scenario: u8,
+) -> Result<()> {
     use dynav_learner::probe::{self, Probe};
     if !(1..=5).contains(&scenario) {
         bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
@@ -84,27 +115,24 @@ pub fn probe(sim: &SimConfig, presets: &[Preset], samples: usize, epochs: usize,
         blocked * 100.0,
         probe::BLOCKED_RANGE_M
     );
-    outln!("preset  map_input  sectors   skip  frame  range MAE (mean-guess)  bearing err  blocked acc (majority)  samples/s");
+    outln!(
+        "preset  map_input  sectors   skip  frame  pool  range MAE (mean-guess)  bearing err  blocked acc (majority)  samples/s"
+    );
     for &p in presets {
-        for (mi, sp, skip, frame) in [
-            (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World),
-            (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World),
-            (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World),
-            (MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World),
-            (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal),
-            (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal),
-        ] {
-            let cfg = NetConfig { map_input: mi, sector_padding: sp, map_skip: skip, frame, ..NetConfig::preset(p) };
-            eprintln!("probe: {p} {mi:?} {sp:?} skip {skip} {frame:?} ...");
+        for &(mi, sp, skip, frame, pool) in variants {
+            let cfg =
+                NetConfig { map_input: mi, sector_padding: sp, map_skip: skip, frame, pool, ..NetConfig::preset(p) };
+            eprintln!("probe: {p} {mi:?} {sp:?} skip {skip} {frame:?} {pool:?} ...");
             let a = probe::run(&cfg, Probe::Nearest, &train, &test, epochs, 5)?;
             let b = probe::run(&cfg, Probe::Blocked, &train, &test, epochs, 5)?;
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:>5.2} m ({:>4.2} m)        {:>6.1} deg  {:>6.1} % ({:>4.1} %)        {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:>5.2} m ({:>4.2} m)        {:>6.1} deg  {:>6.1} % ({:>4.1} %)        {:>7.0}",
                 p.name(),
                 format!("{mi:?}").to_lowercase(),
                 format!("{sp:?}").to_lowercase(),
                 skip,
                 format!("{frame:?}").to_lowercase(),
+                format!("{pool:?}").to_lowercase(),
                 a.range_mae_m,
                 a.range_mae_baseline_m,
                 a.bearing_error_deg,

@@ -117,6 +117,9 @@ enum BenchWhat {
         /// Benchmark scenario the observations come from.
         #[arg(long, default_value_t = 2)]
         scenario: u8,
+        /// Only the variants that read this frame (`world` or `goal`); default: all.
+        #[arg(long, value_parser = ["world", "goal"])]
+        frame: Option<String>,
         /// Simulator config (TOML); default: the embedded one.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -221,10 +224,14 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
-        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, config } } => {
+        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, config } } => {
             let sim = load_config(&config)?;
             let presets = presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
-            learner_cmd::probe(&sim, &presets, samples, epochs, scenario)
+            let variants: Vec<_> = learner_cmd::probe_variants()
+                .into_iter()
+                .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.3).eq_ignore_ascii_case(f)))
+                .collect();
+            learner_cmd::probe(&sim, &presets, &variants, samples, epochs, scenario)
         }
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),

@@ -197,7 +197,7 @@ pub struct WorkerArgs {
     pub metrics: dynav_cli::MetricsArgs,
 }
 
-/// `--scenarios` items: `1`..`5`, `s1`..`s5`, `dodge-hover-V`, `dodge-fly-V`.
+/// `--scenarios` items: `1`..`5`, `s1`..`s5`, `dodge-hover-V`, `dodge-fly-V`, `train`, `mix`.
 fn parse_scenario(s: &str) -> Result<Scenario, String> {
     s.parse::<Scenario>().map_err(|e| e.to_string())
 }
@@ -217,9 +217,11 @@ pub struct EvalArgs {
     /// Episodes per scenario.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
-    /// Scenarios, comma-separated: benchmarks 1..5 (or s1..s5), and ball-dodge trials
+    /// Scenarios, comma-separated: benchmarks 1..5 (or s1..s5), ball-dodge trials
     /// dodge-hover-V / dodge-fly-V (balls thrown at V m/s at a hovering or a flying drone; paper
-    /// Sec. IV-C; success = every ball dodged).
+    /// Sec. IV-C; success = every ball dodged), and the training worlds `train` (the paper's
+    /// arena of the sim config's `[arena]`) and `mix`: a policy's deterministic success where it
+    /// was trained.
     #[arg(long, default_value = "1,2,3,4,5", value_delimiter = ',', value_parser = parse_scenario)]
     pub scenarios: Vec<Scenario>,
     /// Base of the fixed seed set.
@@ -611,9 +613,6 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed)
     };
     let mut plots = Vec::new();
-    if let Some(s) = args.scenarios.iter().find(|s| !matches!(s, Scenario::Benchmark(_) | Scenario::Dodge(_))) {
-        bail!("--scenarios: {s} is not a benchmark scenario (1..5) or a ball-dodge trial");
-    }
     let stop = Stop::new();
     let mut run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<Evaluation>>| -> Result<Vec<ScenarioResult>> {
         let mut results = Vec::new();

@@ -158,6 +158,39 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
 }
 
 #[test]
+fn eval_also_flies_the_training_worlds() {
+    // The training arena with its static obstacles only (the sanity stage's world): a hovering
+    // drone never arrives and nothing hits it; the blind flyer arrives or hits a static.
+    let dir = dynav_tests::TempDir::new("eval-train");
+    let sim = dir.path().join("static.toml");
+    std::fs::write(&sim, "[arena]\ndynamic_count = 0\n").expect("sim config");
+    let run = |planner: &str| {
+        let json = dir.path().join(format!("{planner}.json"));
+        let out = dynav()
+            .args(["eval", "--planner", planner, "--episodes", "6", "--scenarios", "train,mix", "--envs", "3"])
+            .arg("--sim-config")
+            .arg(&sim)
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .expect("run dynav eval");
+        assert!(out.status.success(), "{planner}: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+        let r = v["results"].as_array().expect("results").clone();
+        assert_eq!(r.iter().map(|r| r["scenario"].as_str().unwrap_or("?")).collect::<Vec<_>>(), ["train", "mix"]);
+        r
+    };
+    let hover = run("hover");
+    assert_eq!(hover[0]["success_rate"], 0.0);
+    assert_eq!(hover[0]["dynamic_collision_rate"], 0.0, "no dynamic obstacle in that arena: {}", hover[0]);
+    let straight = run("straight");
+    assert_eq!(straight[0]["dynamic_collision_rate"], 0.0, "{}", straight[0]);
+    let (ok, hit) =
+        (straight[0]["success_rate"].as_f64().expect("rate"), straight[0]["collision_rate"].as_f64().expect("rate"));
+    assert!(ok + hit > 0.99, "the blind flyer arrives or hits within the episode: {}", straight[0]);
+}
+
+#[test]
 fn report_writes_the_tables_pictures_and_json() {
     let dir = dynav_tests::TempDir::new("report");
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");

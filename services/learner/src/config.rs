@@ -12,6 +12,7 @@
 //! # actor_gain = 0.01      # scale of the actor head's initial weights
 //! # map_input = "distance" # "proximity": the encoder sees 1 - map (obstacles high, free 0)
 //! # sector_padding = "zeros" # "circular": the sector axis wraps (sector 36 borders sector 1)
+//! # pool = "both"          # "time": the max-pools merge time only and keep all 36 sectors
 //! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
 //! # frame = "world"        # "goal": the network sees the observation turned towards the goal
 //! # privileged_critic = [] # e.g. [64, 64]: an asymmetric value branch on the simulator's view
@@ -22,7 +23,7 @@
 //! computes every value itself. The actor never reads it and the exported model has no such
 //! branch. A run may add it to a checkpoint without it (`init_from`).
 //!
-//! `map_input`, `sector_padding` and `frame` change what the network computes inside, not the policy
+//! `map_input`, `sector_padding`, `pool` and `frame` change what the network computes inside, not the policy
 //! contract: the ONNX model still takes the encoder's map as it is.
 //!
 //! A configuration whose sizes differ from its preset's is labelled `custom` (that label is
@@ -72,6 +73,20 @@ pub enum SectorPadding {
     Zeros,
     /// Wrap around: the rows are azimuth sectors, and sector 36 neighbours sector 1.
     Circular,
+}
+
+/// What each IMPALA stack's max-pool merges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pool {
+    /// 3x3, stride 2 over sectors and time (ML-Agents' `resnet`): each stack halves both axes,
+    /// so after three stacks a feature covers about 8 sectors (80 degrees).
+    #[default]
+    Both,
+    /// 1x3, stride 2 over time only: every stack keeps the 36 sectors, so the dense layer reads
+    /// each sector's features apart (issue 10 item 1: no pooling that merges distant sectors
+    /// early); the 3x3 convolutions still mix neighbouring sectors.
+    Time,
 }
 
 /// The frame the network reads the observation in.
@@ -179,6 +194,8 @@ pub struct NetConfig {
     pub map_input: MapInput,
     /// Padding of the sector axis.
     pub sector_padding: SectorPadding,
+    /// What the stacks' max-pools merge.
+    pub pool: Pool,
     /// The newest `map_skip` columns of the (transformed) map, 36 values each, are concatenated
     /// to the MLP's input beside the encoder's features: a per-sector reading of the nearest
     /// obstacles that no pooling has merged (0 = off).
@@ -213,6 +230,7 @@ impl NetConfig {
             actor_gain: 0.01,
             map_input: MapInput::Distance,
             sector_padding: SectorPadding::Zeros,
+            pool: Pool::Both,
             map_skip: 0,
             frame: Frame::World,
             privileged_critic: Vec::new(),
@@ -277,6 +295,15 @@ impl NetConfig {
             })
             .collect()
     }
+
+    /// The map's rows (sectors) after each stack: halved like [`NetConfig::spatial_sides`], or
+    /// all 36 kept with [`Pool::Time`].
+    pub fn spatial_rows(&self, rows: usize) -> Vec<usize> {
+        match self.pool {
+            Pool::Both => self.spatial_sides(rows),
+            Pool::Time => vec![rows; self.channels.len()],
+        }
+    }
 }
 
 /// The TOML form: a preset name and optional overrides.
@@ -301,6 +328,8 @@ struct RawNetConfig {
     map_input: Option<MapInput>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     sector_padding: Option<SectorPadding>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pool: Option<Pool>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     map_skip: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -345,6 +374,9 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.sector_padding {
             c.sector_padding = v;
         }
+        if let Some(v) = r.pool {
+            c.pool = v;
+        }
         if let Some(v) = r.map_skip {
             c.map_skip = v;
         }
@@ -378,6 +410,8 @@ impl From<NetConfig> for RawNetConfig {
             actor_gain: Some(c.actor_gain),
             map_input: Some(c.map_input),
             sector_padding: Some(c.sector_padding),
+            // Written only when it is not the default, so earlier configs read as before.
+            pool: (c.pool != Pool::Both).then_some(c.pool),
             map_skip: Some(c.map_skip),
             frame: Some(c.frame),
             privileged_critic: c.privileged_critic,
@@ -411,6 +445,14 @@ mod tests {
         );
         assert_eq!(NetConfig::default(), t, "the default preset is tiny");
         assert_eq!(p.spatial_sides(36), vec![18, 9, 5]);
+        assert_eq!(p.spatial_rows(36), vec![18, 9, 5]);
+        let time = NetConfig { pool: Pool::Time, ..t.clone() };
+        assert_eq!((time.spatial_rows(36), time.spatial_sides(36)), (vec![36, 36, 36], vec![18, 9, 5]));
+        assert_eq!(time.label(), "tiny");
+        let text = toml::to_string(&time).unwrap();
+        assert!(text.contains("pool = \"time\""), "{text}");
+        assert_eq!(NetConfig::from_toml(&text).unwrap(), time);
+        assert!(!toml::to_string(&t).unwrap().contains("pool"), "the default is not written");
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //!
 //! * inputs `obstacle_map` [N,1,36,36], `state` [N,4], `command` [N,2] (f32, symbolic `N`);
 //! * outputs `accel_mean` [N,2], `log_std` [2], `value` [N,1];
-//! * ops: Conv (pads 1), MaxPool (3x3, strides 2, pads 1), Relu, Add, Flatten, Gemm (burn's
+//! * ops: Conv (pads 1), MaxPool (3x3, strides 2, pads 1; with `pool = "time"` 1x3, strides
+//!   (1, 2), pads on the time axis only), Relu, Add, Flatten, Gemm (burn's
 //!   `[in, out]` weights, `transB = 0`), Mul by the constant input scales, Concat, Tanh, Identity;
 //!   with `map_input = "proximity"` a Sub (`1 - map`) first; with `sector_padding = "circular"`
 //!   each Conv and MaxPool pads the time axis only and is preceded by the sector wrap (two
@@ -23,7 +24,7 @@
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
 
-use crate::config::{Frame, Head, MapInput, SectorPadding};
+use crate::config::{Frame, Head, MapInput, Pool, SectorPadding};
 use crate::net::{
     command_scale, dqn_action_table, goal_frame_tables, sector_centres, state_scale, PolicyNet, DQN_ACTIONS, GOAL_ROW,
 };
@@ -354,8 +355,16 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     for (i, stack) in net.stacks.iter().enumerate() {
         let p = format!("stack{i}");
         x = g.conv(&x, &format!("{p}.conv"), &stack.conv)?;
-        let x_in = g.wrap(&x, &format!("{p}.pool.wrap"));
-        let attrs = vec![ints("kernel_shape", &[3, 3]), ints("pads", &g.pads()), ints("strides", &[2, 2])];
+        let (x_in, attrs) = match net.config.pool {
+            Pool::Both => (
+                g.wrap(&x, &format!("{p}.pool.wrap")),
+                vec![ints("kernel_shape", &[3, 3]), ints("pads", &g.pads()), ints("strides", &[2, 2])],
+            ),
+            // One sector high: no wrap, time padded only.
+            Pool::Time => {
+                (x.clone(), vec![ints("kernel_shape", &[1, 3]), ints("pads", &[0, 1, 0, 1]), ints("strides", &[1, 2])])
+            }
+        };
         x = g.op("MaxPool", &format!("{p}.pool"), &[&x_in], &format!("{p}.pool.out"), attrs);
         for (j, b) in stack.blocks.iter().enumerate() {
             let q = format!("{p}.block{j}");

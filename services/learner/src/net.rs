@@ -4,6 +4,7 @@
 //! ```text
 //! obstacle_map [N,1,36,36]
 //!   per stack c in channels:  conv3x3(pad 1, c) -> maxpool 3x3 stride 2 (pad 1)
+//!                             (pool = "time": maxpool 1x3 stride (1, 2), the 36 sectors kept)
 //!                             -> blocks x [ x + conv3x3(relu(conv3x3(relu(x)))) ]
 //!   relu -> flatten -> dense -> relu                                   = features [N, dense]
 //! state [N,4] * STATE_SCALE, command [N,2] * COMMAND_SCALE             (raw SI in, ~[-1,1] out)
@@ -30,7 +31,7 @@
 //! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
 //! config, `a_max` and seed give the same weights, bit for bit.
 
-use crate::config::{ConfigError, Frame, Head, MapInput, NetConfig, SectorPadding};
+use crate::config::{ConfigError, Frame, Head, MapInput, NetConfig, Pool, SectorPadding};
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
@@ -226,8 +227,24 @@ pub fn wrap_sectors(x: Tensor<4>) -> Tensor<4> {
     Tensor::cat(vec![top, x, bottom], 2)
 }
 
-fn pool(sectors: SectorPadding) -> MaxPool2d {
-    MaxPool2d { stride: [2, 2], kernel_size: [3, 3], padding: padding(sectors), dilation: [1, 1], ceil_mode: false }
+fn pool(sectors: SectorPadding, merge: Pool) -> MaxPool2d {
+    match merge {
+        Pool::Both => MaxPool2d {
+            stride: [2, 2],
+            kernel_size: [3, 3],
+            padding: padding(sectors),
+            dilation: [1, 1],
+            ceil_mode: false,
+        },
+        // One sector high: nothing to pad or wrap on the sector axis.
+        Pool::Time => MaxPool2d {
+            stride: [1, 2],
+            kernel_size: [1, 3],
+            padding: PaddingConfig2d::Explicit(0, 1, 0, 1),
+            dilation: [1, 1],
+            ceil_mode: false,
+        },
+    }
 }
 
 /// Row of the goal's sector in the goal-aligned frame: the middle of the map, so that the way to
@@ -345,10 +362,10 @@ impl PolicyNet {
             let blocks = (0..config.blocks)
                 .map(|_| ResBlock { conv1: init.conv(c, c, pad(), device), conv2: init.conv(c, c, pad(), device) })
                 .collect();
-            stacks.push(Stack { conv, pool: pool(config.sector_padding), blocks });
+            stacks.push(Stack { conv, pool: pool(config.sector_padding, config.pool), blocks });
             cin = c;
         }
-        let side = config.spatial_sides(OBS_MAP_ROWS);
+        let side = config.spatial_rows(OBS_MAP_ROWS);
         let side_w = config.spatial_sides(OBS_MAP_COLS);
         let feat = cin * side.last().copied().unwrap_or(OBS_MAP_ROWS) * side_w.last().copied().unwrap_or(OBS_MAP_COLS);
         let dense = init.hidden(feat, config.dense, device);
@@ -498,8 +515,9 @@ impl PolicyNet {
             x_in.clone().slice([0..n, 0..1, 0..OBS_MAP_ROWS, 0..k]).reshape([n, OBS_MAP_ROWS * k])
         });
         let mut x = x_in;
+        let wrap_pool = |x: Tensor<4>| if self.config.pool == Pool::Both { wrap(x) } else { x };
         for stack in &self.stacks {
-            x = stack.pool.forward(wrap(stack.conv.forward(wrap(x))));
+            x = stack.pool.forward(wrap_pool(stack.conv.forward(wrap(x))));
             for b in &stack.blocks {
                 let r = b.conv2.forward(wrap(relu(b.conv1.forward(wrap(relu(x.clone()))))));
                 x = x + r;

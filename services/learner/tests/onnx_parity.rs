@@ -1,9 +1,9 @@
 //! The exported ONNX model against the burn forward pass: ONNX Runtime (through the policy
 //! server's own `PolicyModel`, which checks the contract on load) and burn agree within 1e-5
-//! on random raw-SI inputs, for every preset and every map input / sector padding / frame, at
+//! on random raw-SI inputs, for every preset and every map input / sector padding / frame / pool, at
 //! batch 1 and 7.
 
-use dynav_learner::config::{Frame, MapInput, SectorPadding};
+use dynav_learner::config::{Frame, MapInput, Pool, SectorPadding};
 use dynav_learner::{export_onnx, ExportMeta, NetConfig, PolicyNet, Preset};
 use dynav_policy::model::{ModelOptions, PolicyModel};
 use dynav_policy::spec;
@@ -28,20 +28,23 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
     let dev = dynav_learner::cpu_device();
     let mut worst = 0.0f32;
     let variants = [
-        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World),
-        (MapInput::Proximity, SectorPadding::Zeros, 2, Frame::World),
-        (MapInput::Distance, SectorPadding::Circular, 1, Frame::World),
-        (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World),
-        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal),
-        (MapInput::Proximity, SectorPadding::Circular, 2, Frame::Goal),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Zeros, 2, Frame::World, Pool::Both),
+        (MapInput::Distance, SectorPadding::Circular, 1, Frame::World, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both),
+        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Circular, 2, Frame::Goal, Pool::Both),
+        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time),
+        (MapInput::Distance, SectorPadding::Circular, 1, Frame::World, Pool::Time),
     ];
     let cases = Preset::ALL.into_iter().flat_map(|p| variants.map(|v| (p, v)));
-    for (k, (preset, (map_input, sector_padding, map_skip, frame))) in cases.enumerate() {
+    for (k, (preset, (map_input, sector_padding, map_skip, frame, pool))) in cases.enumerate() {
         let mut cfg = NetConfig::preset(preset);
         cfg.map_input = map_input;
         cfg.sector_padding = sector_padding;
         cfg.map_skip = map_skip;
         cfg.frame = frame;
+        cfg.pool = pool;
         // A full-size actor head and a non-zero log-std, so the outputs are not all near 0.
         cfg.actor_gain = 1.0;
         cfg.init_log_std = -0.3;
