@@ -645,7 +645,8 @@ pub struct RolloutChunk {
     pub bootstrap_privileged: Vec<f32>,
     /// The chunk's reward split by the parts of the reward equation, each summed over its
     /// `T * N` steps, in the simulator's order (`dynav_sim::reward::REWARD_PARTS`; empty: not
-    /// reported). They sum to the sum of `reward`.
+    /// reported). They sum to the sum of `reward`. Added after the other fields: CDR has no
+    /// optional fields, so a worker and a learner must be of the same dynav version.
     pub reward_parts: Vec<f32>,
 }
 

@@ -491,6 +491,11 @@ fn learner(args: LearnerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         learner.version(),
         if srv.is_some() { ", serving it here" } else { "" }
     );
+    if let Some(n) = cfg.curriculum_versions() {
+        eprintln!(
+            "dynav train learner: the run has a curriculum: start each worker with --curriculum-versions {n} (and the run's sim config)"
+        );
+    }
     let stop = stop_on_signals_checkpointing();
     let run_dir = learner.run_dir().clone();
     let m = learner.metrics().clone();

@@ -96,17 +96,18 @@ fn link(router: &Netns, host: &Netns, router_end: &str, host_end: &str, net: u8)
 }
 
 /// Joins `host` to the test's own (root) namespace by a veth pair `root_end`/`host_end` on
-/// 10.213.`net`.0/24 (the root .1, the host .2), each end limited like [`link`]'s. The pair goes
-/// when `host` is deleted.
-fn link_root(host: &Netns, root_end: &str, host_end: &str, net: u8) {
+/// `net`.0/24 (the root .1, the host .2), each end limited like [`link`]'s. The pair goes when
+/// `host` is deleted. The root namespace is shared with whatever else runs on the machine, so
+/// `net` must be this test run's own.
+fn link_root(host: &Netns, root_end: &str, host_end: &str, net: &str) {
     ip(&["link", "add", root_end, "type", "veth", "peer", "name", host_end, "netns", &host.0]).expect("veth pair");
     let tbf = ["root", "tbf", "rate", "50mbit", "burst", "256kb", "latency", "100ms"];
-    let root = format!("10.213.{net}.1/24");
+    let root = format!("{net}.1/24");
     ip(&["addr", "add", &root, "dev", root_end]).expect("root address");
     ip(&["link", "set", root_end, "up"]).expect("root end up");
     let out = Command::new("tc").args(["qdisc", "add", "dev", root_end]).args(tbf).output().expect("tc");
     assert!(out.status.success(), "tc on {root_end}: {}", String::from_utf8_lossy(&out.stderr));
-    let host_addr = format!("10.213.{net}.2/24");
+    let host_addr = format!("{net}.2/24");
     run(&host.0, &["ip", "addr", "add", &host_addr, "dev", host_end]);
     run(&host.0, &["ip", "link", "set", host_end, "up"]);
     let mut tc = vec!["tc", "qdisc", "add", "dev", host_end];
@@ -137,9 +138,12 @@ fn training_across_namespaces_over_tls_survives_a_cut_worker_link() {
     link(&router, &learner_ns, &format!("{tag}r1"), &format!("{tag}l1"), 1);
     link(&router, &workers_ns[0], &cut, &format!("{tag}w2"), 2);
     link(&router, &workers_ns[1], &format!("{tag}r3"), &format!("{tag}w3"), 3);
-    // The Wi-Fi hop: drone host -> (veth) -> the proxy in this namespace -> (veth) -> router.
-    link_root(&drone_ns, &format!("{tag}x5"), &format!("{tag}d5"), 5);
-    link_root(&router, &format!("{tag}x6"), &format!("{tag}r6"), 6);
+    // The Wi-Fi hop: drone host -> (veth) -> the proxy in this namespace -> (veth) -> router, on
+    // subnets of this run's own (the root namespace is shared with concurrent runs) and a free port.
+    let run_net = std::process::id() % 250;
+    let (wifi_net, uplink_net) = (format!("10.214.{run_net}"), format!("10.215.{run_net}"));
+    link_root(&drone_ns, &format!("{tag}x5"), &format!("{tag}d5"), &wifi_net);
+    link_root(&router, &format!("{tag}x6"), &format!("{tag}r6"), &uplink_net);
     let rt = tokio::runtime::Runtime::new().expect("runtime");
     let wifi = dynav_tests::netem::Impairment {
         delay: Duration::from_millis(15),
@@ -148,17 +152,19 @@ fn training_across_namespaces_over_tls_survives_a_cut_worker_link() {
         rto: Duration::from_millis(200),
         cut_until: None,
     };
-    let _wifi = rt.block_on(dynav_tests::netem::ImpairedLink::start_on(
-        "10.213.5.1:7447".parse().expect("address"),
-        "10.213.6.2:7447".parse().expect("address"),
+    let wifi_link = rt.block_on(dynav_tests::netem::ImpairedLink::start_on(
+        format!("{wifi_net}.1:0").parse().expect("address"),
+        format!("{uplink_net}.2:7447").parse().expect("address"),
         wifi,
     ));
+    let proxy = format!("{wifi_net}.1");
 
     let ca = TestCa::new("multihost");
     let dir = ca.dir();
     // Every address a client dials: the drone dials the proxy, whose bytes are the router's.
+    let proxy_name = format!("IP:{proxy}");
     let router_tls =
-        ca.leaf_with_names("router", &["IP:10.213.1.1", "IP:10.213.2.1", "IP:10.213.3.1", "IP:10.213.5.1"]);
+        ca.leaf_with_names("router", &["IP:10.213.1.1", "IP:10.213.2.1", "IP:10.213.3.1", proxy_name.as_str()]);
     let example = std::fs::read_to_string(dynav_tests::workspace_root().join("deploy/zenoh/router-tls.json5"))
         .expect("router-tls.json5");
     let config = example
@@ -271,7 +277,7 @@ fn training_across_namespaces_over_tls_survives_a_cut_worker_link() {
     procs.push(Daemon::start("serve", &mut cmd, dir));
     let mut cmd = in_ns(&drone_ns);
     cmd.args(["sitl", "--scenario", "1", "--episodes", "2", "--drones", "1", "--seed", "1000"])
-        .args(["--policy-endpoint", "tls/10.213.5.1:7447", "--policy", "trained"])
+        .args(["--policy-endpoint", &format!("tls/{proxy}:{}", wifi_link.port), "--policy", "trained"])
         .args(tls("sim-0"));
     let mut sitl = Daemon::start("sitl", &mut cmd, dir);
     let t0 = Instant::now();

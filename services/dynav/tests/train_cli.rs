@@ -244,3 +244,33 @@ fn a_privileged_critic_fine_tunes_a_plain_checkpoint() {
     let plain_onnx = std::fs::metadata(tmp.path().join("plain").join("policy.onnx")).expect("plain model");
     assert_eq!(onnx.len(), plain_onnx.len(), "the exported model has no privileged branch");
 }
+
+#[test]
+fn a_curriculum_runs_on_the_mix_and_refuses_a_sim_config_with_nothing_to_ramp() {
+    let tmp = TempDir::new("dynav-train-curriculum");
+    let cfg = tmp.path().join("curriculum.toml");
+    let text = CONFIG
+        .replace("total_env_steps = 4096", "total_env_steps = 1024\nscenario = \"mix\"\ncurriculum_env_steps = 1024");
+    std::fs::write(&cfg, text).expect("config");
+    let run = |sim: &str, dir: &str| {
+        let sim_path = tmp.path().join(format!("{dir}.sim.toml"));
+        std::fs::write(&sim_path, sim).expect("sim config");
+        Command::new(DYNAV)
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--sim-config")
+            .arg(&sim_path)
+            .arg("--run-dir")
+            .arg(tmp.path().join(dir))
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("run dynav train")
+    };
+    let out = run("[mix]\ncurriculum_dynamic_count = 2\ncurriculum_dynamic_speed = 0.5\n", "ramped");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(updates(&tmp.path().join("ramped").join("log.jsonl")).len(), 2, "two 512-step updates");
+    let out = run("", "flat");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("curriculum_env_steps") && err.contains("nothing would change"), "{err}");
+}

@@ -198,6 +198,17 @@ impl Learner {
         if let Some(t) = opts.total_env_steps {
             cfg.run.total_env_steps = t;
         }
+        let mix = &opts.sim.mix;
+        if cfg.curriculum_versions().is_some()
+            && mix.curriculum_dynamic_count.is_none()
+            && mix.curriculum_dynamic_speed.is_none()
+        {
+            return Err(TrainError::Config(
+                "[run] curriculum_env_steps ramps the mix worlds from the sim config's [mix] curriculum_dynamic_count \
+                 and curriculum_dynamic_speed, and it sets neither: nothing would change"
+                    .into(),
+            ));
+        }
         let device = Device::flex().autodiff();
         let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)?;
         let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);
@@ -704,7 +715,9 @@ struct EpisodeTally {
     timeout: u32,
     ret: f32,
     speed: f32,
-    /// Reward parts ([`REWARD_PARTS`]) summed over the steps of the chunks that report them.
+    /// Reward parts ([`REWARD_PARTS`]) summed over the steps of the chunks that report them
+    /// (every chunk of this version's workers; RolloutChunk's CDR has no optional fields, so
+    /// workers and learner of different versions do not talk at all).
     reward_parts: [f64; REWARD_PARTS.len()],
     /// Steps of those chunks.
     part_steps: u64,
@@ -731,7 +744,7 @@ impl EpisodeTally {
     }
 
     /// Each reward part's mean per step, as `reward_NAME` log fields (none when no chunk
-    /// reported them: older workers).
+    /// carried them, e.g. a chunk from a test that leaves them empty).
     fn reward_fields(&self) -> Vec<(String, f64)> {
         if self.part_steps == 0 {
             return Vec::new();
