@@ -531,6 +531,10 @@ pub struct DqnLine {
     pub time_share: [f64; 3],
     /// Wall time of the run, s (all sessions).
     pub wall_s: f64,
+    /// Each part of the reward equation's mean per env step over the window, as `reward_NAME`
+    /// fields (`dynav_sim::reward::REWARD_PARTS`), as PPO's log lines have them.
+    #[serde(flatten)]
+    pub reward_parts: std::collections::BTreeMap<String, f64>,
 }
 
 /// The end of a run.
@@ -560,6 +564,8 @@ struct Window {
     returns: f64,
     successes: u64,
     collisions: u64,
+    reward_parts: [f64; dynav_sim::reward::REWARD_PARTS.len()],
+    env_steps: u64,
 }
 
 fn save(
@@ -699,6 +705,10 @@ pub fn run(
             };
             replay.push(s, a, b.rewards[i], next, b.terminated[i]);
         }
+        for (sum, p) in window.reward_parts.iter_mut().zip(b.reward_parts) {
+            *sum += p;
+        }
+        window.env_steps += d.envs as u64;
         for (_, m) in &b.finished {
             window.episodes += 1;
             window.returns += f64::from(m.episode_return);
@@ -747,6 +757,11 @@ pub fn run(
                 env_steps_per_s: (counters.env_steps - window_steps_start) as f64 / wall,
                 time_share: [window.act_s / wall, window.env_s / wall, window.train_s / wall],
                 wall_s: counters.wall_time,
+                reward_parts: dynav_sim::reward::REWARD_PARTS
+                    .iter()
+                    .zip(window.reward_parts)
+                    .map(|(name, sum)| (format!("reward_{name}"), sum / window.env_steps.max(1) as f64))
+                    .collect(),
             };
             let text =
                 serde_json::to_string(&line).map_err(|source| TrainError::LogLine { kind: "update".into(), source })?;
@@ -953,6 +968,45 @@ mod tests {
         let (m, st, c) = one();
         let after = host(dqn.target.forward_q(m, st, c)).unwrap();
         assert_ne!(before, after);
+    }
+
+    #[test]
+    fn a_short_run_learns_logs_every_reward_part_checkpoints_and_resumes() {
+        let dir = std::env::temp_dir().join(format!("dynav-dqn-run-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = TrainConfig::from_toml(
+            "[run]\nname = \"dqn-test\"\ntotal_env_steps = 1024\n[net]\npreset = \"tiny\"\nhead = \"q\"\n\
+             [eval]\nevery_updates = 0\n[dqn]\nenvs = 4\nbuffer = 2000\nbatch = 16\nlearning_starts = 256\n\
+             train_every = 8\ntarget_update = 20\nlog_every = 256\ncheckpoint_every = 512\neval_every = 1000000\n",
+        )
+        .unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let opts = |resume: bool, steps: Option<u64>| DqnOptions {
+            run_dir: dir.clone(),
+            config: config.clone(),
+            sim: SimConfig::default(),
+            resume,
+            steps,
+        };
+        let mut lines = Vec::new();
+        let summary = run(opts(false, None), &rt, &Stop::new(), |l| lines.push(l.clone())).unwrap();
+        assert!(summary.finished && summary.env_steps >= 1024, "{summary:?}");
+        // (1024 - 256) / 8 gradient steps after the replay buffer's warm-up.
+        assert_eq!(summary.updates, 96, "{summary:?}");
+        assert_eq!(lines.len(), 4, "a line per 256 env steps");
+        for l in &lines {
+            assert_eq!(l.reward_parts.len(), dynav_sim::reward::REWARD_PARTS.len(), "{l:?}");
+            assert!(l.reward_parts.values().all(|v| v.is_finite()), "{l:?}");
+            assert!(l.reward_parts["reward_goal_distance"] < 0.0, "{l:?}");
+        }
+        let json = serde_json::to_value(&lines[3]).unwrap();
+        assert!(json["reward_base"].is_number() && json["loss"].is_number(), "flattened: {json}");
+        assert!(dir.join("policy.onnx").exists() && dir.join("checkpoint.bin").exists());
+        // A second run into the same directory must resume, and resuming goes on from the counters.
+        assert!(run(opts(false, None), &rt, &Stop::new(), |_| {}).unwrap_err().to_string().contains("--resume"));
+        let more = run(opts(true, Some(1536)), &rt, &Stop::new(), |_| {}).unwrap();
+        assert!(more.env_steps >= 1536 && more.updates > summary.updates, "{more:?}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
