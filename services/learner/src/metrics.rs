@@ -164,8 +164,9 @@ pub struct WorkerMetrics {
 }
 
 impl WorkerMetrics {
-    /// Longest time between two published chunks that still counts as healthy (a worker waits
-    /// up to `VERSION_WAIT` for the learner's next version).
+    /// Longest time between two published chunks that still counts as healthy (a worker
+    /// waiting within its bounded wait for the learner's next version counts as alive too: see
+    /// [`WorkerMetrics::waiting`]).
     pub const STALL: Duration = Duration::from_secs(120);
 
     /// The worker runs until the returned guard is dropped.
@@ -180,6 +181,11 @@ impl WorkerMetrics {
         self.env_steps.inc_by(steps);
         self.episodes.inc_by(episodes);
         self.successes.inc_by(successes);
+        self.pulse.beat();
+    }
+
+    /// The worker is waiting, within its bounded wait, for the learner's next version: alive.
+    pub fn waiting(&self) {
         self.pulse.beat();
     }
 

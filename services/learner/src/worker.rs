@@ -22,8 +22,7 @@ use dynav_sim::privileged::PRIVILEGED_LEN;
 use dynav_sim::reward::REWARD_PARTS;
 use dynav_sim::scenario::Scenario;
 use dynav_sim::vec_env::{episode_seed, VecEnv};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
@@ -71,33 +70,78 @@ pub fn curriculum_difficulty(version: u64, ramp_versions: Option<u64>) -> f32 {
     }
 }
 
-/// Longest wait for a newer policy version under [`WorkerSpec::chunks_per_version`]; after it
-/// the worker goes on (a learner that publishes no stats does not stall it for good).
-pub const VERSION_WAIT: Duration = Duration::from_secs(60);
+/// Wait for a newer policy version under [`WorkerSpec::chunks_per_version`] until the worker has
+/// seen two versions arrive (so knows nothing of the learner's cycle); after it the worker goes
+/// on (a learner that publishes no stats does not stall it for good). Three minutes: the first
+/// updates of the `pool = "time"` encoder on 2 cores take over one, and a resumed run's first
+/// cycle is as long as any.
+pub const VERSION_WAIT: Duration = Duration::from_secs(180);
 
 /// Shortest wait for a newer policy version (see [`version_wait_limit`]).
 pub const VERSION_WAIT_MIN: Duration = Duration::from_secs(2);
 
+/// Longest wait for a newer policy version once the learner's cycle is known (see
+/// [`version_wait_limit`]).
+pub const VERSION_WAIT_MAX: Duration = Duration::from_secs(600);
+
 /// How long a worker that has sent its share of chunks for one version waits for the next
-/// version before it goes on: four times what producing that share took plus three times its
-/// last wait that a new version ended, within [`VERSION_WAIT_MIN`]..[`VERSION_WAIT`];
-/// [`VERSION_WAIT`] until a version has ended a wait once.
+/// version before it goes on: three times the shortest cycle of the learner seen so far (the
+/// time between two versions' arrivals: filling a buffer plus one update), within
+/// [`VERSION_WAIT_MIN`]..[`VERSION_WAIT_MAX`]; [`VERSION_WAIT`] while no cycle is known.
 ///
-/// The workers produce their shares side by side, so the learner's buffer is normally full
-/// about when this worker's share is done, and the next version follows one update later: the
-/// waits that versions end measure that update. When no version comes within a few of those, a
-/// worker is missing (killed, cut off, not yet rescheduled) and the learner waits for chunks
-/// that will not come: going on fills its buffer with this worker's chunks instead, where a
-/// fixed 60 s wait stalled the whole run for a minute per update for as long as one worker was
-/// gone. Waits that end by this limit are not remembered, so a missing worker does not
-/// lengthen the next limit. Going on too early costs little: the surplus chunk is of the current
-/// version and goes into the next buffer, or is dropped as stale.
-pub fn version_wait_limit(share_time: Duration, last_wait: Option<Duration>) -> Duration {
-    match last_wait {
+/// When no version comes within a few cycles, a worker is missing (killed, cut off, not yet
+/// rescheduled) and the learner waits for chunks that will not come: going on fills its buffer
+/// with this worker's chunks instead. The cycle is measured where versions arrive, not by this
+/// worker's own waits, and the shortest one is kept. An earlier rule (four shares plus three of
+/// the worker's last wait, at most a minute) fed on itself: a worker that went on produced
+/// chunks during the update, so it began its next wait late, so its wait was short, so its next
+/// limit was short; and an update slower than a minute (the `pool = "time"` encoder on 2 cores:
+/// 60-70 s) was never waited for at all. The sanity run then dropped as many chunks as it used,
+/// and their rollouts took the learner's CPU. A missing worker lengthens the cycles it is
+/// missing from, which the minimum ignores.
+pub fn version_wait_limit(shortest_cycle: Option<Duration>) -> Duration {
+    match shortest_cycle {
         None => VERSION_WAIT,
-        Some(w) => {
-            share_time.saturating_mul(4).saturating_add(w.saturating_mul(3)).clamp(VERSION_WAIT_MIN, VERSION_WAIT)
+        Some(c) => c.saturating_mul(3).clamp(VERSION_WAIT_MIN, VERSION_WAIT_MAX),
+    }
+}
+
+/// The learner's versions as a worker sees them arrive (in its `TrainStats`): the newest, and
+/// the shortest cycle seen: between two successive arrivals, or the learner's own mean.
+#[derive(Debug, Default)]
+pub struct VersionClock {
+    newest: u64,
+    arrived: Option<Instant>,
+    shortest: Option<Duration>,
+}
+
+impl VersionClock {
+    /// Notes that the learner announced `version` at `now`, with its mean cycle so far (its
+    /// wall time over its updates, when it has made one), so that a worker that joins a running
+    /// learner knows its cycle from the first announcement.
+    pub fn announce(&mut self, version: u64, now: Instant, mean_cycle: Option<Duration>) {
+        if version <= self.newest {
+            return;
         }
+        let mut keep = |cycle: Duration| self.shortest = Some(self.shortest.map_or(cycle, |s| s.min(cycle)));
+        if let Some(c) = mean_cycle {
+            keep(c);
+        }
+        if let Some(before) = self.arrived {
+            keep(now.saturating_duration_since(before));
+        }
+        self.newest = version;
+        self.arrived = Some(now);
+    }
+
+    /// The newest version announced (0 before any).
+    pub fn newest(&self) -> u64 {
+        self.newest
+    }
+
+    /// The shortest cycle seen, once two versions have arrived.
+    pub fn shortest_cycle(&self) -> Option<Duration> {
+        self.shortest
     }
 }
 
@@ -165,17 +209,22 @@ pub fn run_worker(
         episode_seed(spec.seed ^ 0x005E_ED0F_AC75, 0, requests)
     };
     let mut pending: Option<ActReply> = None;
-    // The newest version the learner announced (flow control).
-    let announced = Arc::new(AtomicU64::new(0));
+    // The versions the learner announced, and when (flow control).
+    let clock = Arc::new(Mutex::new(VersionClock::default()));
+    let newest = |c: &Mutex<VersionClock>| c.lock().map(|c| c.newest()).unwrap_or(0);
     let _stats_sub = match spec.chunks_per_version {
         Some(_) => {
-            let a = announced.clone();
+            let c = clock.clone();
             Some(
                 session
                     .declare_subscriber(keys::TRAIN_STATS)
                     .callback(move |sample| {
                         if let Ok(s) = cdr::decode::<TrainStats>(&sample.payload().to_bytes()) {
-                            a.fetch_max(s.policy_version, Ordering::Relaxed);
+                            let mean = (s.updates > 0 && s.wall_time.is_finite() && s.wall_time > 0.0)
+                                .then(|| Duration::from_secs_f64(s.wall_time / s.updates as f64));
+                            if let Ok(mut c) = c.lock() {
+                                c.announce(s.policy_version, Instant::now(), mean);
+                            }
                         }
                     })
                     .wait()
@@ -185,34 +234,28 @@ pub fn run_worker(
         None => None,
     };
     let (mut version, mut at_version) = (0u64, 0u64);
-    // When this worker began its share of chunks for the current version, and its last wait
-    // that a new version ended.
-    let mut share_started = Instant::now();
-    let mut last_wait: Option<Duration> = None;
     tracing::info!(worker = %spec.name, envs = n, scenario = %spec.scenario, "rollout worker started");
     let _running = spec.metrics.running();
     while !stop.is_stopped() && spec.max_chunks.is_none_or(|m| summary.chunks < m) {
         if let Some(cap) = spec.chunks_per_version {
             if at_version >= cap {
-                let share_time = share_started.elapsed();
-                let limit = version_wait_limit(share_time, last_wait);
+                let cycle = clock.lock().ok().and_then(|c| c.shortest_cycle());
+                let limit = version_wait_limit(cycle);
                 let since = Instant::now();
-                while announced.load(Ordering::Relaxed) <= version && since.elapsed() < limit && !stop.is_stopped() {
+                while newest(&clock) <= version && since.elapsed() < limit && !stop.is_stopped() {
+                    spec.metrics.waiting();
                     std::thread::sleep(Duration::from_millis(5));
                 }
-                if announced.load(Ordering::Relaxed) > version {
-                    last_wait = Some(since.elapsed());
-                } else if !stop.is_stopped() {
+                if newest(&clock) <= version && !stop.is_stopped() {
                     tracing::warn!(
                         worker = %spec.name,
                         version,
-                        "no newer policy version within {limit:?} (its share took {share_time:?}, the last update \
-                         {last_wait:?}): going on, another worker may be missing"
+                        "no newer policy version within {limit:?} (the learner's shortest cycle: {cycle:?}): going \
+                         on, another worker may be missing"
                     );
                 }
                 at_version = 0;
-                share_started = Instant::now();
-                version = version.max(announced.load(Ordering::Relaxed));
+                version = version.max(newest(&clock));
             }
         }
         if spec.curriculum_versions.is_some() {
@@ -293,7 +336,6 @@ pub fn run_worker(
         let oldest = c.policy_version.iter().copied().min().unwrap_or(0);
         if oldest > version {
             (version, at_version) = (oldest, 0);
-            share_started = Instant::now();
         }
         at_version += 1;
         c.header = Header::new(now_ns(), spec.name.clone());
@@ -322,18 +364,49 @@ mod tests {
     }
 
     #[test]
-    fn a_worker_waits_a_few_shares_and_updates_for_the_next_version_within_bounds() {
+    fn a_worker_waits_three_of_the_learners_shortest_cycles_within_bounds() {
         let ms = Duration::from_millis;
-        // Until a version has ended a wait (the first update, the model's export): the minute.
-        assert_eq!(version_wait_limit(ms(1500), None), VERSION_WAIT);
-        // A 1.5 s share and a 0.4 s update: 4 x 1.5 + 3 x 0.4 = 7.2 s.
-        assert_eq!(version_wait_limit(ms(1500), Some(ms(400))), ms(7200));
-        // In one process on 2 cores: 2 s shares, 10 s updates: 38 s, never cut short.
-        assert_eq!(version_wait_limit(ms(2000), Some(ms(10_000))), ms(38_000));
-        // Fast shares and updates still wait the floor of 2 s ...
-        assert_eq!(version_wait_limit(ms(100), Some(ms(100))), VERSION_WAIT_MIN);
-        // ... and slow ones at most the minute.
-        assert_eq!(version_wait_limit(Duration::from_secs(20), Some(ms(100))), VERSION_WAIT);
-        assert_eq!(version_wait_limit(Duration::MAX, Some(Duration::MAX)), VERSION_WAIT);
+        // Until two versions have arrived: three minutes.
+        assert_eq!(version_wait_limit(None), VERSION_WAIT);
+        // A 1.5 s fill and a 0.4 s update: 3 x 1.9 s.
+        assert_eq!(version_wait_limit(Some(ms(1900))), ms(5700));
+        // The time-pool encoder in one process on 2 cores: 5 s fills, 60 s updates: 195 s, where
+        // the old rule's minute cut every update short.
+        assert_eq!(version_wait_limit(Some(ms(65_000))), ms(195_000));
+        // Fast cycles still wait the floor of 2 s, slow ones at most 10 minutes.
+        assert_eq!(version_wait_limit(Some(ms(100))), VERSION_WAIT_MIN);
+        assert_eq!(version_wait_limit(Some(Duration::from_secs(400))), VERSION_WAIT_MAX);
+        assert_eq!(version_wait_limit(Some(Duration::MAX)), VERSION_WAIT_MAX);
+    }
+
+    #[test]
+    fn the_version_clock_keeps_the_shortest_cycle_between_new_versions() {
+        let t0 = Instant::now();
+        let at = |s: u64| t0 + Duration::from_secs(s);
+        let secs = Duration::from_secs;
+        let mut c = VersionClock::default();
+        assert_eq!((c.newest(), c.shortest_cycle()), (0, None));
+        c.announce(1, at(0), None);
+        assert_eq!((c.newest(), c.shortest_cycle()), (1, None));
+        // Stats repeated for the same version, or an old one arriving late, are no new cycle.
+        c.announce(1, at(5), None);
+        c.announce(0, at(6), Some(secs(1)));
+        c.announce(2, at(65), None);
+        assert_eq!((c.newest(), c.shortest_cycle()), (2, Some(secs(65))));
+        c.announce(3, at(125), None);
+        assert_eq!(c.shortest_cycle(), Some(secs(60)));
+        // A cycle a missing worker stretched does not lengthen the limit.
+        c.announce(4, at(400), None);
+        assert_eq!((c.newest(), c.shortest_cycle()), (4, Some(secs(60))));
+        // A version skipped (stats lost) still counts as one cycle.
+        c.announce(6, at(450), None);
+        assert_eq!((c.newest(), c.shortest_cycle()), (6, Some(secs(50))));
+        // A worker joining a running learner knows its cycle from the first announcement: the
+        // learner's wall time over its updates.
+        let mut late = VersionClock::default();
+        late.announce(40, at(0), Some(secs(62)));
+        assert_eq!((late.newest(), late.shortest_cycle()), (40, Some(secs(62))));
+        late.announce(41, at(70), Some(secs(62)));
+        assert_eq!(late.shortest_cycle(), Some(secs(62)));
     }
 }
