@@ -147,6 +147,7 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             for _ in 0..50 {
                 client.act(&req).await?;
             }
+            let floor = zenoh_floor(&srv_session, &cli_session, &client, &req, opts.requests).await?;
             let mut rt: Vec<f64> = Vec::with_capacity(opts.requests);
             for _ in 0..opts.requests {
                 let t0 = Instant::now();
@@ -157,6 +158,24 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             rows.push(row(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
             rows.push(row(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
             rows.push(row(format!("{tag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
+            rows.push(row(
+                format!("{tag}:   of which zenoh echo p50"),
+                floor.echo_p50,
+                "us",
+                "same payloads, a callback queryable that answers at once",
+            ));
+            rows.push(row(
+                format!("{tag}:   of which CDR + checks"),
+                floor.codec_us,
+                "us",
+                "encode, decode and validate request and reply, one thread",
+            ));
+            rows.push(row(
+                format!("{tag}:   the server's own hand-offs"),
+                rt_p50 - bare_p50 - floor.echo_p50 - floor.codec_us,
+                "us",
+                "the rest: queues, thread wake-ups",
+            ));
             // Concurrent agents: one observation per request, then the same agents as 4 rollout
             // workers of n/4 observations per request (how SEED-style workers ask).
             for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
@@ -223,4 +242,84 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
         }
     }
     Ok(rows)
+}
+
+/// What the act round trip costs without the server: Zenoh alone and the message codecs.
+struct Floor {
+    /// Round trip p50 of a query carrying the request's bytes to a callback queryable that
+    /// answers with a reply's bytes at once, over the same two sessions.
+    echo_p50: f64,
+    /// Mean time to encode, decode and validate one request and its reply.
+    codec_us: f64,
+}
+
+async fn zenoh_floor(
+    srv: &zenoh::Session,
+    cli: &zenoh::Session,
+    client: &PolicyClient,
+    req: &ActRequest,
+    requests: usize,
+) -> Result<Floor, BenchError> {
+    use dynav_proto::cdr;
+    use dynav_proto::msg::dynav_msgs::ActReply;
+    let setup = |what: &str, e: String| BenchError::Setup(format!("{what}: {e}"));
+    let mut named = req.clone();
+    named.policy = client.name().to_string();
+    let req_bytes = cdr::encode(&named).map_err(|e| setup("encode the request", e.to_string()))?;
+    let reply = client.act(req).await?;
+    let reply_bytes = cdr::encode(&reply).map_err(|e| setup("encode the reply", e.to_string()))?;
+    // Codecs: everything both ends do to the two messages, on one thread.
+    let t0 = Instant::now();
+    let n = requests.max(1);
+    for _ in 0..n {
+        let b = cdr::encode(&named).map_err(|e| setup("encode", e.to_string()))?;
+        let r: ActRequest = cdr::decode(&b).map_err(|e| setup("decode", e.to_string()))?;
+        r.validate().map_err(|e| setup("validate", e.to_string()))?;
+        let b = cdr::encode(&reply).map_err(|e| setup("encode", e.to_string()))?;
+        let r: ActReply = cdr::decode(&b).map_err(|e| setup("decode", e.to_string()))?;
+        r.validate().map_err(|e| setup("validate", e.to_string()))?;
+    }
+    let codec_us = t0.elapsed().as_secs_f64() * 1e6 / n as f64;
+    // Zenoh alone.
+    let key = "dynav/bench/echo";
+    let answer = reply_bytes.clone();
+    let _echo = srv
+        .declare_queryable(key)
+        .callback(move |q| {
+            use zenoh::Wait;
+            let _ = q.reply(q.key_expr().clone(), answer.clone()).wait();
+        })
+        .await
+        .map_err(|e| setup("declare the echo queryable", e.to_string()))?;
+    let ask = || async {
+        let replies = cli
+            .get(key)
+            .payload(req_bytes.clone())
+            .target(zenoh::query::QueryTarget::BestMatching)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(2))
+            .await
+            .map_err(|e| setup("echo query", e.to_string()))?;
+        match replies.recv_async().await {
+            Ok(r) if r.result().is_ok() => Ok(()),
+            _ => Err(setup("echo query", "no reply".into())),
+        }
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while ask().await.is_err() {
+        if Instant::now() > deadline {
+            return Err(setup("echo", "the echo queryable never answered within 10 s".into()));
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    for _ in 0..50 {
+        ask().await?;
+    }
+    let mut rt = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t0 = Instant::now();
+        ask().await?;
+        rt.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(Floor { echo_p50: percentile(&mut rt, 0.5), codec_us })
 }

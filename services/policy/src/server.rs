@@ -43,7 +43,7 @@ use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, PolicyInfo, PolicyStatu
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -167,6 +167,9 @@ pub struct PolicyStats {
     pub swaps: AtomicU64,
     /// Models refused.
     pub refused: AtomicU64,
+    /// Requests admitted and not yet taken into a batch (a gauge). The inference thread answers
+    /// a batch itself when it is zero, and leaves the answering to the replier thread otherwise.
+    pub queued: AtomicI64,
 }
 
 /// One admitted act query: decoded, checked, waiting for its batch.

@@ -1,10 +1,10 @@
 //! Admission: the `dynav/policy/{name}/act` queryable of one policy. Each query is decoded and
-//! checked on this Zenoh-facing task and queued for the inference thread, or answered at once
+//! checked in the queryable's callback and queued for the inference thread, or answered at once
 //! with an error status: `STATUS_BAD_REQUEST` (no payload, not a valid `ActRequest`, a batch
 //! over `max_request_batch`, another policy's name), `STATUS_OVERLOADED` (the queue is full) or
 //! `STATUS_INTERNAL` (shutting down).
 
-use super::{answer_queries, error_reply, Job, Served, ServerError, Work};
+use super::{error_reply, Job, Served, ServerError, Work};
 use dynav_proto::cdr;
 use dynav_proto::keys::{self, PolicyTopic};
 use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest};
@@ -12,58 +12,68 @@ use std::sync::atomic::Ordering;
 use std::sync::mpsc::TrySendError;
 use std::sync::Arc;
 use std::time::Instant;
+use zenoh::Wait;
 
-/// Declares the act queryable of `s` (complete) and starts the task that admits its queries, each
-/// carrying at most `limit` observations.
+/// Declares the act queryable of `s` (complete), whose callback admits each query, carrying at
+/// most `limit` observations, on Zenoh's own receiving task: no channel and no task between the
+/// network and the inference queue. The returned task holds the queryable; aborting it
+/// undeclares it.
 pub(super) async fn spawn(
     session: &zenoh::Session,
     s: &Arc<Served>,
     limit: u32,
 ) -> Result<tokio::task::JoinHandle<()>, ServerError> {
+    use dynav_proto::bus::ZenohContext;
     let key = keys::policy(&s.name, PolicyTopic::Act)?;
     let s = s.clone();
-    answer_queries(session, key, true, "a queryable", move |query| {
-        let s = s.clone();
-        async move { admit(&s, query, limit).await }
-    })
-    .await
+    let queryable = session
+        .declare_queryable(key.clone())
+        .complete(true)
+        .callback(move |query| admit(&s, query, limit))
+        .await
+        .zenoh(|| format!("declare a queryable on {key}"))?;
+    Ok(tokio::spawn(async move {
+        let _queryable = queryable;
+        std::future::pending::<()>().await
+    }))
 }
 
-/// Decodes and checks one act query; queues it or answers the error.
-async fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
+/// Decodes and checks one act query; queues it or answers the error. It runs inside Zenoh's
+/// callback, so it never waits: the queue is bounded and a full one is refused.
+fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
     let received = Instant::now();
-    let refuse = |status: u8, msg: String| {
+    let refuse = |query: &zenoh::query::Query, status: u8, msg: String| {
         s.stats.errors.fetch_add(1, Ordering::Relaxed);
         s.metrics.error(status);
-        error_reply(&s.name, status, msg)
+        if let Err(e) = query.reply(query.key_expr().clone(), error_reply(&s.name, status, msg)).wait() {
+            tracing::debug!("error reply failed (client gone?): {e}");
+        }
     };
-    let bytes = match query.payload() {
-        Some(p) => p.to_bytes(),
+    let request = match query.payload().map(|p| p.to_bytes()) {
         None => {
-            let r = refuse(ActReply::STATUS_BAD_REQUEST, "empty query: the payload must be a CDR ActRequest".into());
-            let _ = query.reply(query.key_expr().clone(), r).await;
-            return;
+            return refuse(
+                &query,
+                ActReply::STATUS_BAD_REQUEST,
+                "empty query: the payload must be a CDR ActRequest".into(),
+            )
         }
-    };
-    let request = match check(s, &bytes, limit) {
-        Ok(r) => r,
-        Err(msg) => {
-            let r = refuse(ActReply::STATUS_BAD_REQUEST, msg);
-            let _ = query.reply(query.key_expr().clone(), r).await;
-            return;
-        }
+        Some(bytes) => match check(s, &bytes, limit) {
+            Ok(r) => r,
+            Err(msg) => return refuse(&query, ActReply::STATUS_BAD_REQUEST, msg),
+        },
     };
     // Counted as queued before it is sent, so that the inference thread never takes it out first.
     s.metrics.queue_depth.inc();
+    s.stats.queued.fetch_add(1, Ordering::SeqCst);
     let (status, msg, work) = match s.jobs.try_send(Work::Job(Job { query, request, received })) {
         Ok(()) => return,
         Err(TrySendError::Full(w)) => (ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later", w),
         Err(TrySendError::Disconnected(w)) => (ActReply::STATUS_INTERNAL, "the server is shutting down", w),
     };
     s.metrics.queue_depth.dec();
+    s.stats.queued.fetch_sub(1, Ordering::SeqCst);
     if let Work::Job(job) = work {
-        let r = refuse(status, msg.into());
-        let _ = job.query.reply(job.query.key_expr().clone(), r).await;
+        refuse(&job.query, status, msg.into());
     }
 }
 

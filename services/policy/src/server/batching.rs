@@ -1,10 +1,11 @@
 //! Batching and replying: per policy, an inference thread and a replier thread.
 //!
 //! The inference thread takes everything queued (up to `max_batch` observations, waiting at most
-//! `max_wait` after the first request of a batch for more), runs the batch as one inference and
-//! hands the result to the replier thread, which answers every request of that batch (and copies
-//! each exchange to `dynav/policy/{name}/exchange` while someone subscribes) while the next batch
-//! runs. A request that would take the batch over `max_batch` starts the next batch. A swap
+//! `max_wait` after the first request of a batch for more) and runs the batch as one inference.
+//! If requests wait behind it, it hands the result to the replier thread, which answers every
+//! request of that batch (and copies each exchange to `dynav/policy/{name}/exchange` while
+//! someone subscribes) while the next batch runs; if none wait, it answers them itself, which
+//! saves the replies a thread wake-up. A request that would take the batch over `max_batch` starts the next batch. A swap
 //! queued behind requests ends the batch being formed and is applied right after it runs, so
 //! models are only swapped between batches and a batch never mixes two versions.
 
@@ -53,13 +54,14 @@ pub(super) async fn spawn(
     let (jobs_tx, jobs_rx) = mpsc::sync_channel(cfg.queue_capacity);
     let (done_tx, done_rx) = mpsc::channel();
     let name = policy.name.clone();
-    let replier = Replier {
+    let answers = Arc::new(Answers {
         name: name.clone(),
-        done: done_rx,
         stats: policy.stats.clone(),
         metrics: policy.metrics.clone(),
         exchange,
-    };
+        recording: Mutex::new((Instant::now() - Duration::from_secs(1), false)),
+    });
+    let replier = Replier { done: done_rx, answers: answers.clone() };
     let worker = Worker {
         name: policy.name,
         model: policy.model,
@@ -68,6 +70,7 @@ pub(super) async fn spawn(
         info: policy.info,
         metrics: policy.metrics,
         done: done_tx,
+        answers,
         max_batch: cfg.max_batch,
         max_wait: cfg.max_wait,
         maps: Vec::new(),
@@ -100,6 +103,8 @@ struct Worker {
     info: Arc<Mutex<PolicyInfo>>,
     metrics: PolicyMetrics,
     done: mpsc::Sender<Done>,
+    /// Answers a batch on this thread when nothing waits behind it.
+    answers: Arc<Answers>,
     max_batch: usize,
     max_wait: Duration,
     /// The model's inputs for the batch being run, reused from batch to batch.
@@ -134,50 +139,71 @@ struct Batch {
     swap: Option<Box<PolicyModel>>,
 }
 
+/// The replier thread: answers the batches the inference thread hands it.
 struct Replier {
-    name: String,
     done: Receiver<Done>,
-    stats: Arc<PolicyStats>,
-    metrics: PolicyMetrics,
-    exchange: zenoh::pubsub::Publisher<'static>,
+    answers: Arc<Answers>,
 }
 
 impl Replier {
     fn run(self) {
-        let mut exchange_check = Instant::now() - Duration::from_secs(1);
-        let mut recording = false;
         while let Ok(d) = self.done.recv() {
-            if exchange_check.elapsed() > Duration::from_millis(200) {
-                recording = self.exchange.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
-                exchange_check = Instant::now();
+            self.answers.answer(d);
+        }
+    }
+}
+
+/// Answering one finished batch: what the replier thread and, for a batch nothing waits behind,
+/// the inference thread itself do.
+struct Answers {
+    name: String,
+    stats: Arc<PolicyStats>,
+    metrics: PolicyMetrics,
+    exchange: zenoh::pubsub::Publisher<'static>,
+    /// When the exchange's subscribers were last looked up, and whether there were any.
+    recording: Mutex<(Instant, bool)>,
+}
+
+impl Answers {
+    /// Whether someone records the exchange, looked up at most every 200 ms.
+    fn recording(&self) -> bool {
+        let Ok(mut r) = self.recording.lock() else { return false };
+        if r.0.elapsed() > Duration::from_millis(200) {
+            r.1 = self.exchange.matching_status().wait().map(|m| m.matching()).unwrap_or(false);
+            r.0 = Instant::now();
+        }
+        r.1
+    }
+
+    /// Replies to every request of `d` (and copies each exchange while someone records them).
+    fn answer(&self, d: Done) {
+        let recording = self.recording();
+        let mut offset = 0usize;
+        for job in d.jobs {
+            let k = job.request.batch as usize;
+            let reply = match &d.result {
+                Ok(out) => {
+                    self.stats.requests.fetch_add(1, Ordering::Relaxed);
+                    self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
+                    self.metrics.requests.inc();
+                    self.metrics.observations.inc_by(k as u64);
+                    let r = reply_for(&self.name, &d.ran, &job, out, offset);
+                    self.metrics.queue_wait.observe(r.queue_ns as f64 * 1e-9);
+                    offset += k;
+                    r
+                }
+                Err(e) => {
+                    self.stats.errors.fetch_add(1, Ordering::Relaxed);
+                    self.metrics.error(ActReply::STATUS_INTERNAL);
+                    ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.clone())
+                }
+            };
+            if let Err(e) = job.query.reply(job.query.key_expr().clone(), encode(&reply)).wait() {
+                tracing::debug!("reply failed (client gone?): {e}");
             }
-            let mut offset = 0usize;
-            for job in d.jobs {
-                let k = job.request.batch as usize;
-                let reply = match &d.result {
-                    Ok(out) => {
-                        self.stats.requests.fetch_add(1, Ordering::Relaxed);
-                        self.stats.observations.fetch_add(k as u64, Ordering::Relaxed);
-                        self.metrics.requests.inc();
-                        self.metrics.observations.inc_by(k as u64);
-                        let r = reply_for(&self.name, &d.ran, &job, out, offset);
-                        self.metrics.queue_wait.observe(r.queue_ns as f64 * 1e-9);
-                        offset += k;
-                        r
-                    }
-                    Err(e) => {
-                        self.stats.errors.fetch_add(1, Ordering::Relaxed);
-                        self.metrics.error(ActReply::STATUS_INTERNAL);
-                        ActReply::error(Header::new(now_ns(), ""), ActReply::STATUS_INTERNAL, &self.name, e.clone())
-                    }
-                };
-                if let Err(e) = job.query.reply(job.query.key_expr().clone(), encode(&reply)).wait() {
-                    tracing::debug!("reply failed (client gone?): {e}");
-                }
-                if recording {
-                    let ex = ActExchange { request: job.request, reply };
-                    let _ = self.exchange.put(encode(&ex)).wait();
-                }
+            if recording {
+                let ex = ActExchange { request: job.request, reply };
+                let _ = self.exchange.put(encode(&ex)).wait();
             }
         }
     }
@@ -264,6 +290,7 @@ impl Worker {
     fn serve(&mut self, batch: Vec<Job>, n: usize) {
         // These requests leave the queue (a carried one was counted there until now).
         self.metrics.queue_depth.dec_by(batch.len() as i64);
+        self.stats.queued.fetch_sub(batch.len() as i64, Ordering::SeqCst);
         self.maps.clear();
         self.states.clear();
         self.commands.clear();
@@ -280,7 +307,15 @@ impl Worker {
         self.metrics.inference.observe(inference_ns as f64 * 1e-9);
         self.metrics.batch.observe(n as f64);
         let ran = Ran { version: meta.version, a_max: meta.a_max, started, inference_ns };
-        let _ = self.done.send(Done { jobs: batch, result, ran });
+        let done = Done { jobs: batch, result, ran };
+        // With nothing queued, handing the replies to the replier thread would only add a
+        // thread wake-up to their latency; with requests waiting, the replier answers this
+        // batch while the next one runs.
+        if self.stats.queued.load(Ordering::SeqCst) <= 0 {
+            self.answers.answer(done);
+        } else {
+            let _ = self.done.send(done);
+        }
     }
 }
 
