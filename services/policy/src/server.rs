@@ -2,9 +2,10 @@
 //!
 //! For every served policy `{name}`:
 //! * `dynav/policy/{name}/act` (queryable): `ActRequest` -> `ActReply`. Queries are decoded and
-//!   checked on a Zenoh-facing task and queued; a dedicated inference thread per policy takes
-//!   everything queued (up to `max_batch` observations, waiting at most `max_wait` for more after
-//!   the first) and runs one batch; a replier thread answers every request of that batch while
+//!   checked in the queryable's Zenoh callback and queued; a dedicated inference thread per
+//!   policy takes everything queued (up to `max_batch` observations, waiting at most `max_wait`
+//!   for more after the first) and runs one batch; it answers the batch itself when nothing
+//!   waits behind it, and otherwise a replier thread answers every request of that batch while
 //!   the next one runs. Between batches the inference thread swaps in a new model if one is
 //!   ready, so each reply comes from one whole model version.
 //! * `dynav/policy/{name}/info` (queryable): `PolicyInfo`.
@@ -18,9 +19,9 @@
 //! catch-all queryable, which is declared incomplete so that Zenoh prefers any server that does
 //! serve the name.
 //!
-//! Each job is a submodule: `admission` (the act queryable: decode, check, queue or refuse),
-//! `batching` (the inference thread that forms and runs batches and swaps models between them,
-//! and the replier thread that answers them), `reload` (updates, the file watch, the swap checks
+//! Each job is a submodule: `admission` (the act queryable's callback: decode, check, queue or
+//! refuse), `batching` (the inference thread that forms and runs batches and swaps models between
+//! them, and the replier thread that answers them while the next one runs), `reload` (updates, the file watch, the swap checks
 //! and the status events), `info` (the info queryable and the catch-alls) and [`metrics`] (the
 //! Prometheus metrics and the health that `dynav serve --metrics` exposes). Each served policy
 //! has one `Served` state that its jobs share behind an `Arc`, and the server's `Shared`
