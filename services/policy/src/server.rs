@@ -21,8 +21,8 @@
 //!
 //! Each job is a submodule: `admission` (the act queryable's callback: decode, check, queue or
 //! refuse), `batching` (the inference thread that forms and runs batches and swaps models between
-//! them, and the replier thread that answers them while the next one runs), `reload` (updates, the file watch, the swap checks
-//! and the status events), `info` (the info queryable and the catch-alls) and [`metrics`] (the
+//! them, and the replier thread that answers them while the next one runs), `reload` (updates,
+//! the file watch, the swap checks and the status events), `info` (the info queryable and the catch-alls) and [`metrics`] (the
 //! Prometheus metrics and the health that `dynav serve --metrics` exposes). Each served policy
 //! has one `Served` state that its jobs share behind an `Arc`, and the server's `Shared`
 //! state holds them all. This module holds the shared state, the public API, [`start`], which
@@ -44,7 +44,7 @@ use dynav_proto::msg::dynav_msgs::{ActReply, ActRequest, PolicyInfo, PolicyStatu
 use dynav_proto::msg::std_msgs::{now_ns, Header};
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -168,9 +168,6 @@ pub struct PolicyStats {
     pub swaps: AtomicU64,
     /// Models refused.
     pub refused: AtomicU64,
-    /// Requests admitted and not yet taken into a batch (a gauge). The inference thread answers
-    /// a batch itself when it is zero, and leaves the answering to the replier thread otherwise.
-    pub queued: AtomicI64,
 }
 
 /// One admitted act query: decoded, checked, waiting for its batch.

@@ -64,14 +64,12 @@ fn admit(s: &Served, query: zenoh::query::Query, limit: u32) {
     };
     // Counted as queued before it is sent, so that the inference thread never takes it out first.
     s.metrics.queue_depth.inc();
-    s.stats.queued.fetch_add(1, Ordering::SeqCst);
     let (status, msg, work) = match s.jobs.try_send(Work::Job(Job { query, request, received })) {
         Ok(()) => return,
         Err(TrySendError::Full(w)) => (ActReply::STATUS_OVERLOADED, "the server's queue is full; retry later", w),
         Err(TrySendError::Disconnected(w)) => (ActReply::STATUS_INTERNAL, "the server is shutting down", w),
     };
     s.metrics.queue_depth.dec();
-    s.stats.queued.fetch_sub(1, Ordering::SeqCst);
     if let Work::Job(job) = work {
         refuse(&job.query, status, msg.into());
     }

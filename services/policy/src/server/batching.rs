@@ -5,9 +5,10 @@
 //! If requests wait behind it, it hands the result to the replier thread, which answers every
 //! request of that batch (and copies each exchange to `dynav/policy/{name}/exchange` while
 //! someone subscribes) while the next batch runs; if none wait, it answers them itself, which
-//! saves the replies a thread wake-up. A request that would take the batch over `max_batch` starts the next batch. A swap
-//! queued behind requests ends the batch being formed and is applied right after it runs, so
-//! models are only swapped between batches and a batch never mixes two versions.
+//! saves the replies a thread wake-up. A request that would take the batch over `max_batch`
+//! starts the next batch. A swap queued behind requests ends the batch being formed and is
+//! applied right after it runs, so models are only swapped between batches and a batch never
+//! mixes two versions.
 
 use super::info::info_of;
 use super::metrics::PolicyMetrics;
@@ -290,7 +291,6 @@ impl Worker {
     fn serve(&mut self, batch: Vec<Job>, n: usize) {
         // These requests leave the queue (a carried one was counted there until now).
         self.metrics.queue_depth.dec_by(batch.len() as i64);
-        self.stats.queued.fetch_sub(batch.len() as i64, Ordering::SeqCst);
         self.maps.clear();
         self.states.clear();
         self.commands.clear();
@@ -308,10 +308,11 @@ impl Worker {
         self.metrics.batch.observe(n as f64);
         let ran = Ran { version: meta.version, a_max: meta.a_max, started, inference_ns };
         let done = Done { jobs: batch, result, ran };
-        // With nothing queued, handing the replies to the replier thread would only add a
-        // thread wake-up to their latency; with requests waiting, the replier answers this
+        // With nothing queued (the queue-depth gauge counts admitted requests not yet in a
+        // batch, a carried one included), handing the replies to the replier thread would only
+        // add a thread wake-up to their latency; with requests waiting, the replier answers this
         // batch while the next one runs.
-        if self.stats.queued.load(Ordering::SeqCst) <= 0 {
+        if self.metrics.queue_depth.get() <= 0 {
             self.answers.answer(done);
         } else {
             let _ = self.done.send(done);
