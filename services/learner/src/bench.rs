@@ -3,7 +3,7 @@
 //! each as a ratio against a baseline measured in the same run (the paper preset's update rate;
 //! the bare VecEnv's step rate), so the table means the same on a busy or a quiet machine.
 
-use crate::config::{NetConfig, Preset};
+use crate::config::{Frame, NetConfig, Pool, Preset};
 use crate::learner::{Learner, LearnerOptions};
 use crate::local::run_local;
 use crate::net::PolicyNet;
@@ -66,13 +66,13 @@ fn synthetic_buffer(n: usize, seed: u64) -> RolloutBuffer {
     b
 }
 
-/// Samples per second through forward + backward + Adam for `preset` at `minibatch`.
+/// Samples per second through forward + backward + Adam for `net` at `minibatch`.
 ///
 /// # Errors
 /// [`TrainError::Net`] if the network cannot be built.
-pub fn update_throughput(preset: Preset, minibatch: usize, samples: usize) -> Result<f64, TrainError> {
+pub fn update_throughput(net: &NetConfig, minibatch: usize, samples: usize) -> Result<f64, TrainError> {
     let device = Device::flex().autodiff();
-    let net = PolicyNet::new(&NetConfig::preset(preset), 6.0, 1, &device)?;
+    let net = PolicyNet::new(net, 6.0, 1, &device)?;
     let cfg = PpoConfig { minibatch, buffer: samples.max(minibatch), epochs: 1, ..PpoConfig::default() };
     let mut tr = Trainer::new(net, cfg, 1, device);
     let warm = synthetic_buffer(minibatch, 2);
@@ -81,6 +81,11 @@ pub fn update_throughput(preset: Preset, minibatch: usize, samples: usize) -> Re
     let t = Instant::now();
     let s = tr.update(&buf, 0.0);
     Ok((s.minibatches * minibatch) as f64 / t.elapsed().as_secs_f64())
+}
+
+/// The tiny preset as the time-pool runs train it: goal frame, `pool = "time"`.
+pub fn tiny_time_pool() -> NetConfig {
+    NetConfig { frame: Frame::Goal, pool: Pool::Time, ..NetConfig::preset(Preset::Tiny) }
 }
 
 /// Env steps per second of a bare VecEnv (32 envs, one thread, fixed actions): the baseline of
@@ -113,15 +118,17 @@ pub fn run(
     let mut rows = Vec::new();
     let threads = rayon_threads();
     progress("learner update throughput per preset");
+    let mut nets: Vec<(String, NetConfig)> =
+        Preset::ALL.iter().map(|&p| (p.name().to_string(), NetConfig::preset(p))).collect();
+    nets.push(("tiny, goal frame, pool time".to_string(), tiny_time_pool()));
     let mut rates = Vec::new();
-    for p in Preset::ALL {
-        let r = update_throughput(p, opts.minibatch, opts.samples)?;
-        rates.push((p, r));
+    for (name, net) in &nets {
+        rates.push((name, update_throughput(net, opts.minibatch, opts.samples)?));
     }
-    let paper = rates.iter().find(|(p, _)| *p == Preset::Paper).map_or(1.0, |r| r.1);
-    for (p, r) in &rates {
+    let paper = rates.iter().find(|(name, _)| name.as_str() == Preset::Paper.name()).map_or(1.0, |r| r.1);
+    for (name, r) in &rates {
         rows.push(Row::new(
-            format!("update {} (mb {}, {threads} thr)", p.name(), opts.minibatch),
+            format!("update {name} (mb {}, {threads} thr)", opts.minibatch),
             *r,
             "samples/s",
             format!("fwd+bwd+Adam; {:.2}x the paper preset", r / paper),

@@ -136,24 +136,9 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
             let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
             req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
-            // Wait for the peers to connect, then warm up.
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while client.act(&req).await.is_err() {
-                if Instant::now() > deadline {
-                    return Err(BenchError::Setup("the bench client never reached the server within 10 s".into()));
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-            for _ in 0..50 {
-                client.act(&req).await?;
-            }
+            let act = || async { client.act(&req).await.map(drop).map_err(BenchError::from) };
+            let mut rt = timed_round_trips("the bench client never reached the server", opts.requests, act).await?;
             let floor = zenoh_floor(&srv_session, &cli_session, &client, &req, opts.requests).await?;
-            let mut rt: Vec<f64> = Vec::with_capacity(opts.requests);
-            for _ in 0..opts.requests {
-                let t0 = Instant::now();
-                client.act(&req).await?;
-                rt.push(t0.elapsed().as_secs_f64() * 1e6);
-            }
             let rt_p50 = percentile(&mut rt, 0.5);
             rows.push(row(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
             rows.push(row(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
@@ -305,10 +290,23 @@ async fn zenoh_floor(
             _ => Err(setup("echo query", "no reply".into())),
         }
     };
+    let mut rt = timed_round_trips("echo: the echo queryable never answered", n, ask).await?;
+    Ok(Floor { echo_p50: percentile(&mut rt, 0.5), codec_us })
+}
+
+/// One measurement of round trips, the same for every row: wait until `ask` first succeeds
+/// (retrying every 20 ms, at most 10 s: the peers are still connecting; `unreached` says what
+/// failed), 50 warm-up round trips, then `n` timed ones. Returns each timed round trip in
+/// microseconds.
+async fn timed_round_trips<F, Fut>(unreached: &str, n: usize, ask: F) -> Result<Vec<f64>, BenchError>
+where
+    F: Fn() -> Fut,
+    Fut: std::future::Future<Output = Result<(), BenchError>>,
+{
     let deadline = Instant::now() + Duration::from_secs(10);
     while ask().await.is_err() {
         if Instant::now() > deadline {
-            return Err(setup("echo", "the echo queryable never answered within 10 s".into()));
+            return Err(BenchError::Setup(format!("{unreached} within 10 s")));
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
@@ -321,5 +319,5 @@ async fn zenoh_floor(
         ask().await?;
         rt.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    Ok(Floor { echo_p50: percentile(&mut rt, 0.5), codec_us })
+    Ok(rt)
 }
