@@ -247,6 +247,11 @@ pub struct EvalArgs {
     /// Episodes per scenario drawn with --plots.
     #[arg(long, default_value_t = 3)]
     pub traces: usize,
+    /// Sample the model's actions from its Gaussian (as its rollout workers did, seeded by the
+    /// seed set and the step, so a rerun flies the same) instead of flying its mean: how much
+    /// the deployed mean action loses against the policy that was trained.
+    #[arg(long)]
+    pub stochastic: bool,
 }
 
 /// Writes each trace as `DIR/{scenario}-{seed}.svg` and the success-vs-density chart of
@@ -615,8 +620,12 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let set_of = |sc: Scenario| EvalSet {
         traces,
         progress: progress_bar(format!("eval {sc}")),
+        stochastic: args.stochastic,
         ..EvalSet::new(sim.clone(), sc, args.episodes, args.envs, args.seed)
     };
+    if args.stochastic && args.planner.is_some() {
+        bail!("--stochastic samples a model's actions; a planner has none to sample");
+    }
     let mut plots = Vec::new();
     let stop = Stop::new();
     let mut run_all = |f: &mut dyn FnMut(Scenario) -> Result<Option<Evaluation>>| -> Result<Vec<ScenarioResult>> {
@@ -662,7 +671,8 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         )
     };
     let [lo, hi] = sim.benchmark.dynamic_speed;
-    outln!("{what}, seeds from {}, deterministic actions, dynamic obstacles at {lo}..{hi} m/s", args.seed);
+    let actions = if args.stochastic { "sampled actions (--stochastic)" } else { "deterministic actions" };
+    outln!("{what}, seeds from {}, {actions}, dynamic obstacles at {lo}..{hi} m/s", args.seed);
     out!("{}", format_results(&results));
     if let Some(r) = results.first() {
         let p = &r.processing;
@@ -681,6 +691,7 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     if let Some(p) = &args.json {
         let mut v = json_name;
         v["seed"] = serde_json::json!(args.seed);
+        v["actions"] = serde_json::json!(if args.stochastic { "sampled" } else { "mean" });
         v["dynamic_speed"] = serde_json::json!(sim.benchmark.dynamic_speed);
         v["results"] = serde_json::to_value(&results)?;
         std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;

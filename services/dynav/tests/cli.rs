@@ -158,6 +158,45 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
 }
 
 #[test]
+fn eval_stochastic_samples_the_models_actions_and_repeats_on_the_same_seeds() {
+    let dir = dynav_tests::TempDir::new("eval-stochastic");
+    let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
+    let run = |tag: &str, extra: &[&str]| {
+        let json = dir.path().join(format!("{tag}.json"));
+        let out = dynav()
+            .args(["eval", "--episodes", "4", "--scenarios", "4", "--envs", "2", "--model"])
+            .arg(&model)
+            .args(extra)
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .expect("run dynav eval");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(out.status.success(), "{tag}: {}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+        for r in v["results"].as_array_mut().expect("results") {
+            r.as_object_mut().expect("object").remove("processing");
+        }
+        (v, stdout)
+    };
+    let (mean, stdout) = run("mean", &[]);
+    assert_eq!(mean["actions"], "mean");
+    assert!(stdout.contains("deterministic actions"), "{stdout}");
+    let (sampled, stdout) = run("sampled", &["--stochastic"]);
+    assert_eq!(sampled["actions"], "sampled");
+    assert!(stdout.contains("sampled actions"), "{stdout}");
+    // Other flights than the mean's, and the same ones again on the same seeds.
+    assert_ne!(sampled["results"], mean["results"]);
+    let (again, _) = run("again", &["--stochastic"]);
+    assert_eq!(again["results"], sampled["results"]);
+    // A planner has no actions to sample.
+    let out = dynav().args(["eval", "--planner", "straight", "--stochastic", "--episodes", "1"]).output().expect("run");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--stochastic"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
 fn eval_also_flies_the_training_worlds() {
     // The training arena with its static obstacles only (the sanity stage's world): a hovering
     // drone never arrives and nothing hits it; the blind flyer arrives or hits a static.

@@ -99,12 +99,26 @@ pub struct EvalSet {
     pub traces: usize,
     /// Told `(episodes finished, episodes in all)` whenever an episode of this set ends.
     pub progress: Option<Progress>,
+    /// Fly actions sampled from the policy's Gaussian, as the rollout workers do (seeded by
+    /// [`stochastic_seed`] of the set's seed and the step, so the same set gives the same
+    /// flights), instead of its mean. A diagnostic: how much the mean action loses against the
+    /// policy that was trained. Ignored by hand-written pilots.
+    pub stochastic: bool,
+}
+
+/// The act request seed of step `step` of a stochastic evaluation from `seed` (splitmix64 of
+/// both, so neighbouring seed sets do not share their noise).
+pub fn stochastic_seed(seed: u64, step: u64) -> u64 {
+    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_add(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 impl EvalSet {
     /// `episodes` of `scenario` on `envs` envs from `seed`, without traces or progress.
     pub fn new(sim: Arc<SimConfig>, scenario: Scenario, episodes: usize, envs: usize, seed: u64) -> Self {
-        Self { sim, scenario, episodes, envs, seed, traces: 0, progress: None }
+        Self { sim, scenario, episodes, envs, seed, traces: 0, progress: None, stochastic: false }
     }
 }
 
@@ -129,7 +143,8 @@ pub struct Evaluation {
     pub traces: Vec<Trace>,
 }
 
-/// Flies `set` with the served policy (deterministic: its mean actions). `None` if stopped.
+/// Flies `set` with the served policy (its mean actions, or sampled ones with
+/// [`EvalSet::stochastic`]). `None` if stopped.
 ///
 /// With `timing`, the same model runs in this process on one observation (batch 1) at every
 /// [`TIMING_EVERY`]-th step, for `t_p`; its actions are not used.
@@ -156,8 +171,12 @@ pub fn evaluate(
             infer_time += t.elapsed();
             inferred += 1;
         }
+        let req = if set.stochastic {
+            request_for(venv.batch(), client.name(), ActRequest::MODE_STOCHASTIC, stochastic_seed(set.seed, step))?
+        } else {
+            request_for(venv.batch(), client.name(), ActRequest::MODE_DETERMINISTIC, 0)?
+        };
         step += 1;
-        let req = request_for(venv.batch(), client.name(), ActRequest::MODE_DETERMINISTIC, 0)?;
         let Some(reply) = act_retrying(client, &req, rt, stop, &mut retries) else { return Ok(None) };
         versions = [versions[0].min(reply.policy_version), versions[1].max(reply.policy_version)];
         Ok(Some(
