@@ -245,21 +245,56 @@ pub struct EvalConfig {
     pub episodes: usize,
     /// Base of the fixed seed set.
     pub seed: u64,
-    /// Benchmark scenarios (1..=5).
-    pub scenarios: Vec<u8>,
+    /// Scenarios: benchmark numbers 1..=5, or any name `dynav eval --scenarios` takes
+    /// (`"train"`, `"mix"`, `"s3"`, `"dodge-fly-4"`). `"train"` flies the training arena of the
+    /// run's sim config, so a sanity-stage run logs its own world's deterministic success.
+    pub scenarios: Vec<EvalScenario>,
     /// Envs per scenario.
     pub envs: usize,
 }
 
+/// One entry of `[eval] scenarios`: a benchmark number or a scenario's name.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum EvalScenario {
+    /// A benchmark scenario, 1..=5.
+    Benchmark(i64),
+    /// A name, as `dynav eval --scenarios` takes it.
+    Name(String),
+}
+
+impl EvalScenario {
+    /// The scenario it names.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a number outside 1..=5 or a name that is no scenario.
+    pub fn scenario(&self) -> Result<Scenario, TrainError> {
+        let bad = |why: String| TrainError::Config(format!("[eval] scenarios: {why}"));
+        match self {
+            Self::Benchmark(n) => match u8::try_from(*n) {
+                Ok(n @ 1..=5) => Ok(Scenario::Benchmark(n)),
+                _ => Err(bad(format!("{n} is not a benchmark scenario (1..=5)"))),
+            },
+            Self::Name(name) => name.parse().map_err(|e| bad(format!("{name:?}: {e}"))),
+        }
+    }
+}
+
+impl From<u8> for EvalScenario {
+    fn from(n: u8) -> Self {
+        Self::Benchmark(i64::from(n))
+    }
+}
+
 impl EvalConfig {
     /// One evaluation set per `[eval] scenarios` entry, on `sim`: the fixed episodes every
-    /// periodic evaluation of a run flies.
+    /// periodic evaluation of a run flies. Entries that name no scenario are left out
+    /// ([`TrainConfig::validate`] refuses them).
     pub fn sets(&self, sim: &std::sync::Arc<dynav_sim::config::SimConfig>) -> Vec<dynav_eval::EvalSet> {
         self.scenarios
             .iter()
-            .map(|&s| {
-                dynav_eval::EvalSet::new(sim.clone(), Scenario::Benchmark(s), self.episodes, self.envs, self.seed)
-            })
+            .filter_map(|s| s.scenario().ok())
+            .map(|s| dynav_eval::EvalSet::new(sim.clone(), s, self.episodes, self.envs, self.seed))
             .collect()
     }
 
@@ -283,7 +318,13 @@ impl EvalConfig {
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { every_updates: 40, episodes: 10, seed: 1000, scenarios: vec![1, 2, 3, 4, 5], envs: 10 }
+        Self {
+            every_updates: 40,
+            episodes: 10,
+            seed: 1000,
+            scenarios: (1..=5).map(EvalScenario::from).collect(),
+            envs: 10,
+        }
     }
 }
 
@@ -409,8 +450,8 @@ impl TrainConfig {
         if self.eval.episodes == 0 || self.eval.envs == 0 {
             return bad("[eval] episodes and envs must be at least 1".into());
         }
-        if let Some(s) = self.eval.scenarios.iter().find(|s| !(1..=5).contains(*s)) {
-            return bad(format!("[eval] scenarios: {s} is not a benchmark scenario (1..=5)"));
+        for s in &self.eval.scenarios {
+            s.scenario()?;
         }
         if let Some(d) = &self.distill {
             d.validate()?;
@@ -465,6 +506,21 @@ mod tests {
     }
 
     #[test]
+    fn eval_scenarios_take_benchmark_numbers_and_names() {
+        let c = TrainConfig::from_toml("[eval]\nscenarios = [1, \"train\", \"s5\", \"dodge-fly-4\"]\n").unwrap();
+        let sim = std::sync::Arc::new(dynav_sim::config::SimConfig::default());
+        let got: Vec<Scenario> = c.eval.sets(&sim).iter().map(|s| s.scenario).collect();
+        assert_eq!(got[..3], [Scenario::Benchmark(1), Scenario::Training, Scenario::Benchmark(5)]);
+        assert_eq!(got[3].to_string(), "dodge-fly-4");
+        // The resolved config a run writes keeps numbers as numbers and reads back the same.
+        let text = toml::to_string(&c).unwrap();
+        assert!(text.contains("scenarios = [1, \"train\", \"s5\", \"dodge-fly-4\"]"), "{text}");
+        assert_eq!(TrainConfig::from_toml(&text).unwrap(), c);
+        let d = toml::to_string(&TrainConfig::default()).unwrap();
+        assert!(d.contains("scenarios = [1, 2, 3, 4, 5]"), "{d}");
+    }
+
+    #[test]
     fn bad_configs_say_what_is_wrong() {
         let e = chain(&TrainConfig::from_toml("[ppo]\nbatch = 3\n").unwrap_err());
         assert!(e.contains("unknown field `batch`"), "{e}");
@@ -472,6 +528,8 @@ mod tests {
         assert!(e.contains("[ppo]") && e.contains("buffer (1024) must hold at least one minibatch (4096)"), "{e}");
         let e = chain(&TrainConfig::from_toml("[eval]\nscenarios = [6]\n").unwrap_err());
         assert!(e.contains("6 is not a benchmark scenario"), "{e}");
+        let e = chain(&TrainConfig::from_toml("[eval]\nscenarios = [1, \"moon\"]\n").unwrap_err());
+        assert!(e.contains("[eval] scenarios: \"moon\"") && e.contains("unknown scenario"), "{e}");
         let e = TrainConfig::from_toml("[run]\nscenario = \"moon\"\n").unwrap_err();
         assert!(e.to_string().contains("[run] scenario \"moon\""), "{e}");
         assert!(matches!(e, TrainError::Scenario { .. }) && chain(&e).contains("unknown scenario"), "{}", chain(&e));
