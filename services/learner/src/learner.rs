@@ -209,6 +209,17 @@ impl Learner {
                     .into(),
             ));
         }
+        let reward = &opts.sim.reward;
+        if !reward.success_outweighs_staying(cfg.ppo.gamma) {
+            tracing::warn!(
+                success_bonus = reward.success_bonus,
+                staying_max = reward.staying_value_max(cfg.ppo.gamma),
+                gamma = cfg.ppo.gamma,
+                "the sim config's [reward] success_bonus is below what staying near the goal without holding it can \
+                 pay (r_b + k_h (e^g_h - 1)) / (1 - gamma): the policy may learn to circle the goal instead of \
+                 finishing (models/experiments README, sanity-time)"
+            );
+        }
         let device = Device::flex().autodiff();
         let net = PolicyNet::new(&cfg.net, opts.sim.drone.a_max, cfg.run.seed, &device)?;
         let mut trainer = Trainer::new(net, cfg.ppo.clone(), cfg.run.seed ^ 0xBA7C4, device);

@@ -89,6 +89,31 @@ impl Default for RewardConfig {
 }
 
 impl RewardConfig {
+    /// The most one step can pay, whatever the drone does: `r_b + k_h (e^g_h - 1)` (the base
+    /// reward and the hovering term at the goal; every other term is a penalty).
+    pub fn step_reward_max(&self) -> f32 {
+        self.r_b + self.k_h * (self.g_h.exp() - 1.0)
+    }
+
+    /// What an episode that never ends can pay at most, discounted by `gamma`:
+    /// `step_reward_max / (1 - gamma)` (infinite for `gamma >= 1`). A policy that stays near the
+    /// goal without holding it (success ends the episode with `success_bonus` and nothing after)
+    /// can collect up to this much, so unless `success_bonus` exceeds it, avoiding success can
+    /// pay more than reaching it: `sanity-time`'s mean learnt to circle the goal that way.
+    pub fn staying_value_max(&self, gamma: f32) -> f32 {
+        if gamma >= 1.0 {
+            f32::INFINITY
+        } else {
+            self.step_reward_max() / (1.0 - gamma)
+        }
+    }
+
+    /// Whether success pays more than any episode that never ends (see
+    /// [`Self::staying_value_max`]).
+    pub fn success_outweighs_staying(&self, gamma: f32) -> bool {
+        self.success_bonus > self.staying_value_max(gamma)
+    }
+
     /// Checks that every weight and threshold is finite and non-negative.
     pub fn validate(&self) -> Result<(), SimError> {
         let fields = [
@@ -336,6 +361,24 @@ mod tests {
         let t = compute(&cfg, &i);
         assert_eq!((t.parts[0], t.parts[8]), (0.0, -cfg.collision_penalty));
         close(t.parts.iter().sum(), t.total);
+    }
+
+    #[test]
+    fn staying_near_the_goal_can_outpay_the_default_success_bonus() {
+        let cfg = RewardConfig::default();
+        // 0.05 + 0.2 (e - 1) = 0.393656; over gamma 0.99: 39.3656.
+        close(cfg.step_reward_max(), 0.05 + 0.2 * (E - 1.0));
+        assert!((cfg.staying_value_max(0.99) - 39.3656).abs() < 1e-2, "{}", cfg.staying_value_max(0.99));
+        assert!(!cfg.success_outweighs_staying(0.99), "the default bonus (5) does not");
+        assert!(RewardConfig { success_bonus: 40.0, ..cfg }.success_outweighs_staying(0.99));
+        // A shorter horizon needs less: gamma 0.9 -> 3.94.
+        assert!(cfg.success_outweighs_staying(0.9));
+        assert!(cfg.staying_value_max(1.0).is_infinite());
+        // The bound is a bound: no step of a drone hovering at the goal pays more.
+        let mut i = quiet();
+        i.goal_distance = 0.0;
+        i.goal_distance_prev = 0.0;
+        assert!(compute(&cfg, &i).total <= cfg.step_reward_max() + 1e-6);
     }
 
     #[test]
