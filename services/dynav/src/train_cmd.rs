@@ -583,6 +583,15 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
             r.versions[1]
         ));
     }
+    for r in results.iter().filter(|r| r.summary.timeout_rate > 0.0) {
+        let a = &r.summary;
+        s.push_str(&format!(
+            "{}: {:.1}% of the episodes timed out after reaching the goal (within its reach radius, never held), {:.1}% without\n",
+            r.scenario,
+            a.timeout_after_reaching_rate * 100.0,
+            (a.timeout_rate - a.timeout_after_reaching_rate) * 100.0
+        ));
+    }
     s
 }
 

@@ -74,6 +74,9 @@ pub struct EpisodeMetrics {
     pub hit: Option<Surface>,
     /// Sum of rewards.
     pub episode_return: f32,
+    /// Whether the drone came within the goal's reach radius at any time (a timeout with it
+    /// reached the goal and did not hold it).
+    pub reached_goal: bool,
 }
 
 /// Result of one step.
@@ -120,6 +123,8 @@ pub struct Env {
     time: f32,
     path: f32,
     reached_at: Option<(f32, f32)>,
+    /// Came within the reach radius at some time of this episode.
+    ever_reached: bool,
     hold: f32,
     min_clearance: f32,
     hit: Option<Surface>,
@@ -193,6 +198,7 @@ impl Env {
             time: 0.0,
             path: 0.0,
             reached_at: None,
+            ever_reached: false,
             hold: 0.0,
             min_clearance: f32::INFINITY,
             hit: None,
@@ -260,6 +266,7 @@ impl Env {
         self.time = 0.0;
         self.path = 0.0;
         self.reached_at = None;
+        self.ever_reached = false;
         self.hold = 0.0;
         self.min_clearance = f32::INFINITY;
         self.hit = None;
@@ -371,6 +378,7 @@ impl Env {
                 if self.reached_at.is_none() {
                     self.reached_at = Some((self.time, self.path));
                 }
+                self.ever_reached = true;
                 self.hold += dt;
                 if self.hold + 1e-6 >= self.cfg.goal.hold_s {
                     succeeded = true;
@@ -446,6 +454,7 @@ impl Env {
                 min_clearance: self.min_clearance,
                 hit: if outcome == Outcome::Collision { self.hit } else { None },
                 episode_return: self.episode_return,
+                reached_goal: self.ever_reached,
             }
         });
         lap(&mut self.profile, &mut t, |p| &mut p.reward_ns);
@@ -600,6 +609,42 @@ mod tests {
             assert!(m.outcome == Outcome::Collision || m.steps == 800);
         }
         assert!(found, "the goal seeker reaches some goals in scenario 4");
+    }
+
+    #[test]
+    fn a_goal_reached_but_not_held_is_a_timeout_that_says_so() {
+        // The goal seeker flies to the goal and hovers there in an empty arena; with a hold
+        // longer than the episode it can never succeed, so the episode ends as a timeout that
+        // reached the goal. With the default hold the same episode succeeds.
+        let mut empty = SimConfig::default();
+        empty.arena.dynamic_count = 0;
+        empty.arena.static_count = [0, 0];
+        let run = |cfg: SimConfig, seed: u64| {
+            let mut env = Env::new(Arc::new(cfg), Scenario::Training, seed).unwrap();
+            let ctl = GoalSeeker::default();
+            let (mut map, mut state, mut cmd) = (vec![0.0; 1296], [0.0; 4], [0.0; 2]);
+            loop {
+                env.observe(&mut map, &mut state, &mut cmd);
+                if let Some(m) = env.step(ctl.act(&state, &cmd, 6.0)).metrics {
+                    break m;
+                }
+            }
+        };
+        let mut unholdable = empty.clone();
+        unholdable.goal.hold_s = 1000.0;
+        let seed = (0..20).find(|&s| run(empty.clone(), s).outcome == Outcome::Success).expect("a success");
+        assert!(run(empty, seed).reached_goal);
+        let m = run(unholdable, seed);
+        assert_eq!((m.outcome, m.reached_goal), (Outcome::Timeout, true));
+        // A crash on the way never reached it.
+        let mut env = Env::new(Arc::new(SimConfig::default()), Scenario::Training, 3).unwrap();
+        let m = loop {
+            if let Some(m) = env.step([1.0, 0.0]).metrics {
+                break m;
+            }
+        };
+        assert_eq!(m.outcome, Outcome::Collision);
+        assert!(!m.reached_goal);
     }
 
     #[test]

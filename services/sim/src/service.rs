@@ -121,6 +121,9 @@ pub struct Aggregate {
     pub wall_collision_rate: f64,
     /// Fraction that ran out of time.
     pub timeout_rate: f64,
+    /// Fraction that ran out of time after coming within the goal's reach radius (reached it,
+    /// never held it).
+    pub timeout_after_reaching_rate: f64,
     /// Mean average speed over successful episodes, m/s.
     pub average_speed: f64,
     /// Mean `R_l` over successful episodes.
@@ -132,7 +135,7 @@ pub struct Aggregate {
 /// Aggregates episodes (speed, `R_l` and time over the successful ones, as the paper does).
 pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> Aggregate {
     let (mut n, mut ok, mut col, mut v, mut r, mut t) = (0usize, 0usize, 0usize, 0.0, 0.0, 0.0);
-    let (mut hits, mut timeouts) = ([0usize; 3], 0usize);
+    let (mut hits, mut timeouts, mut reached_timeouts) = ([0usize; 3], 0usize, 0usize);
     for m in episodes {
         n += 1;
         match m.outcome {
@@ -151,7 +154,10 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
                     None => {}
                 }
             }
-            Outcome::Timeout => timeouts += 1,
+            Outcome::Timeout => {
+                timeouts += 1;
+                reached_timeouts += usize::from(m.reached_goal);
+            }
         }
     }
     let okf = ok.max(1) as f64;
@@ -164,6 +170,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         dynamic_collision_rate: rate(hits[1]),
         wall_collision_rate: rate(hits[2]),
         timeout_rate: rate(timeouts),
+        timeout_after_reaching_rate: rate(reached_timeouts),
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,
