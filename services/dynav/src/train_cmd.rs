@@ -583,14 +583,17 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
             r.versions[1]
         ));
     }
-    for r in results.iter().filter(|r| r.summary.timeout_rate > 0.0) {
+    for r in results {
         let a = &r.summary;
-        s.push_str(&format!(
-            "{}: {:.1}% of the episodes timed out after reaching the goal (within its reach radius, never held), {:.1}% without\n",
-            r.scenario,
-            a.timeout_after_reaching_rate * 100.0,
-            (a.timeout_rate - a.timeout_after_reaching_rate) * 100.0
-        ));
+        let (timeouts, collisions) = (a.timeout_after_reaching_rate, a.collision_after_reaching_rate);
+        if timeouts > 0.0 || collisions > 0.0 {
+            s.push_str(&format!(
+                "{}: after reaching the goal (within its reach radius) and before holding it, {:.1}% of the episodes timed out and {:.1}% collided\n",
+                r.scenario,
+                timeouts * 100.0,
+                collisions * 100.0
+            ));
+        }
     }
     s
 }

@@ -634,8 +634,8 @@ mod tests {
         unholdable.goal.hold_s = 1000.0;
         let seed = (0..20).find(|&s| run(empty.clone(), s).outcome == Outcome::Success).expect("a success");
         assert!(run(empty, seed).reached_goal);
-        let m = run(unholdable, seed);
-        assert_eq!((m.outcome, m.reached_goal), (Outcome::Timeout, true));
+        let timeout = run(unholdable, seed);
+        assert_eq!((timeout.outcome, timeout.reached_goal), (Outcome::Timeout, true));
         // A crash on the way never reached it.
         let mut env = Env::new(Arc::new(SimConfig::default()), Scenario::Training, 3).unwrap();
         let m = loop {
@@ -645,6 +645,11 @@ mod tests {
         };
         assert_eq!(m.outcome, Outcome::Collision);
         assert!(!m.reached_goal);
+        // The aggregate counts each kind: one timeout and one collision after reaching, of three.
+        let hit_there = EpisodeMetrics { outcome: Outcome::Collision, hit: Some(Surface::Dynamic), ..timeout.clone() };
+        let a = crate::service::aggregate([&timeout, &m, &hit_there]);
+        assert_eq!((a.timeout_rate, a.collision_rate), (1.0 / 3.0, 2.0 / 3.0));
+        assert_eq!((a.timeout_after_reaching_rate, a.collision_after_reaching_rate), (1.0 / 3.0, 1.0 / 3.0));
     }
 
     #[test]

@@ -124,6 +124,8 @@ pub struct Aggregate {
     /// Fraction that ran out of time after coming within the goal's reach radius (reached it,
     /// never held it).
     pub timeout_after_reaching_rate: f64,
+    /// Fraction that collided after coming within the goal's reach radius.
+    pub collision_after_reaching_rate: f64,
     /// Mean average speed over successful episodes, m/s.
     pub average_speed: f64,
     /// Mean `R_l` over successful episodes.
@@ -135,7 +137,7 @@ pub struct Aggregate {
 /// Aggregates episodes (speed, `R_l` and time over the successful ones, as the paper does).
 pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> Aggregate {
     let (mut n, mut ok, mut col, mut v, mut r, mut t) = (0usize, 0usize, 0usize, 0.0, 0.0, 0.0);
-    let (mut hits, mut timeouts, mut reached_timeouts) = ([0usize; 3], 0usize, 0usize);
+    let (mut hits, mut timeouts, mut reached_timeouts, mut reached_collisions) = ([0usize; 3], 0usize, 0usize, 0usize);
     for m in episodes {
         n += 1;
         match m.outcome {
@@ -147,6 +149,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
             }
             Outcome::Collision => {
                 col += 1;
+                reached_collisions += usize::from(m.reached_goal);
                 match m.hit {
                     Some(Surface::Static) => hits[0] += 1,
                     Some(Surface::Dynamic) => hits[1] += 1,
@@ -171,6 +174,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         wall_collision_rate: rate(hits[2]),
         timeout_rate: rate(timeouts),
         timeout_after_reaching_rate: rate(reached_timeouts),
+        collision_after_reaching_rate: rate(reached_collisions),
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,
