@@ -109,10 +109,7 @@ pub struct EvalSet {
 /// The act request seed of step `step` of a stochastic evaluation from `seed` (splitmix64 of
 /// both, so neighbouring seed sets do not share their noise).
 pub fn stochastic_seed(seed: u64, step: u64) -> u64 {
-    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_add(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    dynav_policy::sampling::mix64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_add(0xD1B5_4A32_D192_ED03))
 }
 
 impl EvalSet {

@@ -50,10 +50,16 @@ pub fn log_prob(a: [f32; 2], mean: [f32; 2], log_std: [f32; 2]) -> f32 {
 /// The RNG of observation `index` of a request seeded with `seed`: independent of how the
 /// server batches requests, so a rollout is reproducible.
 pub fn observation_rng(seed: u64, index: u64) -> ChaCha8Rng {
-    let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    ChaCha8Rng::seed_from_u64(mix64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
+}
+
+/// SplitMix64's finalizer: a bijection of `z` that spreads every input bit over the output, the
+/// one every derived seed of the project goes through (this module's per-observation RNGs, the
+/// simulator's episode seeds, the stochastic evaluation's request seeds).
+pub fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    ChaCha8Rng::seed_from_u64(z ^ (z >> 31))
+    z ^ (z >> 31)
 }
 
 fn normal<R: Rng>(rng: &mut R) -> f32 {

@@ -22,8 +22,9 @@
 //! Each job is a submodule: `admission` (the act queryable's callback: decode, check, queue or
 //! refuse), `batching` (the inference thread that forms and runs batches and swaps models between
 //! them, and the replier thread that answers them while the next one runs), `reload` (updates,
-//! the file watch, the swap checks and the status events), `info` (the info queryable and the catch-alls) and [`metrics`] (the
-//! Prometheus metrics and the health that `dynav serve --metrics` exposes). Each served policy
+//! the file watch, the swap checks and the status events), `info` (the info queryable and the
+//! catch-alls) and [`metrics`] (the Prometheus metrics and the health that `dynav serve
+//! --metrics` exposes). Each served policy
 //! has one `Served` state that its jobs share behind an `Arc`, and the server's `Shared`
 //! state holds them all. This module holds the shared state, the public API, [`start`], which
 //! builds the state and starts each job, and [`run`].

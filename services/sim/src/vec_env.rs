@@ -18,10 +18,9 @@ use std::sync::Arc;
 
 /// SplitMix64 step: the seed of episode `episode` of env `index` under `base`.
 pub fn episode_seed(base: u64, index: u64, episode: u64) -> u64 {
-    let mut z = base ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ episode.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    dynav_policy::sampling::mix64(
+        base ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ episode.wrapping_mul(0xD1B5_4A32_D192_ED03),
+    )
 }
 
 /// The batched output of [`VecEnv::step`] and [`VecEnv::observe_all`].
