@@ -16,6 +16,7 @@
 //! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
 //! # frame = "world"        # "goal": the network sees the observation turned towards the goal
 //! # privileged_critic = [] # e.g. [64, 64]: an asymmetric value branch on the simulator's view
+//! # range_rate = { lag = 3, column_s = 0.05, d_max = 10.0 } # a second input channel: per-sector range rates
 //! ```
 //!
 //! `privileged_critic` adds a value branch that reads `dynav_sim::privileged` (the nearest
@@ -23,8 +24,12 @@
 //! computes every value itself. The actor never reads it and the exported model has no such
 //! branch. A run may add it to a checkpoint without it (`init_from`).
 //!
-//! `map_input`, `sector_padding`, `pool` and `frame` change what the network computes inside, not the policy
-//! contract: the ONNX model still takes the encoder's map as it is.
+//! `range_rate` gives the first convolution a second channel computed from the map and the
+//! velocity (see [`RangeRate`]); a run may add it to a checkpoint without it (`init_from`): the new
+//! channel's weights start at zero, so the network starts as the source.
+//!
+//! `map_input`, `sector_padding`, `pool`, `frame` and `range_rate` change what the network computes
+//! inside, not the policy contract: the ONNX model still takes the encoder's map as it is.
 //!
 //! A configuration whose sizes differ from its preset's is labelled `custom` (that label is
 //! what the exported model's `dynav.preset` says).
@@ -62,6 +67,40 @@ pub enum MapInput {
     /// `1 - map`: 0 = free, near obstacles high, so that max-pooling keeps the nearest obstacle
     /// of a region instead of its freest sector.
     Proximity,
+}
+
+/// The range-rate channel ([`NetConfig::range_rate`]): a second map, beside the first
+/// convolution's input, that holds each sector's range rate corrected for the drone's own motion.
+///
+/// With `D` the (turned) distance map, `v` the (turned) velocity and `u_s` the unit vector of
+/// sector `s`'s centre, for every column `a < 36 - lag`:
+///
+/// ```text
+/// rate[s, a] = clamp(((D[s, a] - D[s, a + lag]) * d_max / (lag * column_s) + v . u_s) / 6 m/s, -1, 1)
+/// ```
+///
+/// where both `D[s, a]` and `D[s, a + lag]` are returns (below 1), and 0 elsewhere (free at
+/// either end, and the oldest `lag` columns). A static obstacle gives ~0 whatever the drone
+/// does (its range shrinks at `v . u_s`), an obstacle coming at the drone a negative rate of its
+/// own radial speed. The observation-only planner reads the same quantity; the network would
+/// otherwise have to learn the ego-motion correction, a product of its velocity input with
+/// differences of the map, through max-pooled convolutions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RangeRate {
+    /// Columns between the two ranges differenced (1..=35).
+    pub lag: usize,
+    /// Seconds between two map columns: the simulator's control period (`1 / control_hz`), one
+    /// sub-scan per decision.
+    pub column_s: f32,
+    /// The encoder's `d_max` in metres (a map value of 1).
+    pub d_max: f32,
+}
+
+impl Default for RangeRate {
+    fn default() -> Self {
+        Self { lag: 3, column_s: 0.05, d_max: 10.0 }
+    }
 }
 
 /// Padding of the sector (row) axis of every convolution and max-pool.
@@ -208,6 +247,8 @@ pub struct NetConfig {
     pub privileged_critic: Vec<usize>,
     /// What the head computes: PPO's Gaussian actor-critic or the DQN baseline's Q-values.
     pub head: Head,
+    /// The range-rate input channel ([`RangeRate`]); `None` = the map alone.
+    pub range_rate: Option<RangeRate>,
 }
 
 impl Default for NetConfig {
@@ -235,6 +276,7 @@ impl NetConfig {
             frame: Frame::World,
             privileged_critic: Vec::new(),
             head: Head::Gaussian,
+            range_rate: None,
         }
     }
 
@@ -281,6 +323,17 @@ impl NetConfig {
         if self.head == Head::Q && !self.privileged_critic.is_empty() {
             return bad("privileged_critic", "is a critic branch; a Q head has no critic");
         }
+        if let Some(r) = &self.range_rate {
+            if !(1..=35).contains(&r.lag) {
+                return bad("range_rate", "lag must be in 1..=35 (the map has 36 columns)");
+            }
+            if !(r.column_s.is_finite() && r.column_s > 0.0 && r.column_s <= 10.0) {
+                return bad("range_rate", "column_s must be in (0, 10] seconds");
+            }
+            if !(r.d_max.is_finite() && r.d_max > 0.0 && r.d_max <= 1000.0) {
+                return bad("range_rate", "d_max must be in (0, 1000] metres");
+            }
+        }
         Ok(())
     }
 
@@ -294,6 +347,11 @@ impl NetConfig {
                 s
             })
             .collect()
+    }
+
+    /// Channels of the first convolution's input: the map, and the range rates when on.
+    pub fn input_channels(&self) -> usize {
+        1 + usize::from(self.range_rate.is_some())
     }
 
     /// The map's rows (sectors) after each stack: halved like [`NetConfig::spatial_sides`], or
@@ -338,6 +396,8 @@ struct RawNetConfig {
     privileged_critic: Vec<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     head: Option<Head>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    range_rate: Option<RangeRate>,
 }
 
 impl TryFrom<RawNetConfig> for NetConfig {
@@ -387,6 +447,7 @@ impl TryFrom<RawNetConfig> for NetConfig {
         if let Some(v) = r.head {
             c.head = v;
         }
+        c.range_rate = r.range_rate;
         let p = NetConfig::preset(base);
         if (&c.channels, c.blocks, c.dense, &c.mlp) != (&p.channels, p.blocks, p.dense, &p.mlp)
             || r.preset.as_deref() == Some("custom")
@@ -417,6 +478,7 @@ impl From<NetConfig> for RawNetConfig {
             privileged_critic: c.privileged_critic,
             // Written only when it is not the default, so PPO configs read as before.
             head: (c.head != Head::Gaussian).then_some(c.head),
+            range_rate: c.range_rate,
         }
     }
 }
@@ -476,7 +538,15 @@ mod tests {
         assert_eq!(NetConfig::default().head, Head::Gaussian);
         assert!(!toml::to_string(&goal).unwrap().contains("head"), "the default head is not written");
         assert!(NetConfig::from_toml("head = \"q\"\nprivileged_critic = [64]").is_err());
-        for c in [NetConfig::preset(Preset::Paper), c, goal, q] {
+        let rate =
+            NetConfig::from_toml("frame = \"goal\"\nrange_rate = { lag = 2, column_s = 0.1, d_max = 8.0 }").unwrap();
+        assert_eq!(rate.range_rate, Some(RangeRate { lag: 2, column_s: 0.1, d_max: 8.0 }));
+        assert_eq!((rate.label(), rate.input_channels(), NetConfig::default().input_channels()), ("tiny", 2, 1));
+        assert!(!toml::to_string(&goal).unwrap().contains("range_rate"), "off is not written");
+        assert!(NetConfig::from_toml("range_rate = { lag = 36, column_s = 0.05, d_max = 10.0 }").is_err());
+        assert!(NetConfig::from_toml("range_rate = { lag = 3, column_s = 0.0, d_max = 10.0 }").is_err());
+        assert!(NetConfig::from_toml("range_rate = { lag = 3 }").is_err(), "every field is named");
+        for c in [NetConfig::preset(Preset::Paper), c, goal, q, rate] {
             let text = toml::to_string(&c).unwrap();
             assert_eq!(NetConfig::from_toml(&text).unwrap(), c, "{text}");
         }

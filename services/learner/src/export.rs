@@ -17,6 +17,10 @@
 //!   sector centres, ArgMax, Add + Mod of the row offsets, Reshape + Expand + GatherElements of
 //!   the map rows, Gather of the rotation tables, and Reshape + MatMul + Reshape of the state, the
 //!   command and, at the end, the actor's pre-tanh mean;
+//! * with `range_rate` the rate channel (`net::range_rate_channel`) is Concatenated to the map on
+//!   axis 1 before the first Conv: Slices of the newer and older columns, Sub, Mul, a Slice of
+//!   the velocity, MatMul with the sector centres, Reshape, Add, Div, Clip, Less + And + Cast for
+//!   the mask, Mul, and Pad of the oldest columns;
 //! * with `head = "q"` (the DQN baseline) the actor Gemm gives the Q-values `[N, 9]`: ArgMax
 //!   (keepdims 0) and Gather of the action table [`DQN_ACTIONS`] give the greedy acceleration (no
 //!   Tanh), turned back from the goal frame like the mean; `value` is their ReduceMax;
@@ -24,14 +28,15 @@
 //! * `metadata_props`: `dynav.name`, `dynav.version`, `dynav.preset`, `dynav.a_max`,
 //!   `dynav.obs_spec` and `dynav.obs_spec_hash` of the encoder configuration.
 
-use crate::config::{Frame, Head, MapInput, Pool, SectorPadding};
+use crate::config::{Frame, Head, MapInput, Pool, RangeRate, SectorPadding};
 use crate::net::{
     command_scale, dqn_action_table, goal_frame_tables, sector_centres, state_scale, PolicyNet, DQN_ACTIONS, GOAL_ROW,
+    VELOCITY_SCALE,
 };
 use burn::module::Param;
 use burn::tensor::Tensor;
 use dynav_proto::encoder::EncoderConfig;
-use dynav_proto::msg::dynav_msgs::OBS_MAP_ROWS;
+use dynav_proto::msg::dynav_msgs::{OBS_MAP_COLS, OBS_MAP_ROWS};
 use onnx_protobuf::attribute_proto::AttributeType;
 use onnx_protobuf::tensor_proto::DataType;
 use onnx_protobuf::tensor_shape_proto::{dimension, Dimension};
@@ -326,6 +331,42 @@ fn goal_frame(g: &mut Graph) -> GoalFrameNodes {
     GoalFrameNodes { map, state, command, back }
 }
 
+/// The range-rate channel `[N, 1, 36, 36]` of the distance map `map` and the velocity in the first
+/// two columns of `state` (see `net::range_rate_channel`).
+fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
+    let cols = OBS_MAP_COLS as i64;
+    let lag = r.lag as i64;
+    let time = g.init_i64("rate.axes", vec![3]);
+    let (newer_s, newer_e) =
+        (g.init_i64("rate.newer.starts", vec![0]), g.init_i64("rate.newer.ends", vec![cols - lag]));
+    let (older_s, older_e) = (g.init_i64("rate.older.starts", vec![lag]), g.init_i64("rate.older.ends", vec![cols]));
+    let newer = g.op("Slice", "rate.newer", &[map, &newer_s, &newer_e, &time], "rate.newer.out", vec![]);
+    let older = g.op("Slice", "rate.older", &[map, &older_s, &older_e, &time], "rate.older.out", vec![]);
+    let diff = g.op("Sub", "rate.diff", &[&newer, &older], "rate.diff.out", vec![]);
+    let k = g.init("rate.per_second", &[1], vec![r.d_max / (r.lag as f32 * r.column_s)]);
+    let speed = g.op("Mul", "rate.speed", &[&diff, &k], "rate.speed.out", vec![]);
+    let (v_s, v_e, v_axes) =
+        (g.init_i64("rate.v.starts", vec![0]), g.init_i64("rate.v.ends", vec![2]), g.init_i64("rate.v.axes", vec![1]));
+    let v = g.op("Slice", "rate.velocity", &[state, &v_s, &v_e, &v_axes], "rate.velocity.out", vec![]);
+    let centres = g.init("rate.centres", &[2, OBS_MAP_ROWS], sector_centres());
+    let own = g.op("MatMul", "rate.own", &[&v, &centres], "rate.own.out", vec![]);
+    let own_shape = g.init_i64("rate.own.shape", vec![-1, 1, OBS_MAP_ROWS as i64, 1]);
+    let own = g.op("Reshape", "rate.own.reshape", &[&own, &own_shape], "rate.own.reshape.out", vec![]);
+    let rate = g.op("Add", "rate.sum", &[&speed, &own], "rate.sum.out", vec![]);
+    let scale = g.init("rate.velocity_scale", &[1], vec![VELOCITY_SCALE]);
+    let rate = g.op("Div", "rate.scale", &[&rate, &scale], "rate.scale.out", vec![]);
+    let (lo, hi) = (g.init("rate.min", &[], vec![-1.0]), g.init("rate.max", &[], vec![1.0]));
+    let rate = g.op("Clip", "rate.clip", &[&rate, &lo, &hi], "rate.clip.out", vec![]);
+    let one = g.init("rate.one", &[1], vec![1.0]);
+    let newer_seen = g.op("Less", "rate.newer.seen", &[&newer, &one], "rate.newer.seen.out", vec![]);
+    let older_seen = g.op("Less", "rate.older.seen", &[&older, &one], "rate.older.seen.out", vec![]);
+    let seen = g.op("And", "rate.seen", &[&newer_seen, &older_seen], "rate.seen.out", vec![]);
+    let seen = g.op("Cast", "rate.seen.cast", &[&seen], "rate.seen.cast.out", vec![int("to", DataType::FLOAT as i64)]);
+    let rate = g.op("Mul", "rate.masked", &[&rate, &seen], "rate.masked.out", vec![]);
+    let pads = g.init_i64("rate.pads", vec![0, 0, 0, 0, 0, 0, 0, lag]);
+    g.op("Pad", "rate.pad", &[&rate, &pads], "rate.out", vec![])
+}
+
 /// Builds the ONNX ModelProto of `net` with `meta`.
 pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, ExportError> {
     if meta.name.is_empty() || meta.name.chars().any(char::is_control) {
@@ -338,6 +379,7 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
         Some(f) => (f.map.clone(), f.state.clone(), f.command.clone()),
         None => (INPUT_MAP.to_string(), INPUT_STATE.to_string(), INPUT_COMMAND.to_string()),
     };
+    let rate_map = x.clone();
     if net.config.map_input == MapInput::Proximity {
         let one = g.init("map.one", &[1], vec![1.0]);
         x = g.op("Sub", "map.proximity", &[&one, &x], "map.proximity.out", vec![]);
@@ -352,6 +394,10 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
     } else {
         None
     };
+    if let Some(r) = &net.config.range_rate {
+        let rate = range_rate(&mut g, &rate_map, &state_in, r);
+        x = g.op("Concat", "rate.concat", &[&x, &rate], "rate.concat.out", vec![int("axis", 1)]);
+    }
     for (i, stack) in net.stacks.iter().enumerate() {
         let p = format!("stack{i}");
         x = g.conv(&x, &format!("{p}.conv"), &stack.conv)?;

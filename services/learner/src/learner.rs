@@ -130,8 +130,11 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     let adds_critic = theirs.net.privileged_critic.is_empty() && !cfg.net.privileged_critic.is_empty();
     // Initialisation-only keys may differ: the weights come from the checkpoint, and a different
     // `init_log_std` resets the learned log-std to it (less exploration noise for a fine-tune).
+    // It may add the range-rate channel: the new input channel's weights start at zero.
+    let adds_rate = theirs.net.range_rate.is_none() && cfg.net.range_rate.is_some();
     let comparable = crate::NetConfig {
         privileged_critic: cfg.net.privileged_critic.clone(),
+        range_rate: if adds_rate { cfg.net.range_rate } else { theirs.net.range_rate },
         init_log_std: cfg.net.init_log_std,
         actor_gain: cfg.net.actor_gain,
         ..theirs.net.clone()
@@ -143,6 +146,11 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
         )));
     }
     let mut params = c.params;
+    if adds_rate {
+        params = crate::net::add_rate_channel(&params, &cfg.net)
+            .map_err(|e| bad(format!("adding the range-rate channel: {e}")))?;
+        tracing::info!("the range-rate channel is added, its first-layer weights at zero");
+    }
     if adds_critic && params.len() < trainer.params.len() {
         params.extend_from_slice(&trainer.params[params.len()..]);
     }
@@ -208,6 +216,15 @@ impl Learner {
                  and curriculum_dynamic_speed, and it sets neither: nothing would change"
                     .into(),
             ));
+        }
+        if let Some(r) = &cfg.net.range_rate {
+            let (d_max, period) = (opts.sim.encoder.d_max, 1.0 / opts.sim.timing.control_hz);
+            if (r.d_max - d_max).abs() > 1e-6 * d_max || (r.column_s - period).abs() > 1e-6 * period {
+                return Err(TrainError::Config(format!(
+                    "[net] range_rate reads map columns of {} s and {} m, but the sim config's encoder gives columns                      of {period} s (1 / timing.control_hz) and d_max {d_max} m: the rates would be wrong",
+                    r.column_s, r.d_max
+                )));
+            }
         }
         let reward = &opts.sim.reward;
         if !reward.success_outweighs_staying(cfg.ppo.gamma) {
@@ -880,6 +897,29 @@ mod tests {
         assert!(with.trainer.params.len() > n);
         assert_eq!(&with.trainer.params[..n], &source.trainer.params[..]);
         assert_eq!(with.value_norm, source.value_norm);
+        // Adding the range-rate channel: the source's outputs, since the new channel's first-layer
+        // weights start at zero (a wrong layout would mix the source's weights up).
+        let mut rate = fresh.clone();
+        rate.net.range_rate = Some(crate::config::RangeRate::default());
+        let widened = Learner::prepare(options(&tmp.join("h"), rate)).unwrap();
+        assert_eq!(widened.trainer.params.len(), source.trainer.params.len() + 4 * 9);
+        let dev = crate::cpu_device();
+        let k = 5;
+        let maps: Vec<f32> = (0..k * 1296).map(|i| ((i * 7919) % 1000) as f32 / 999.0).collect();
+        let states: Vec<f32> = (0..k * 4).map(|i| (i as f32 * 0.37).sin() * 4.0).collect();
+        let commands: Vec<f32> = (0..k * 2).map(|i| (i as f32 * 1.3).cos() * 9.0).collect();
+        let a = source.trainer.inference_net().forward_host(k, &maps, &states, &commands, &dev).unwrap();
+        let b = widened.trainer.inference_net().forward_host(k, &maps, &states, &commands, &dev).unwrap();
+        let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-5);
+        assert!(close(&a.accel_mean, &b.accel_mean) && close(&a.value, &b.value), "{a:?} {b:?}");
+        assert!(a.accel_mean.iter().any(|v| v.abs() > 1e-4), "the outputs are not all zero: {a:?}");
+
+        // Rates of another column period than the simulator's are refused.
+        let mut slow = fresh.clone();
+        slow.net.range_rate = Some(crate::config::RangeRate { column_s: 0.1, ..Default::default() });
+        let e = Learner::prepare(options(&tmp.join("i"), slow)).unwrap_err();
+        assert!(e.to_string().contains("control_hz"), "{e}");
+
         // ... but a checkpoint with one does not start a run with another.
         with.checkpoint(1.0).unwrap();
         let mut other_critic = critic;

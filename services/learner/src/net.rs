@@ -11,6 +11,9 @@
 //! concat(features, state, command) -> mlp x [ linear -> relu ]         = z
 //! accel_mean = tanh(linear(z)) [N,2];  value = linear(z) [N,1];  log_std = parameter [2]
 //!
+//! with [NetConfig::range_rate]: the first convolution reads [N,2,36,36], the map (as map_input
+//! says) and beside it `range_rate_channel(map, velocity)` (see [`RangeRate`]).
+//!
 //! with [NetConfig::privileged_critic] (training only; not exported):
 //! privileged [N,P] * privileged_scale, its 2-vectors turned like the state's
 //! value += linear0(mlp_p x [ linear -> relu ](concat(z, privileged)))  (last layer zero at init)
@@ -31,7 +34,7 @@
 //! std `actor_gain`/sqrt(fan_in), the value head's 1/sqrt(fan_in), both with zero biases. The same
 //! config, `a_max` and seed give the same weights, bit for bit.
 
-use crate::config::{ConfigError, Frame, Head, MapInput, NetConfig, Pool, SectorPadding};
+use crate::config::{ConfigError, Frame, Head, MapInput, NetConfig, Pool, RangeRate, SectorPadding};
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
@@ -335,6 +338,49 @@ impl GoalFrame {
     }
 }
 
+/// The range-rate channel `[N, 1, 36, 36]` of a distance map `[N, 1, 36, 36]` and the drone's
+/// velocity `[N, 2]` (m/s), both in the same frame (see [`RangeRate`] for the formula).
+pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) -> Tensor<4> {
+    let device = map.device();
+    let [n, c, rows, cols] = map.dims();
+    let lag = r.lag.min(cols);
+    let newer = map.clone().slice([0..n, 0..c, 0..rows, 0..cols - lag]);
+    let older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
+    let seen = newer.clone().lower_elem(1.0).float() * older.clone().lower_elem(1.0).float();
+    let centres = Tensor::<2>::from_data(TensorData::new(sector_centres(), [2, rows]), &device);
+    let own = velocity.matmul(centres).reshape([n, 1, rows, 1]);
+    let rate = ((newer - older).mul_scalar(r.d_max / (lag as f32 * r.column_s)) + own)
+        .div_scalar(VELOCITY_SCALE)
+        .clamp(-1.0, 1.0)
+        * seen;
+    Tensor::cat(vec![rate, Tensor::<4>::zeros([n, c, rows, lag], &device)], 3)
+}
+
+/// The parameters (in `flatten_params` order) of a network with `config`'s sizes and the
+/// range-rate channel, from `params` of the same network without it: the first convolution's
+/// weight `[c, 1, 3, 3]` becomes `[c, 2, 3, 3]` with zeros for the new channel, so the widened
+/// network computes what the source did until training moves those weights.
+///
+/// # Errors
+/// [`NetError::Inputs`] when `params` is too short to hold the first convolution.
+pub fn add_rate_channel(params: &[f32], config: &NetConfig) -> Result<Vec<f32>, NetError> {
+    const K: usize = 9;
+    let c = config.channels.first().copied().unwrap_or(0);
+    if params.len() < c * K {
+        return Err(NetError::Inputs(format!(
+            "{} parameters cannot hold a first convolution of {c} x 9",
+            params.len()
+        )));
+    }
+    let mut out = Vec::with_capacity(params.len() + c * K);
+    for w in params[..c * K].chunks(K) {
+        out.extend_from_slice(w);
+        out.extend([0.0; K]);
+    }
+    out.extend_from_slice(&params[c * K..]);
+    Ok(out)
+}
+
 /// The multiplicative scale of the state inputs `[v_x, v_y, a_prev_x, a_prev_y]`.
 pub fn state_scale(a_max: f32) -> [f32; STATE_LEN] {
     [1.0 / VELOCITY_SCALE, 1.0 / VELOCITY_SCALE, 1.0 / a_max, 1.0 / a_max]
@@ -355,7 +401,7 @@ impl PolicyNet {
         }
         let mut init = Init { rng: ChaCha8Rng::seed_from_u64(seed) };
         let mut stacks = Vec::with_capacity(config.channels.len());
-        let mut cin = 1;
+        let mut cin = config.input_channels();
         let pad = || padding(config.sector_padding);
         for &c in &config.channels {
             let conv = init.conv(cin, c, pad(), device);
@@ -505,6 +551,8 @@ impl PolicyNet {
         };
         let circular = self.config.sector_padding == SectorPadding::Circular;
         let wrap = |x: Tensor<4>| if circular { wrap_sectors(x) } else { x };
+        // The range rates read the (turned) distance map, whatever the first convolution sees.
+        let rate_map = self.config.range_rate.is_some().then(|| map.clone());
         let x_in = match self.config.map_input {
             MapInput::Distance => map,
             MapInput::Proximity => map.neg().add_scalar(1.0),
@@ -514,7 +562,14 @@ impl PolicyNet {
             let n = x_in.dims()[0];
             x_in.clone().slice([0..n, 0..1, 0..OBS_MAP_ROWS, 0..k]).reshape([n, OBS_MAP_ROWS * k])
         });
-        let mut x = x_in;
+        let mut x = match (&self.config.range_rate, rate_map) {
+            (Some(r), Some(map)) => {
+                let n = state.dims()[0];
+                let velocity = state.clone().slice([0..n, 0..2]);
+                Tensor::cat(vec![x_in, range_rate_channel(map, velocity, r)], 1)
+            }
+            _ => x_in,
+        };
         let wrap_pool = |x: Tensor<4>| if self.config.pool == Pool::Both { wrap(x) } else { x };
         for stack in &self.stacks {
             x = stack.pool.forward(wrap_pool(stack.conv.forward(wrap(x))));
@@ -598,6 +653,44 @@ impl PolicyNet {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn range_rates_cancel_the_drones_own_motion_and_keep_the_obstacles() {
+        // lag 3 columns of 0.05 s, d_max 10 m: a map difference of 0.015 is 1 m/s.
+        let r = RangeRate::default();
+        let d = Device::flex();
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let at = |s: usize, a: usize| s * OBS_MAP_COLS + a;
+        // The drone flies at (2, 0) m/s. Sector 0 (centre 5 deg): a static obstacle, its range
+        // shrinking at 2 cos 5 deg m/s. Sector 9 (centre 95 deg, v . u = 2 cos 95 deg): an
+        // obstacle closing at 3 m/s of its own. Sector 20: a return in the newest column only
+        // (free 3 columns back). Sector 30: the sector's nearest return jumps from 9 m to 2 m
+        // (another obstacle): clamped to -1.
+        let closing0 = 2.0 * 5.0f32.to_radians().cos();
+        let closing9 = 2.0 * 95.0f32.to_radians().cos() + 3.0;
+        for a in 0..OBS_MAP_COLS {
+            m[at(0, a)] = 0.5 + a as f32 * 0.05 * closing0 / 10.0;
+            m[at(9, a)] = 0.4 + a as f32 * 0.05 * closing9 / 10.0;
+        }
+        m[at(20, 0)] = 0.3;
+        m[at(30, 0)] = 0.2;
+        m[at(30, 3)] = 0.9;
+        let map = Tensor::<4>::from_data(TensorData::new(m, [1, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), &d);
+        let v = Tensor::<2>::from_data(TensorData::new(vec![2.0f32, 0.0], [1, 2]), &d);
+        let rate = range_rate_channel(map, v, &r).into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(rate.len(), OBS_MAP_LEN);
+        for a in 0..OBS_MAP_COLS - 3 {
+            assert!(rate[at(0, a)].abs() < 1e-4, "a static obstacle has no rate of its own: {}", rate[at(0, a)]);
+            assert!((rate[at(9, a)] + 0.5).abs() < 1e-4, "3 m/s closing is -0.5: {}", rate[at(9, a)]);
+        }
+        for a in OBS_MAP_COLS - 3..OBS_MAP_COLS {
+            assert_eq!((rate[at(0, a)], rate[at(9, a)]), (0.0, 0.0), "no column {a} + 3 to difference");
+        }
+        assert_eq!(rate[at(20, 0)], 0.0, "free 3 columns back: no rate");
+        assert_eq!(rate[at(30, 0)], -1.0, "clamped");
+        let free = (0..OBS_MAP_ROWS).filter(|s| ![0, 9, 30].contains(s)).all(|s| rate[at(s, 0)] == 0.0);
+        assert!(free, "free sectors have no rate");
+    }
 
     #[test]
     fn the_sector_wrap_puts_the_last_row_above_and_the_first_below() {

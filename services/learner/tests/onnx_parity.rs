@@ -89,6 +89,46 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
     eprintln!("worst max |diff| over presets and batches: {worst:.2e}");
 }
 
+/// The range-rate channel (`[net] range_rate`) in both frames and with both map inputs: maps
+/// with free cells (exactly 1, masked out of the rates) and rates beyond the clamp.
+#[test]
+fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
+    use dynav_learner::config::RangeRate;
+    let dev = dynav_learner::cpu_device();
+    let variants = [
+        (MapInput::Distance, Frame::World, Pool::Both, 0),
+        (MapInput::Proximity, Frame::Goal, Pool::Both, 2),
+        (MapInput::Distance, Frame::Goal, Pool::Time, 0),
+    ];
+    for (k, (map_input, frame, pool, map_skip)) in variants.into_iter().enumerate() {
+        let cfg = NetConfig {
+            map_input,
+            frame,
+            pool,
+            map_skip,
+            actor_gain: 1.0,
+            range_rate: Some(RangeRate { lag: 2 + k, ..RangeRate::default() }),
+            ..NetConfig::preset(Preset::Tiny)
+        };
+        let net = PolicyNet::new(&cfg, 6.0, 31 + k as u64, &dev).expect("net");
+        let bytes = export_onnx(&net, &ExportMeta::new("parity-rate", 1)).expect("export");
+        let mut model =
+            PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("the export meets the contract");
+        let n = 9;
+        let (mut m, s, c) = inputs(n, 400 + k as u64);
+        let mut r = ChaCha8Rng::seed_from_u64(k as u64);
+        for v in &mut m {
+            if r.random_bool(0.4) {
+                *v = 1.0;
+            }
+        }
+        let ort = model.run(n, &m, &s, &c).expect("ort run");
+        let burn = net.forward_host(n, &m, &s, &c, &dev).expect("burn forward");
+        let d = [max_diff(&ort.accel_mean, &burn.accel_mean), max_diff(&ort.value, &burn.value)];
+        assert!(d.iter().all(|&x| x <= 1e-5), "{map_input:?} {frame:?} {pool:?}: {d:?}");
+    }
+}
+
 #[test]
 fn the_contract_check_accepts_the_export_and_the_names_match_the_spec() {
     let net = PolicyNet::new(&NetConfig::default(), 6.0, 0, &dynav_learner::cpu_device()).expect("net");
