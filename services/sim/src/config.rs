@@ -78,6 +78,9 @@ impl SimConfig {
         if !(d.tilt_max_deg > 0.0 && d.tilt_max_deg < 89.0) {
             return bad(format!("drone.tilt_max_deg must be in (0, 89), got {}", d.tilt_max_deg));
         }
+        if !(d.speed_limit.is_finite() && d.speed_limit >= 0.0) {
+            return bad(format!("drone.speed_limit must be 0 (off) or a positive speed in m/s, got {}", d.speed_limit));
+        }
         let l = &self.lidar;
         if l.points_per_second == 0 || l.training_rays_per_sector == 0 {
             return bad("lidar.points_per_second and lidar.training_rays_per_sector must be > 0".into());
@@ -184,11 +187,13 @@ pub struct DroneConfig {
     pub a_max: f32,
     /// Maximum tilt of the inner loop, degrees (limits the achieved horizontal acceleration).
     pub tilt_max_deg: f32,
+    /// Speed governor on the policy's command, m/s (`dynav_proto::governor`); 0 = off.
+    pub speed_limit: f32,
 }
 
 impl Default for DroneConfig {
     fn default() -> Self {
-        Self { radius: 0.12, altitude: 1.5, a_max: 6.0, tilt_max_deg: 35.0 }
+        Self { radius: 0.12, altitude: 1.5, a_max: 6.0, tilt_max_deg: 35.0, speed_limit: 0.0 }
     }
 }
 

@@ -345,6 +345,13 @@ impl Env {
         let a_max = self.cfg.drone.a_max;
         let clip = |x: f32| if x.is_finite() { x.clamp(-1.0, 1.0) } else { 0.0 };
         let cmd = [clip(action[0]) * a_max, clip(action[1]) * a_max];
+        let cmd = crate::controller::govern_speed(
+            cmd,
+            [self.drone.vel[0], self.drone.vel[1]],
+            self.cfg.drone.speed_limit,
+            1.0 / self.cfg.timing.control_hz,
+            a_max,
+        );
         let dt = 1.0 / self.cfg.timing.physics_hz;
         let mut collided = false;
         let mut succeeded = false;
@@ -609,6 +616,32 @@ mod tests {
             assert!(m.outcome == Outcome::Collision || m.steps == 800);
         }
         assert!(found, "the goal seeker reaches some goals in scenario 4");
+    }
+
+    #[test]
+    fn the_speed_governor_holds_full_throttle_to_the_limit() {
+        // Full throttle east in an empty arena: without the governor the drone passes 4 m/s
+        // within 2 s; with a 2 m/s limit it stays near 2 m/s (the tracking lag overshoots a little).
+        let mut empty = SimConfig::default();
+        empty.arena.dynamic_count = 0;
+        empty.arena.static_count = [0, 0];
+        let top = |limit: f32| {
+            let mut cfg = empty.clone();
+            cfg.drone.speed_limit = limit;
+            let mut env = Env::new(Arc::new(cfg), Scenario::Training, 1).unwrap();
+            let mut fastest = 0.0f32;
+            for _ in 0..40 {
+                let info = env.step([1.0, 0.0]);
+                fastest = fastest.max(env.drone.vel[0].hypot(env.drone.vel[1]));
+                if info.metrics.is_some() {
+                    break;
+                }
+            }
+            fastest
+        };
+        let (free, governed) = (top(0.0), top(2.0));
+        assert!(free > 4.0, "{free}");
+        assert!(governed > 1.8 && governed < 2.3, "{governed}");
     }
 
     #[test]
