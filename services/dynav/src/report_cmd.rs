@@ -282,8 +282,9 @@ fn write(args: &ReportArgs, tables: &Tables<'_>, traces: &[dynav_eval::plot::Tra
     if !tables.untrained.is_empty() {
         let _ = writeln!(
             md,
-            "Not yet in the table: {}. The paper's rows for them are shown.\n",
-            tables.untrained.join(", ")
+            "Not yet in the table: {}. The paper's {} shown.\n",
+            tables.untrained.join(", "),
+            if tables.untrained.len() == 1 { "row for it is" } else { "rows for them are" }
         );
     }
     let _ = writeln!(
