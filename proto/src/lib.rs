@@ -12,6 +12,8 @@
 //! * [`keys`]: the Zenoh key space (`dynav/agent/{id}/...`, `dynav/policy/{name}/...`,
 //!   `dynav/train/...`), its validation, and the map from a key to its message type.
 //! * [`encoder`]: the lidar obstacle-map encoder shared by the simulator and the drone bridge.
+//! * [`governor`]: the speed governor on the policy's command, shared by the simulator and the
+//!   drone bridge.
 //! * [`stop`]: [`stop::Stop`], the cooperative stop request every service entry point takes.
 //! * [`bus`] and [`acl`]: how a service joins the bus (endpoints, TLS with mutual
 //!   authentication) and who may do what on the key space (Zenoh access control by certificate
@@ -45,6 +47,7 @@ pub mod bus;
 pub mod cdr;
 pub mod encoder;
 pub mod frames;
+pub mod governor;
 pub mod keys;
 #[cfg(feature = "mavlink")]
 pub mod mav;

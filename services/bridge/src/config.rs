@@ -144,6 +144,9 @@ pub struct BridgeConfig {
     pub control_hz: f32,
     /// Largest horizontal acceleration commanded per axis, m/s^2 (the policy's a_max).
     pub a_max: f32,
+    /// Speed governor on each policy reply, m/s (`dynav_proto::governor`, the simulator's
+    /// `[drone] speed_limit`); 0 = off. A policy trained with a governor needs the same one here.
+    pub speed_limit: f32,
     /// Initial goal `[x, y]` in W (also settable on `dynav/agent/{id}/goal`); none = wait.
     pub goal: Option<[f32; 2]>,
     /// ROS 2 inputs.
@@ -167,6 +170,7 @@ impl Default for BridgeConfig {
             policy: "dynav-default".into(),
             control_hz: 20.0,
             a_max: 6.0,
+            speed_limit: 0.0,
             goal: None,
             ros: RosConfig::default(),
             mavlink: MavlinkConfig::default(),
@@ -208,6 +212,9 @@ impl BridgeConfig {
         }
         if self.a_max.is_nan() || self.a_max <= 0.0 {
             return bad("a_max must be positive".into());
+        }
+        if !(self.speed_limit.is_finite() && self.speed_limit >= 0.0) {
+            return bad(format!("speed_limit = {} must be 0 (off) or a positive speed in m/s", self.speed_limit));
         }
         let f = &self.failsafe;
         if f.fence_min[0] >= f.fence_max[0] || f.fence_min[1] >= f.fence_max[1] {

@@ -345,7 +345,7 @@ impl Env {
         let a_max = self.cfg.drone.a_max;
         let clip = |x: f32| if x.is_finite() { x.clamp(-1.0, 1.0) } else { 0.0 };
         let cmd = [clip(action[0]) * a_max, clip(action[1]) * a_max];
-        let cmd = crate::controller::govern_speed(
+        let cmd = dynav_proto::governor::govern_speed(
             cmd,
             [self.drone.vel[0], self.drone.vel[1]],
             self.cfg.drone.speed_limit,

@@ -62,13 +62,14 @@ async fn policy_loop(client: PolicyClient, cfg: BridgeConfig, sh: Arc<Shared>) {
             let Ok(g) = sh.inputs.lock() else { break };
             request(&g, cfg.agent_id, &cfg.policy)
         };
-        let Some(req) = req else { continue };
+        let Some((req, velocity)) = req else { continue };
         let asked = Instant::now();
         if let Ok(mut g) = sh.inputs.lock() {
             g.inflight = Some(asked);
         }
         let reply = tokio::time::timeout(deadline, client.act(&req)).await;
-        let answer = answer(reply, asked, deadline, cfg.a_max);
+        let governor = Governor { velocity, limit: cfg.speed_limit, dt: period.as_secs_f32(), a_max: cfg.a_max };
+        let answer = answer(reply, asked, deadline, &governor);
         if answer.is_ok() {
             sh.stats.policy_ok.fetch_add(1, Ordering::Relaxed);
         } else {
@@ -85,14 +86,31 @@ async fn policy_loop(client: PolicyClient, cfg: BridgeConfig, sh: Arc<Shared>) {
     }
 }
 
-/// The query for agent `id` from the inputs: none until there are odometry, a goal and a scan.
-fn request(g: &Inputs, id: u32, policy: &str) -> Option<ActRequest> {
+/// The query for agent `id` from the inputs, with the horizontal velocity it was asked at: none
+/// until there are odometry, a goal and a scan.
+fn request(g: &Inputs, id: u32, policy: &str) -> Option<(ActRequest, [f32; 2])> {
     let (Some(o), Some(goal), Some(_)) = (g.odom, g.goal, g.lidar_at) else { return None };
     let mut req = ActRequest::new(Header::new(now_ns(), "world"), policy.to_owned(), ActRequest::MODE_DETERMINISTIC, 0);
     let state = [o.vel[0], o.vel[1], g.cmd_prev[0], g.cmd_prev[1]];
     let command = [goal[0] - o.pos[0], goal[1] - o.pos[1]];
     req.push(id, g.encoder.map(), state, command).ok()?;
-    Some(req)
+    Some((req, [o.vel[0], o.vel[1]]))
+}
+
+/// How a reply becomes a command: clipped per axis to `a_max`, as the simulator clips a
+/// policy's action, and governed to `limit` m/s at the velocity of the query
+/// (`dynav_proto::governor`, as the simulator's step does; `limit` 0 = off).
+struct Governor {
+    velocity: [f32; 2],
+    limit: f32,
+    dt: f32,
+    a_max: f32,
+}
+
+impl Governor {
+    fn apply(&self, a: [f32; 2]) -> [f32; 2] {
+        dynav_proto::governor::govern_speed(a, self.velocity, self.limit, self.dt, self.a_max)
+    }
 }
 
 /// What the failsafe gets of a query asked at `asked`: the acceleration, or why there is none.
@@ -100,16 +118,36 @@ fn answer(
     reply: Result<Result<ActReply, ClientError>, tokio::time::error::Elapsed>,
     asked: Instant,
     deadline: Duration,
-    a_max: f32,
+    governor: &Governor,
 ) -> Result<[f32; 2], Reason> {
     match reply {
         Ok(Ok(r)) => match r.accel_of(0) {
-            // Per axis, as the simulator clips a policy's action.
-            Some(a) if asked.elapsed() <= deadline => Ok([a[0].clamp(-a_max, a_max), a[1].clamp(-a_max, a_max)]),
+            Some(a) if asked.elapsed() <= deadline => Ok(governor.apply(a)),
             Some(_) => Err(Reason::PolicyDeadline),
             None => Err(Reason::PolicyError("empty reply".into())),
         },
         Ok(Err(ClientError::Timeout { .. })) | Err(_) => Err(Reason::PolicyDeadline),
         Ok(Err(e)) => Err(Reason::PolicyError(e.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_reply_is_clipped_and_governed_at_the_velocity_it_was_asked_at() {
+        let free = Governor { velocity: [3.0, 0.0], limit: 0.0, dt: 0.05, a_max: 6.0 };
+        assert_eq!(free.apply([9.0, -1.0]), [6.0, -1.0], "off: clipped per axis only");
+        // At the 3 m/s limit, pushing on along the velocity adds no speed; braking passes.
+        let capped = Governor { limit: 3.0, ..free };
+        let a = capped.apply([6.0, 0.0]);
+        assert!(a[0].abs() < 1e-5 && a[1] == 0.0, "{a:?}");
+        assert_eq!(capped.apply([-6.0, 0.0]), [-6.0, 0.0]);
+        // The same function as the simulator's step.
+        assert_eq!(
+            capped.apply([0.0, 6.0]),
+            dynav_proto::governor::govern_speed([0.0, 6.0], [3.0, 0.0], 3.0, 0.05, 6.0)
+        );
     }
 }
