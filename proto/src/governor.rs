@@ -13,9 +13,12 @@
 /// The governed command (m/s^2) for the command `accel` (m/s^2) at the horizontal velocity
 /// `velocity` (m/s), held for `dt` seconds, with the speed `limit` (m/s) and the per-axis bound
 /// `a_max` (m/s^2). A `limit` that is not positive and finite turns the governor off (the
-/// command is only clamped), and a non-finite velocity leaves the command to the clamp.
+/// command is only clamped), a non-finite velocity leaves the command to the clamp, and a
+/// non-finite axis of the command is 0.
 pub fn govern_speed(accel: [f32; 2], velocity: [f32; 2], limit: f32, dt: f32, a_max: f32) -> [f32; 2] {
     let clamp = |a: [f32; 2]| [a[0].clamp(-a_max, a_max), a[1].clamp(-a_max, a_max)];
+    // A non-finite axis commands nothing on that axis (as the simulator clips an action).
+    let accel = accel.map(|a| if a.is_finite() { a } else { 0.0 });
     let on = limit.is_finite() && limit > 0.0 && dt.is_finite() && dt > 0.0;
     if !on || !velocity.iter().all(|v| v.is_finite()) {
         return clamp(accel);
@@ -63,5 +66,8 @@ mod tests {
         assert!((a[0] + 2.0).abs() < 1e-4 && a[1] == 0.0, "{a:?}");
         // A non-finite velocity leaves the command to the clamp.
         assert_eq!(govern_speed([7.0, 0.0], [f32::NAN, 0.0], 3.0, 0.05, 6.0), [6.0, 0.0]);
+        // A non-finite command axis commands nothing there, governed or not.
+        assert_eq!(govern_speed([f32::NAN, 2.0], [1.0, 0.0], 3.0, 0.05, 6.0), [0.0, 2.0]);
+        assert_eq!(govern_speed([f32::INFINITY, 2.0], [1.0, 0.0], 0.0, 0.05, 6.0), [0.0, 2.0]);
     }
 }

@@ -563,8 +563,10 @@ pub struct IterationLog {
 /// Builds the student for `cfg` (fresh, or from `[run] init_from`).
 ///
 /// # Errors
-/// [`TrainError`] if the network cannot be built or the checkpoint does not fit it.
+/// [`TrainError`] if the network cannot be built, does not match the simulator, or the
+/// checkpoint does not fit it.
 pub fn student_for(cfg: &TrainConfig, sim: &SimConfig) -> Result<Student, TrainError> {
+    crate::train::check_net_against_sim(&cfg.net, sim)?;
     let device = Device::flex().autodiff();
     let net = PolicyNet::new(&cfg.net, sim.drone.a_max, cfg.run.seed, &device)?;
     let mut student = Student::new(net, device);

@@ -634,6 +634,7 @@ pub fn run(
     write(run.config(), cfg.to_toml())?;
     write(run.sim(), toml::to_string(&sim).unwrap_or_default())?;
     let sim = Arc::new(sim);
+    crate::train::check_net_against_sim(&cfg.net, &sim)?;
     let device = Device::flex().autodiff();
     let net = PolicyNet::new(&cfg.net, sim.drone.a_max, cfg.run.seed, &device)?;
     let mut dqn = Dqn::new(net, device)?;

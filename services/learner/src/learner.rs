@@ -217,15 +217,7 @@ impl Learner {
                     .into(),
             ));
         }
-        if let Some(r) = &cfg.net.range_rate {
-            let (d_max, period) = (opts.sim.encoder.d_max, 1.0 / opts.sim.timing.control_hz);
-            if (r.d_max - d_max).abs() > 1e-6 * d_max || (r.column_s - period).abs() > 1e-6 * period {
-                return Err(TrainError::Config(format!(
-                    "[net] range_rate reads map columns of {} s and {} m, but the sim config's encoder gives columns                      of {period} s (1 / timing.control_hz) and d_max {d_max} m: the rates would be wrong",
-                    r.column_s, r.d_max
-                )));
-            }
-        }
+        crate::train::check_net_against_sim(&cfg.net, &opts.sim)?;
         let reward = &opts.sim.reward;
         if !reward.success_outweighs_staying(cfg.ppo.gamma) {
             tracing::warn!(

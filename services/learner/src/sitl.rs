@@ -337,7 +337,8 @@ fn model_name(model: &std::path::Path) -> Result<String, SitlError> {
     Ok(m.meta().name.clone())
 }
 
-/// Drone `id`'s bridge: the base config with its own agent id, ROS 2 namespace and MAVLink ports;
+/// Drone `id`'s bridge: the base config with its own agent id, ROS 2 namespace and MAVLink ports,
+/// and the sim config's `a_max`, encoder and speed governor;
 /// no goal of its own (the virtual drone publishes each episode's); it engages by itself once
 /// every input is fresh, because a virtual drone has no operator.
 fn bridge_config(cfg: &SitlConfig, policy: &str, id: u32, bport: u16, vport: u16) -> BridgeConfig {
@@ -351,6 +352,8 @@ fn bridge_config(cfg: &SitlConfig, policy: &str, id: u32, bport: u16, vport: u16
     bc.offboard.auto_engage = true;
     bc.a_max = cfg.sim.drone.a_max;
     bc.encoder = cfg.sim.encoder.clone();
+    // The bridge governs the policy's command as the simulator's step does in direct evaluation.
+    bc.speed_limit = cfg.sim.drone.speed_limit;
     bc
 }
 

@@ -368,6 +368,26 @@ pub struct TrainConfig {
     pub dqn: Option<crate::dqn::DqnConfig>,
 }
 
+/// Checks that the network's constants that describe the simulator's observation match it:
+/// the range-rate channel's column period (`1 / timing.control_hz`, one sub-scan per decision)
+/// and `d_max` (the encoder's), within 0.1 %.
+///
+/// # Errors
+/// [`TrainError::Config`] naming both values when they differ.
+pub fn check_net_against_sim(net: &NetConfig, sim: &dynav_sim::config::SimConfig) -> Result<(), TrainError> {
+    let Some(r) = &net.range_rate else { return Ok(()) };
+    let (d_max, period) = (sim.encoder.d_max, 1.0 / sim.timing.control_hz);
+    let close = |a: f32, b: f32| (a - b).abs() <= 1e-3 * b.abs();
+    if close(r.d_max, d_max) && close(r.column_s, period) {
+        return Ok(());
+    }
+    Err(TrainError::Config(format!(
+        "[net] range_rate reads map columns of {} s and {} m, but the sim config's encoder gives columns of {period} s \
+         (1 / timing.control_hz) and d_max {d_max} m: the rates would be wrong",
+        r.column_s, r.d_max
+    )))
+}
+
 impl TrainConfig {
     /// The embedded default.
     ///

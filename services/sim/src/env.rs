@@ -497,6 +497,12 @@ impl Env {
     }
 
     /// The drone.
+    /// The acceleration command the last step applied (m/s^2, H): the action clipped to
+    /// `a_max` per axis and governed (`[drone] speed_limit`); zero after a reset.
+    pub fn applied_command(&self) -> [f32; 2] {
+        self.cmd_prev
+    }
+
     pub fn drone(&self) -> &Quadrotor {
         &self.drone
     }

@@ -436,7 +436,7 @@ async fn serve(session: &zenoh::Session, cfg: ServiceConfig, stop: Stop) -> Resu
             publish_start(&pubs[i], &venv, i, episode[i], stamp, cfg.scenario, &mut summary).await?;
         }
         for (i, p) in pubs.iter().enumerate() {
-            publish_state(p, &venv, i, &actions[i], a_max, stamp, &mut summary).await?;
+            publish_state(p, &venv, i, stamp, &mut summary).await?;
             if summary.decisions % status_every == 0 {
                 let env = venv.env(i);
                 let mut s = status_of(i as u32, episode[i], stamp, cfg.scenario, AgentStatus::EVENT_RUNNING, None);
@@ -491,8 +491,6 @@ async fn publish_state(
     p: &AgentKeys,
     venv: &VecEnv,
     i: usize,
-    action: &[f32; 2],
-    a_max: f32,
     stamp: u64,
     summary: &mut Summary,
 ) -> Result<(), SimError> {
@@ -527,19 +525,16 @@ async fn publish_state(
     )
     .map_err(|source| SimError::Message { what: "obs_map image", source })?;
     put(&p.obs_map, &img).await?;
+    // What the step applied: the action clipped per axis and governed (`[drone] speed_limit`).
+    let applied = env.applied_command();
     let acc = AccelStamped {
         header: Header::new(stamp, WORLD_FRAME),
         accel: Accel {
-            linear: RosVector3::new(
-                (action[0].clamp(-1.0, 1.0) * a_max) as f64,
-                (action[1].clamp(-1.0, 1.0) * a_max) as f64,
-                0.0,
-            ),
+            linear: RosVector3::new(applied[0] as f64, applied[1] as f64, 0.0),
             angular: RosVector3::default(),
         },
     };
     put(&p.accel, &acc).await?;
-    let applied = [acc.accel.linear.x as f32, acc.accel.linear.y as f32];
     put(&p.flight, &crate::scene::flight_state(env, i as u32, applied, stamp)).await?;
     summary.published += 6;
     // The scene is the heaviest message (a marker per obstacle): built only while someone

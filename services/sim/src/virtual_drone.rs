@@ -240,7 +240,12 @@ fn fly(
     goal_pub: &zenoh::pubsub::Publisher<'_>,
     stop: &Stop,
 ) -> Result<VirtualDroneSummary, SimError> {
-    let sim = Arc::new(cfg.sim.clone());
+    // The virtual drone is the vehicle and its autopilot: it flies the setpoints it is sent.
+    // Governing the policy's command (`[drone] speed_limit`) is the bridge's job, as on a real
+    // drone, so it is off here (else SITL would govern twice and hide a bridge without it).
+    let mut vehicle = cfg.sim.clone();
+    vehicle.drone.speed_limit = 0.0;
+    let sim = Arc::new(vehicle);
     let a_max = sim.drone.a_max;
     let mut episode = 0u64;
     let mut env = Env::new(sim.clone(), cfg.scenario, episode_seed(cfg.seed, cfg.agent_id as u64, 0))?;

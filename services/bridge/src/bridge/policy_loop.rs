@@ -1,7 +1,10 @@
 //! Policy loop: one `act` query per lidar sub-scan (at least every `1 / control_hz`),
 //! deterministic, with the failsafe's deadline. It needs odometry, a goal and one encoded
 //! sub-scan before it asks; each finished query (its time and its answer, clipped per axis to
-//! `a_max`, or why there is none) goes into the shared inputs for the setpoint loop's failsafe.
+//! `a_max` and governed to `speed_limit` at the velocity of the query, or why there is none) goes
+//! into the shared inputs for the setpoint loop's failsafe. The governor assumes that a reply is
+//! held for `1 / control_hz`, as in the simulator; with sub-scans that come slower, a reply is
+//! held longer and the speed can pass the limit by up to `a_max` times the extra time.
 
 use super::{BridgeError, Inputs, Shared};
 use crate::config::BridgeConfig;
