@@ -63,33 +63,50 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
     Ok(())
 }
 
-/// `dynav bench probe`: records observations, then trains and scores each network variant on
-/// the nearest-obstacle and blocked-path probes.
-/// The network variants `dynav bench probe` compares: map input, sector padding, map skip, frame
-/// and pool (`dynav bench probe --frame goal` keeps the goal-frame ones).
-pub type ProbeVariant = (
-    dynav_learner::config::MapInput,
-    dynav_learner::config::SectorPadding,
-    usize,
-    dynav_learner::config::Frame,
-    dynav_learner::config::Pool,
-);
+/// One network variant `dynav bench probe` compares (on top of a preset).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProbeVariant {
+    /// `[net] map_input`.
+    pub map_input: dynav_learner::config::MapInput,
+    /// `[net] sector_padding`.
+    pub sector_padding: dynav_learner::config::SectorPadding,
+    /// `[net] map_skip`.
+    pub map_skip: usize,
+    /// `[net] frame`.
+    pub frame: dynav_learner::config::Frame,
+    /// `[net] pool`.
+    pub pool: dynav_learner::config::Pool,
+    /// `[net] range_rate` (lag 3, the sim config's column period and `d_max`).
+    pub range_rate: bool,
+}
 
-/// Every probe variant, in the table's order.
+/// Every probe variant, in the table's order (`dynav bench probe --frame goal` keeps the
+/// goal-frame ones).
 pub fn probe_variants() -> Vec<ProbeVariant> {
     use dynav_learner::config::{Frame, MapInput, Pool, SectorPadding};
+    let v = |map_input, sector_padding, map_skip, frame, pool, range_rate| ProbeVariant {
+        map_input,
+        sector_padding,
+        map_skip,
+        frame,
+        pool,
+        range_rate,
+    };
     vec![
-        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both),
-        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World, Pool::Both),
-        (MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both),
-        (MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both),
-        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both),
-        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both),
-        (MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time),
-        (MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both, false),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World, Pool::Both, false),
+        v(MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both, false),
+        v(MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both, false),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, false),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, true),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, false),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, false),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, false),
     ]
 }
 
+/// `dynav bench probe`: records observations, then trains and scores each network variant on
+/// the four probes (nearest obstacle, blocked path, time to contact, obstacle velocity).
 pub fn probe(
     sim: &SimConfig,
     presets: &[Preset],
@@ -102,43 +119,73 @@ pub fn probe(
     if !(1..=5).contains(&scenario) {
         bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
     }
+    let rate =
+        dynav_learner::config::RangeRate { lag: 3, column_s: 1.0 / sim.timing.control_hz, d_max: sim.encoder.d_max };
     let sim = std::sync::Arc::new(sim.clone());
     let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);
     eprintln!("probe: recording {samples} + {} observations of scenario {scenario} ...", samples / 4);
     let train = probe::record(&sim, sc, samples, 1)?;
     let test = probe::record(&sim, sc, (samples / 4).max(1), 7_777)?;
-    let blocked = test.blocked.iter().filter(|&&b| b > 0.5).count() as f32 / test.len().max(1) as f32;
+    let share = |v: &[f32]| v.iter().filter(|&&b| b > 0.5).count() as f32 / test.len().max(1) as f32 * 100.0;
+    let moving = (0..test.len()).filter(|&i| test.obstacle_vel[2 * i].hypot(test.obstacle_vel[2 * i + 1]) > 0.1).count()
+        as f32
+        / test.len().max(1) as f32
+        * 100.0;
     outln!(
-        "probe: {} training / {} held-out observations of scenario {scenario}, {epochs} epochs; {:.0} % of held-out ones blocked within {} m",
+        "probe: {} training / {} held-out observations of scenario {scenario}, {epochs} epochs; of the held-out ones \
+         {:.0} % blocked within {} m, {:.0} % with an obstacle within d_max, {moving:.0} % with a moving one nearest",
         train.len(),
         test.len(),
-        blocked * 100.0,
-        probe::BLOCKED_RANGE_M
+        share(&test.blocked),
+        probe::BLOCKED_RANGE_M,
+        share(&test.obstacle_near),
     );
     outln!(
-        "preset  map_input  sectors   skip  frame  pool  range MAE (mean-guess)  bearing err  blocked acc (majority)  samples/s"
+        "errors (the mean's or majority's in brackets): range MAE, bearing error, blocked accuracy, time-to-contact MAE \
+         (capped at {} s), nearest obstacle's velocity error (all / moving ones, against answering 0)",
+        probe::CONTACT_HORIZON_S
+    );
+    outln!(
+        "preset  map_input  sectors   skip  frame  pool  rate  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      samples/s"
     );
     for &p in presets {
-        for &(mi, sp, skip, frame, pool) in variants {
-            let cfg =
-                NetConfig { map_input: mi, sector_padding: sp, map_skip: skip, frame, pool, ..NetConfig::preset(p) };
-            eprintln!("probe: {p} {mi:?} {sp:?} skip {skip} {frame:?} {pool:?} ...");
-            let a = probe::run(&cfg, Probe::Nearest, &train, &test, epochs, 5)?;
-            let b = probe::run(&cfg, Probe::Blocked, &train, &test, epochs, 5)?;
+        for v in variants {
+            let cfg = NetConfig {
+                map_input: v.map_input,
+                sector_padding: v.sector_padding,
+                map_skip: v.map_skip,
+                frame: v.frame,
+                pool: v.pool,
+                range_rate: v.range_rate.then_some(rate),
+                ..NetConfig::preset(p)
+            };
+            eprintln!("probe: {p} {v:?} ...");
+            let scores = [Probe::Nearest, Probe::Blocked, Probe::Contact, Probe::Velocity]
+                .map(|probe| probe::run(&cfg, probe, &train, &test, epochs, 5));
+            let [a, b, c, d] = scores;
+            let (a, b, c, d) = (a?, b?, c?, d?);
+            let lower = |x: String| x.to_lowercase();
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:>5.2} m ({:>4.2} m)        {:>6.1} deg  {:>6.1} % ({:>4.1} %)        {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<4}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
                 p.name(),
-                format!("{mi:?}").to_lowercase(),
-                format!("{sp:?}").to_lowercase(),
-                skip,
-                format!("{frame:?}").to_lowercase(),
-                format!("{pool:?}").to_lowercase(),
+                lower(format!("{:?}", v.map_input)),
+                lower(format!("{:?}", v.sector_padding)),
+                v.map_skip,
+                lower(format!("{:?}", v.frame)),
+                lower(format!("{:?}", v.pool)),
+                if v.range_rate { "yes" } else { "no" },
                 a.range_mae_m,
                 a.range_mae_baseline_m,
                 a.bearing_error_deg,
                 b.blocked_accuracy * 100.0,
                 b.blocked_baseline * 100.0,
-                (a.samples_per_s + b.samples_per_s) / 2.0
+                c.contact_mae_s,
+                c.contact_mae_baseline_s,
+                d.velocity_error_ms,
+                d.velocity_error_baseline_ms,
+                d.velocity_error_moving_ms,
+                d.moving_speed_ms,
+                (a.samples_per_s + b.samples_per_s + c.samples_per_s + d.samples_per_s) / 4.0
             );
         }
     }

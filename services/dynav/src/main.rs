@@ -102,8 +102,9 @@ enum BenchWhat {
     Record(record_cmd::BenchRecordArgs),
     /// Policy server: act round trip over Zenoh vs bare ONNX Runtime, batched throughput.
     Policy(serve_cmd::BenchPolicyArgs),
-    /// Supervised probes of the map reading (no RL): nearest obstacle and blocked path, per
-    /// network variant, on observations recorded from the simulator.
+    /// Supervised probes of the map reading (no RL): nearest obstacle, blocked path, time to
+    /// contact and the nearest obstacle's velocity, per network variant, on observations
+    /// recorded from the simulator.
     Probe {
         /// Network presets, comma-separated.
         #[arg(long, default_value = "tiny", value_delimiter = ',')]
@@ -229,7 +230,7 @@ fn main() -> Result<()> {
             let presets = presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
             let variants: Vec<_> = learner_cmd::probe_variants()
                 .into_iter()
-                .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.3).eq_ignore_ascii_case(f)))
+                .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.frame).eq_ignore_ascii_case(f)))
                 .collect();
             learner_cmd::probe(&sim, &presets, &variants, samples, epochs, scenario)
         }

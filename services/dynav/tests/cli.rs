@@ -284,3 +284,23 @@ fn report_writes_the_tables_pictures_and_json() {
     assert_eq!(v["ball_dodge"][1]["rows"][0]["ball_speed"], 5);
     assert_eq!(v["ball_dodge"][1]["rows"][0]["results"][0]["scenario"], "dodge-fly-5");
 }
+
+#[test]
+fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes() {
+    let out = dynav()
+        .args(["bench", "probe", "--samples", "512", "--epochs", "1", "--frame", "goal"])
+        .output()
+        .expect("run dynav bench probe");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("tiny ")).collect();
+    assert_eq!(rows.len(), 5, "the five goal-frame variants: {stdout}");
+    assert!(rows.iter().any(|r| r.contains(" yes ")), "a range-rate variant: {stdout}");
+    for r in rows {
+        // range, bearing, blocked, contact, velocity, moving velocity: all measured, all finite.
+        for unit in [" m ", " deg ", " % ", " s ", " m/s "] {
+            assert!(r.contains(unit), "{unit:?} missing in {r}");
+        }
+        assert!(!r.contains("NaN") && !r.contains("inf"), "{r}");
+    }
+}

@@ -8,11 +8,18 @@
 //!   sector's centre, as a unit vector, zero when nothing is within `d_max`); the network's actor
 //!   head regresses the bearing vector, its value head the range;
 //! * **blocked**: whether the sector towards the goal or one of its two neighbours holds an
-//!   obstacle closer than 3 m; the value head regresses 0/1.
+//!   obstacle closer than 3 m; the value head regresses 0/1;
+//! * **contact**: time to contact along the current velocity, the newest range in the sector the
+//!   velocity points into divided by the speed, capped at [`CONTACT_HORIZON_S`]; the value head
+//!   regresses it;
+//! * **velocity**: the world-frame velocity of the obstacle nearest to the drone (the
+//!   simulator's ground truth; zero for a static one), where one is within `d_max`. It is only
+//!   readable from the map's history; the actor head regresses it.
 //!
 //! The network is trained with Adam on the mean squared error of those outputs and scored on
 //! held-out episodes of other seeds: range MAE, bearing error, blocked accuracy against always
-//! answering the majority class.
+//! answering the majority class, contact-time MAE and obstacle-velocity error against always
+//! answering the held-out mean.
 
 use crate::config::NetConfig;
 use crate::net::PolicyNet;
@@ -24,6 +31,7 @@ use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_M
 use dynav_sim::config::SimConfig;
 use dynav_sim::env::Env;
 use dynav_sim::scenario::Scenario;
+use dynav_sim::world::World;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -32,6 +40,12 @@ use std::sync::Arc;
 
 /// Obstacles closer than this, towards the goal, make the path "blocked", m.
 pub const BLOCKED_RANGE_M: f32 = 3.0;
+
+/// Times to contact are capped here (also when nothing is ahead or the drone is still), s.
+pub const CONTACT_HORIZON_S: f32 = 3.0;
+
+/// The velocity probe regresses obstacle velocities divided by this, m/s.
+const VELOCITY_SCALE: f32 = 4.0;
 
 /// Recorded observations with their labels.
 #[derive(Debug, Clone, Default)]
@@ -48,6 +62,12 @@ pub struct ProbeData {
     pub bearing: Vec<f32>,
     /// 1 if the way to the goal is blocked within [`BLOCKED_RANGE_M`].
     pub blocked: Vec<f32>,
+    /// Time to contact along the velocity, s (see [`time_to_contact`]).
+    pub contact: Vec<f32>,
+    /// World-frame velocity of the nearest obstacle, m/s, `[S, 2]` (zero where none is in range).
+    pub obstacle_vel: Vec<f32>,
+    /// 1 where an obstacle is within `d_max` (the velocity label counts), else 0.
+    pub obstacle_near: Vec<f32>,
 }
 
 impl ProbeData {
@@ -82,6 +102,35 @@ pub fn labels(map: &[f32], command: [f32; 2], d_max: f32) -> (f32, [f32; 2], f32
     (min.min(1.0) * d_max, bearing, if blocked { 1.0 } else { 0.0 })
 }
 
+/// Time to contact along the velocity `vel` (m/s, H) from the newest map column: the range in
+/// the sector the velocity points into over the speed, s, capped at [`CONTACT_HORIZON_S`] (also
+/// when that sector is free or the drone is still).
+pub fn time_to_contact(map: &[f32], vel: [f32; 2], d_max: f32) -> f32 {
+    let speed = vel[0].hypot(vel[1]);
+    let width = TAU / OBS_MAP_ROWS as f32;
+    let s = ((vel[1].atan2(vel[0]).rem_euclid(TAU) / width) as usize).min(OBS_MAP_ROWS - 1);
+    let r = map[s * OBS_MAP_COLS];
+    if speed < 1e-3 || r >= 1.0 {
+        return CONTACT_HORIZON_S;
+    }
+    (r * d_max / speed).min(CONTACT_HORIZON_S)
+}
+
+/// The velocity (m/s, world frame) of the obstacle whose surface is nearest to the drone at
+/// `pos` (static or dynamic, at the flight height; zero for a static one), or `None` when no
+/// obstacle surface is within `d_max`. Walls do not count.
+pub fn nearest_obstacle_velocity(world: &World, pos: [f32; 3], d_max: f32) -> Option<[f32; 2]> {
+    let p = [pos[0], pos[1]];
+    let mut best = (world.static_distance(p), [0.0, 0.0]);
+    for (i, o) in world.dynamics.iter().enumerate() {
+        let d = world.dynamic_distance(i, p, pos[2]);
+        if d < best.0 {
+            best = (d, o.vel);
+        }
+    }
+    (best.0 <= d_max).then_some(best.1)
+}
+
 /// Records `samples` observations (every second decision) from episodes of `scenario` with
 /// seeds from `seed`.
 ///
@@ -105,6 +154,10 @@ pub fn record(sim: &Arc<SimConfig>, scenario: Scenario, samples: usize, seed: u6
             d.range.push(r);
             d.bearing.extend_from_slice(&b);
             d.blocked.push(bl);
+            d.contact.push(time_to_contact(&map, [state[0], state[1]], sim.encoder.d_max));
+            let near = nearest_obstacle_velocity(env.world(), env.drone().pos, sim.encoder.d_max);
+            d.obstacle_vel.extend_from_slice(&near.unwrap_or([0.0, 0.0]));
+            d.obstacle_near.push(if near.is_some() { 1.0 } else { 0.0 });
         }
         k += 1;
         // A smooth random walk, pulled towards the goal.
@@ -128,6 +181,10 @@ pub enum Probe {
     Nearest,
     /// Way to the goal blocked within 3 m.
     Blocked,
+    /// Time to contact along the velocity.
+    Contact,
+    /// Velocity of the nearest obstacle.
+    Velocity,
 }
 
 /// Scores of one probe on the held-out data.
@@ -143,6 +200,18 @@ pub struct ProbeScore {
     pub blocked_accuracy: f32,
     /// Blocked: accuracy of always answering the majority class.
     pub blocked_baseline: f32,
+    /// Contact: mean absolute error of the time to contact, s.
+    pub contact_mae_s: f32,
+    /// Contact: the same for always answering the mean.
+    pub contact_mae_baseline_s: f32,
+    /// Velocity: mean length of the velocity error where an obstacle is in range, m/s.
+    pub velocity_error_ms: f32,
+    /// Velocity: the same for always answering the mean velocity.
+    pub velocity_error_baseline_ms: f32,
+    /// Velocity: the same over moving obstacles only (the label's speed above 0.1 m/s), m/s.
+    pub velocity_error_moving_ms: f32,
+    /// Velocity: the mean speed of those moving obstacles (the error of answering zero), m/s.
+    pub moving_speed_ms: f32,
     /// Training samples per second (forward + backward + Adam).
     pub samples_per_s: f32,
 }
@@ -193,6 +262,20 @@ pub fn run(
                     let y: Vec<f32> = chunk.iter().map(|&i| train.blocked[i]).collect();
                     (value - t1(y)).powi_scalar(2).mean()
                 }
+                Probe::Contact => {
+                    let y: Vec<f32> = chunk.iter().map(|&i| train.contact[i] / CONTACT_HORIZON_S).collect();
+                    (value - t1(y)).powi_scalar(2).mean()
+                }
+                Probe::Velocity => {
+                    let y: Vec<f32> = chunk
+                        .iter()
+                        .flat_map(|&i| [train.obstacle_vel[2 * i], train.obstacle_vel[2 * i + 1]])
+                        .map(|v| v / VELOCITY_SCALE)
+                        .collect();
+                    let w: Vec<f32> = chunk.iter().flat_map(|&i| [train.obstacle_near[i]; 2]).collect();
+                    let count = w.iter().sum::<f32>().max(1.0);
+                    ((mu - t2(y)) * t2(w)).powi_scalar(2).sum() / count
+                }
             };
             let grads = loss.backward();
             net = gradient_step(net, &grads, &mut params, &mut adam, 1.0, 1e-3)?.0;
@@ -206,7 +289,13 @@ pub fn run(
     let mut score = ProbeScore { samples_per_s, ..ProbeScore::default() };
     let all: Vec<usize> = (0..test.len()).collect();
     let (mut abs, mut base_abs, mut ang, mut n_ang, mut correct) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
+    let (mut moving_err, mut moving_speed, mut n_moving) = (0.0f64, 0.0f64, 0usize);
     let mean_range = test.range.iter().sum::<f32>() / test.len().max(1) as f32;
+    let mean_contact = test.contact.iter().sum::<f32>() / test.len().max(1) as f32;
+    let n_near = test.obstacle_near.iter().sum::<f32>();
+    let mean_vel = [0, 1].map(|k| {
+        (0..test.len()).map(|i| test.obstacle_vel[2 * i + k] * test.obstacle_near[i]).sum::<f32>() / n_near.max(1.0)
+    });
     for chunk in all.chunks(512) {
         let (m, s, c) = batch_tensors(test, chunk, &cpu);
         let (mu, _, value) = eval.forward_heads(m, s, c);
@@ -229,6 +318,23 @@ pub fn run(
                         correct += 1;
                     }
                 }
+                Probe::Contact => {
+                    let t = (value[j] * CONTACT_HORIZON_S).clamp(0.0, CONTACT_HORIZON_S);
+                    abs += (t - test.contact[i]).abs() as f64;
+                    base_abs += (mean_contact - test.contact[i]).abs() as f64;
+                }
+                Probe::Velocity if test.obstacle_near[i] > 0.5 => {
+                    let (vx, vy) = (test.obstacle_vel[2 * i], test.obstacle_vel[2 * i + 1]);
+                    let e = (mu[2 * j] * VELOCITY_SCALE - vx).hypot(mu[2 * j + 1] * VELOCITY_SCALE - vy);
+                    abs += e as f64;
+                    base_abs += (mean_vel[0] - vx).hypot(mean_vel[1] - vy) as f64;
+                    if vx.hypot(vy) > 0.1 {
+                        moving_err += e as f64;
+                        moving_speed += vx.hypot(vy) as f64;
+                        n_moving += 1;
+                    }
+                }
+                Probe::Velocity => {}
             }
         }
     }
@@ -243,6 +349,17 @@ pub fn run(
             score.blocked_accuracy = (correct as f64 / n) as f32;
             let pos = test.blocked.iter().filter(|&&b| b > 0.5).count() as f64 / n;
             score.blocked_baseline = pos.max(1.0 - pos) as f32;
+        }
+        Probe::Contact => {
+            score.contact_mae_s = (abs / n) as f32;
+            score.contact_mae_baseline_s = (base_abs / n) as f32;
+        }
+        Probe::Velocity => {
+            let near = f64::from(n_near.max(1.0));
+            score.velocity_error_ms = (abs / near) as f32;
+            score.velocity_error_baseline_ms = (base_abs / near) as f32;
+            score.velocity_error_moving_ms = (moving_err / n_moving.max(1) as f64) as f32;
+            score.moving_speed_ms = (moving_speed / n_moving.max(1) as f64) as f32;
         }
     }
     Ok(score)
@@ -271,5 +388,58 @@ mod tests {
         w[0] = 0.1;
         let c = [355f32.to_radians().cos(), 355f32.to_radians().sin()];
         assert_eq!(labels(&w, c, 10.0).2, 1.0);
+    }
+
+    #[test]
+    fn time_to_contact_by_hand() {
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        assert_eq!(time_to_contact(&m, [4.0, 0.0], 10.0), CONTACT_HORIZON_S, "nothing ahead");
+        // 2 m ahead in sector 0 (0-10 deg), flying at 4 m/s along +x: 0.5 s.
+        m[0] = 0.2;
+        assert!((time_to_contact(&m, [4.0, 0.0], 10.0) - 0.5).abs() < 1e-6);
+        // The same obstacle while flying along +y (sector 9, free), or hovering.
+        assert_eq!(time_to_contact(&m, [0.0, 4.0], 10.0), CONTACT_HORIZON_S);
+        assert_eq!(time_to_contact(&m, [0.0, 0.0], 10.0), CONTACT_HORIZON_S);
+        // Far ahead at a crawl: capped.
+        assert_eq!(time_to_contact(&m, [0.1, 0.0], 10.0), CONTACT_HORIZON_S);
+        // An older column does not count: only the newest one.
+        let mut old = vec![1.0f32; OBS_MAP_LEN];
+        old[1] = 0.05;
+        assert_eq!(time_to_contact(&old, [4.0, 0.0], 10.0), CONTACT_HORIZON_S);
+        // Sector 35 (350-360 deg) at 1 m, flying at 355 deg and 2 m/s: 0.5 s.
+        let mut w = vec![1.0f32; OBS_MAP_LEN];
+        w[35 * OBS_MAP_COLS] = 0.1;
+        let th = 355f32.to_radians();
+        assert!((time_to_contact(&w, [2.0 * th.cos(), 2.0 * th.sin()], 10.0) - 0.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn nearest_obstacle_velocity_takes_the_nearest_surface() {
+        use dynav_sim::world::StaticShape;
+        let mut w = World::new(40.0);
+        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 0.0, 1.5], 10.0), None, "only walls, 20 m away");
+        // A static cylinder whose surface is 3 m away, a ball 4.5 m away moving at (1, -2).
+        w.add_static(StaticShape::Cylinder { r: 0.5 }, [3.5, 0.0], 0.0, 3.0);
+        w.add_dynamic([0.0, 5.0], 1.5, [1.0, -2.0], 0.5);
+        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 0.0, 1.5], 10.0), Some([0.0, 0.0]), "the static one");
+        // From (0, 3) the ball's surface is 1.5 m away, the cylinder's 4.1 m.
+        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 3.0, 1.5], 10.0), Some([1.0, -2.0]));
+        // Nothing within a 1 m range.
+        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 3.0, 1.5], 1.0), None);
+    }
+
+    #[test]
+    fn recorded_labels_are_consistent() {
+        let sim = Arc::new(SimConfig::default());
+        let d = record(&sim, Scenario::Benchmark(2), 200, 3).expect("record");
+        assert_eq!(d.len(), 200);
+        assert_eq!(d.contact.len(), 200);
+        assert_eq!(d.obstacle_vel.len(), 400);
+        assert_eq!(d.obstacle_near.len(), 200);
+        assert!(d.contact.iter().all(|&t| (0.0..=CONTACT_HORIZON_S).contains(&t)));
+        // Scenario 2 has 20 moving obstacles: some labels move, none where nothing is near.
+        let moving = (0..200).filter(|&i| d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]) > 0.1).count();
+        assert!(moving > 0, "no moving obstacle was ever the nearest");
+        assert!((0..200).all(|i| d.obstacle_near[i] > 0.5 || d.obstacle_vel[2 * i..2 * i + 2] == [0.0, 0.0]));
     }
 }
