@@ -337,7 +337,7 @@ pub fn make_policy_models(dir: &Path, specs: &serde_json::Value) {
 
 /// The canonical observation spec text of the default encoder (what models must declare).
 pub fn default_obs_spec() -> String {
-    dynav_proto::obs::obs_spec(&Default::default())
+    dynav_proto::obs::obs_spec(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S)
 }
 
 #[cfg(test)]

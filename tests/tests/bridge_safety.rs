@@ -310,3 +310,32 @@ async fn offboard_and_arming_wait_for_fresh_inputs_and_a_heard_stream() {
     srv.shutdown().await;
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bridge_deciding_at_another_rate_refuses_a_20_hz_policy() {
+    // The map's history is a time series: at 10 Hz its columns are 0.1 s apart, and a policy
+    // trained on 0.05 s columns would read every speed in it at half its size.
+    let s = session().await;
+    let srv = policy_server(&s).await;
+    let bport = bus::free_loopback_udp_port().expect("udp port");
+    let ap = Autopilot::start(([127, 0, 0, 1], bport).into(), true);
+    let mut cfg = BridgeConfig { goal: Some([8.0, 0.0]), control_hz: 10.0, ..BridgeConfig::default() };
+    cfg.mavlink.listen = format!("127.0.0.1:{bport}");
+    cfg.mavlink.peer = ap.addr.to_string();
+    let t0 = Instant::now();
+    let err = match bridge::start(&s, cfg.clone()).await {
+        Ok(b) => {
+            b.shutdown().await;
+            panic!("a 10 Hz bridge flew a 20 Hz policy");
+        }
+        Err(e) => e.to_string(),
+    };
+    assert!(err.contains("control_hz 10") && err.contains("column_us=100000"), "{err}");
+    assert!(ap.since(t0).iter().all(|(_, m)| !matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))));
+    // The same bridge at 20 Hz accepts it.
+    cfg.control_hz = 20.0;
+    let b = bridge::start(&s, cfg).await.expect("a 20 Hz bridge flies the 20 Hz policy");
+    b.shutdown().await;
+    srv.shutdown().await;
+    let _ = s.close().await;
+}

@@ -49,7 +49,7 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
         },
     };
     let net = PolicyNet::new(&net_cfg, sim.drone.a_max, args.seed, &dynav_learner::cpu_device())?;
-    let meta = ExportMeta { name: name.clone(), version: args.version, encoder: sim.encoder.clone() };
+    let meta = ExportMeta::for_sim(name.clone(), args.version, sim);
     dynav_learner::write_onnx(&net, &meta, &args.output)?;
     outln!(
         "wrote {}: policy {name:?} version {}, preset {}, {} parameters, a_max {} m/s^2, seed {}",

@@ -128,7 +128,7 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 /// Prints the policy contract for the simulator config in use: what an exporter must write.
 pub fn print_contract(sim: &dynav_sim::config::SimConfig) {
     use dynav_policy::spec;
-    let obs = dynav_proto::obs::obs_spec(&sim.encoder);
+    let obs = dynav_proto::obs::obs_spec(&sim.encoder, 1.0 / sim.timing.control_hz);
     outln!("inputs (f32, N = dynamic batch):");
     for (name, shape) in spec::INPUTS {
         outln!("  {name:<14} [N, {}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "));

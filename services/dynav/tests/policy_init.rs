@@ -83,8 +83,11 @@ fn policy_init_writes_a_seeded_model_that_the_server_serves() {
     let m = PolicyModel::from_file(&custom, &ModelOptions::default()).expect("the custom model meets the contract");
     assert_eq!((m.meta().preset.as_str(), m.meta().a_max, m.meta().name.as_str()), ("custom", 4.0, "custom"));
     let sim = dynav_sim::config::SimConfig::from_file(&sim_toml).expect("sim config");
-    assert_eq!(m.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&sim.encoder));
-    assert_ne!(m.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+    assert_eq!(m.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&sim.encoder, 1.0 / sim.timing.control_hz));
+    assert_ne!(
+        m.meta().obs_spec_hash,
+        dynav_proto::obs::obs_spec_hash(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S)
+    );
 
     // Clear errors.
     let out = init(&["--preset", "huge", "-o", dir.path().join("x.onnx").to_str().expect("path")]);

@@ -706,7 +706,7 @@ pub fn run(
             wall_time: started.elapsed().as_secs_f64(),
         };
         student.checkpoint(cfg, counters).save(&run.checkpoint())?;
-        let meta = ExportMeta { name: cfg.run.policy.clone(), version: k as u64 + 1, encoder: sim.encoder.clone() };
+        let meta = ExportMeta::for_sim(cfg.run.policy.clone(), k as u64 + 1, &sim);
         write_onnx(&student.inference(), &meta, &run.model())?;
         let mut eval = Vec::new();
         if cfg.eval.every_updates > 0 && cfg.eval.episodes > 0 && !stop.is_stopped() {

@@ -587,8 +587,7 @@ fn save(
         value_norm: None,
     };
     Checkpoint::capture(meta, &dqn.params, &dqn.adam, rng).save(&run.checkpoint())?;
-    let meta =
-        crate::ExportMeta { name: cfg.run.policy.clone(), version: counters.version, encoder: sim.encoder.clone() };
+    let meta = crate::ExportMeta::for_sim(cfg.run.policy.clone(), counters.version, sim);
     crate::write_onnx(&dqn.inference(), &meta, &run.model())?;
     Ok(())
 }

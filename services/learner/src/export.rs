@@ -115,12 +115,26 @@ pub struct ExportMeta {
     pub version: u64,
     /// The encoder the observations come from (`dynav.obs_spec` and its hash).
     pub encoder: EncoderConfig,
+    /// Seconds between the map's columns: the decision period the model was trained at
+    /// (`1 / timing.control_hz`; part of `dynav.obs_spec`).
+    pub column_s: f32,
 }
 
 impl ExportMeta {
-    /// Metadata for `name` at `version` with the default encoder.
+    /// Metadata for `name` at `version` with the default encoder at 20 Hz.
     pub fn new(name: impl Into<String>, version: u64) -> Self {
-        Self { name: name.into(), version, encoder: EncoderConfig::default() }
+        Self {
+            name: name.into(),
+            version,
+            encoder: EncoderConfig::default(),
+            column_s: dynav_proto::obs::DEFAULT_COLUMN_S,
+        }
+    }
+
+    /// Metadata for `name` at `version` for observations of `sim` (its encoder and decision
+    /// period).
+    pub fn for_sim(name: impl Into<String>, version: u64, sim: &dynav_sim::config::SimConfig) -> Self {
+        Self { name: name.into(), version, encoder: sim.encoder.clone(), column_s: 1.0 / sim.timing.control_hz }
     }
 }
 
@@ -494,13 +508,13 @@ pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, 
         net.config.mlp
     );
     model.graph = MessageField::some(graph);
-    let obs_spec = dynav_proto::obs::obs_spec(&meta.encoder);
+    let obs_spec = dynav_proto::obs::obs_spec(&meta.encoder, meta.column_s);
     let props = [
         (keys::NAME, meta.name.clone()),
         (keys::VERSION, meta.version.to_string()),
         (keys::PRESET, net.config.label().to_string()),
         (keys::A_MAX, net.a_max.to_string()),
-        (keys::OBS_SPEC_HASH, dynav_proto::obs::obs_spec_hash(&meta.encoder)),
+        (keys::OBS_SPEC_HASH, dynav_proto::obs::obs_spec_hash(&meta.encoder, meta.column_s)),
         (keys::OBS_SPEC, obs_spec),
     ];
     model.metadata_props = props

@@ -294,11 +294,7 @@ impl Learner {
     }
 
     fn onnx(&self) -> Result<Vec<u8>, TrainError> {
-        let meta = ExportMeta {
-            name: self.cfg.run.policy.clone(),
-            version: self.counters.version,
-            encoder: self.sim.encoder.clone(),
-        };
+        let meta = ExportMeta::for_sim(self.cfg.run.policy.clone(), self.counters.version, &self.sim);
         Ok(export_onnx(&self.trainer.inference_net(), &meta)?)
     }
 

@@ -352,6 +352,8 @@ fn bridge_config(cfg: &SitlConfig, policy: &str, id: u32, bport: u16, vport: u16
     bc.offboard.auto_engage = true;
     bc.a_max = cfg.sim.drone.a_max;
     bc.encoder = cfg.sim.encoder.clone();
+    // One decision per sub-scan, at the rate the virtual drones scan (the map's column period).
+    bc.control_hz = cfg.sim.timing.control_hz;
     // The bridge governs the policy's command as the simulator's step does in direct evaluation.
     bc.speed_limit = cfg.sim.drone.speed_limit;
     bc

@@ -57,7 +57,10 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
             (meta.name.as_str(), meta.version, meta.preset.as_str(), meta.a_max),
             (&*format!("parity-{preset}"), 42, preset.name(), 5.0)
         );
-        assert_eq!(meta.obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+        assert_eq!(
+            meta.obs_spec_hash,
+            dynav_proto::obs::obs_spec_hash(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S)
+        );
         assert_eq!(model.input_names(), spec::INPUTS.map(|(n, _)| n.to_string()));
         for n in [1usize, 7] {
             let (m, s, c) = inputs(n, 100 + n as u64);
@@ -137,8 +140,20 @@ fn the_contract_check_accepts_the_export_and_the_names_match_the_spec() {
     let bytes = export_onnx(&net, &meta).expect("export");
     let model = PolicyModel::from_bytes(&bytes, &ModelOptions::default()).expect("contract");
     assert_eq!(model.meta().preset, dynav_learner::DEFAULT_PRESET.name());
-    assert_eq!(model.meta().obs_spec, dynav_proto::obs::obs_spec(&meta.encoder));
-    assert_ne!(model.meta().obs_spec_hash, dynav_proto::obs::obs_spec_hash(&Default::default()));
+    assert_eq!(model.meta().obs_spec, dynav_proto::obs::obs_spec(&meta.encoder, meta.column_s));
+    assert_ne!(
+        model.meta().obs_spec_hash,
+        dynav_proto::obs::obs_spec_hash(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S)
+    );
+    // A model trained at 10 Hz declares its column period: a 20 Hz bridge refuses it.
+    let ten_hz = ExportMeta { column_s: 0.1, ..ExportMeta::new("ten-hz", 1) };
+    let model = PolicyModel::from_bytes(&export_onnx(&net, &ten_hz).expect("export"), &ModelOptions::default())
+        .expect("contract");
+    assert!(model.meta().obs_spec.contains(" column_us=100000 "), "{}", model.meta().obs_spec);
+    assert_ne!(
+        model.meta().obs_spec_hash,
+        dynav_proto::obs::obs_spec_hash(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S)
+    );
     assert_eq!(model.output_names(), spec::OUTPUTS.map(|(n, _)| n.to_string()));
     for (k, want) in [
         (dynav_learner::export::keys::NAME, spec::META_NAME),

@@ -208,7 +208,7 @@ mod tests {
 
     #[test]
     fn metadata_is_parsed_and_its_hash_checked() {
-        let spec = dynav_proto::obs::obs_spec(&Default::default());
+        let spec = dynav_proto::obs::obs_spec(&Default::default(), dynav_proto::obs::DEFAULT_COLUMN_S);
         let hash = dynav_proto::obs::fnv1a_hex(&spec);
         let meta = |k: &str| -> Option<String> {
             match k {

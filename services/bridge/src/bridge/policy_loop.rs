@@ -35,11 +35,12 @@ pub(super) async fn connect(session: &zenoh::Session, cfg: &BridgeConfig) -> Res
     .await
     {
         Ok(Ok(info)) => {
-            let ours = dynav_proto::obs::obs_spec_hash(&cfg.encoder);
-            if !info.obs_spec_hash.is_empty() && info.obs_spec_hash != ours {
+            let ours = dynav_proto::obs::obs_spec(&cfg.encoder, 1.0 / cfg.control_hz);
+            let ours_hash = dynav_proto::obs::fnv1a_hex(&ours);
+            if !info.obs_spec_hash.is_empty() && info.obs_spec_hash != ours_hash {
                 return Err(BridgeError::Policy(format!(
-                    "policy {:?} expects observation spec {} ({}), the bridge's encoder gives {ours}",
-                    cfg.policy, info.obs_spec_hash, info.obs_spec
+                    "policy {:?} expects observation spec {} ({}), the bridge's encoder at control_hz {} gives {ours_hash} ({ours})",
+                    cfg.policy, info.obs_spec_hash, info.obs_spec, cfg.control_hz
                 )));
             }
             tracing::info!(policy = %cfg.policy, version = info.version, "policy observation spec matches the encoder");
