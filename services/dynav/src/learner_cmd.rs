@@ -142,11 +142,12 @@ pub fn probe(
     );
     outln!(
         "errors (the mean's or majority's in brackets): range MAE, bearing error, blocked accuracy, time-to-contact MAE \
-         (capped at {} s), nearest obstacle's velocity error (all / moving ones, against answering 0)",
+         (capped at {} s), nearest obstacle's velocity error (all; moving ones, against answering 0) and its radial \
+         speed's error (moving ones, against answering 0)",
         probe::CONTACT_HORIZON_S
     );
     outln!(
-        "preset  map_input  sectors   skip  frame  pool  rate  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      samples/s"
+        "preset  map_input  sectors   skip  frame  pool  rate  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      radial (zero)      samples/s"
     );
     for &p in presets {
         for v in variants {
@@ -166,7 +167,7 @@ pub fn probe(
             let (a, b, c, d) = (a?, b?, c?, d?);
             let lower = |x: String| x.to_lowercase();
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<4}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<4}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
                 p.name(),
                 lower(format!("{:?}", v.map_input)),
                 lower(format!("{:?}", v.sector_padding)),
@@ -185,6 +186,8 @@ pub fn probe(
                 d.velocity_error_baseline_ms,
                 d.velocity_error_moving_ms,
                 d.moving_speed_ms,
+                d.radial_error_moving_ms,
+                d.moving_radial_ms,
                 (a.samples_per_s + b.samples_per_s + c.samples_per_s + d.samples_per_s) / 4.0
             );
         }

@@ -13,8 +13,9 @@
 //!   velocity points into divided by the speed, capped at [`CONTACT_HORIZON_S`]; the value head
 //!   regresses it;
 //! * **velocity**: the world-frame velocity of the obstacle nearest to the drone (the
-//!   simulator's ground truth; zero for a static one), where one is within `d_max`. It is only
-//!   readable from the map's history; the actor head regresses it.
+//!   simulator's ground truth; zero for a static one), where one is within `d_max`, and its
+//!   speed along the line of sight. They are only readable from the map's history; the actor
+//!   head regresses the velocity, the value head the radial speed.
 //!
 //! The network is trained with Adam on the mean squared error of those outputs and scored on
 //! held-out episodes of other seeds: range MAE, bearing error, blocked accuracy against always
@@ -66,6 +67,8 @@ pub struct ProbeData {
     pub contact: Vec<f32>,
     /// World-frame velocity of the nearest obstacle, m/s, `[S, 2]` (zero where none is in range).
     pub obstacle_vel: Vec<f32>,
+    /// The nearest obstacle's own speed along the line of sight, m/s (see [`NearestMotion`]).
+    pub obstacle_radial: Vec<f32>,
     /// 1 where an obstacle is within `d_max` (the velocity label counts), else 0.
     pub obstacle_near: Vec<f32>,
 }
@@ -116,16 +119,29 @@ pub fn time_to_contact(map: &[f32], vel: [f32; 2], d_max: f32) -> f32 {
     (r * d_max / speed).min(CONTACT_HORIZON_S)
 }
 
-/// The velocity (m/s, world frame) of the obstacle whose surface is nearest to the drone at
-/// `pos` (static or dynamic, at the flight height; zero for a static one), or `None` when no
-/// obstacle surface is within `d_max`. Walls do not count.
-pub fn nearest_obstacle_velocity(world: &World, pos: [f32; 3], d_max: f32) -> Option<[f32; 2]> {
+/// What the velocity probe asks about the obstacle nearest to the drone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NearestMotion {
+    /// Its velocity, m/s, world frame (zero for a static obstacle).
+    pub vel: [f32; 2],
+    /// Its own speed along the horizontal line of sight from the drone, m/s, positive away
+    /// from the drone: what the range-rate channel reads once the drone's motion is taken out.
+    pub radial: f32,
+}
+
+/// The motion of the obstacle whose surface is nearest to the drone at `pos` (static or
+/// dynamic, at the flight height), or `None` when no obstacle surface is within `d_max`. Walls
+/// do not count.
+pub fn nearest_obstacle_motion(world: &World, pos: [f32; 3], d_max: f32) -> Option<NearestMotion> {
     let p = [pos[0], pos[1]];
-    let mut best = (world.static_distance(p), [0.0, 0.0]);
+    let mut best = (world.static_distance(p), NearestMotion { vel: [0.0, 0.0], radial: 0.0 });
     for (i, o) in world.dynamics.iter().enumerate() {
         let d = world.dynamic_distance(i, p, pos[2]);
         if d < best.0 {
-            best = (d, o.vel);
+            let los = [o.pos[0] - p[0], o.pos[1] - p[1]];
+            let n = los[0].hypot(los[1]);
+            let radial = if n > 1e-6 { (o.vel[0] * los[0] + o.vel[1] * los[1]) / n } else { 0.0 };
+            best = (d, NearestMotion { vel: o.vel, radial });
         }
     }
     (best.0 <= d_max).then_some(best.1)
@@ -155,8 +171,9 @@ pub fn record(sim: &Arc<SimConfig>, scenario: Scenario, samples: usize, seed: u6
             d.bearing.extend_from_slice(&b);
             d.blocked.push(bl);
             d.contact.push(time_to_contact(&map, [state[0], state[1]], sim.encoder.d_max));
-            let near = nearest_obstacle_velocity(env.world(), env.drone().pos, sim.encoder.d_max);
-            d.obstacle_vel.extend_from_slice(&near.unwrap_or([0.0, 0.0]));
+            let near = nearest_obstacle_motion(env.world(), env.drone().pos, sim.encoder.d_max);
+            d.obstacle_vel.extend_from_slice(&near.map_or([0.0, 0.0], |m| m.vel));
+            d.obstacle_radial.push(near.map_or(0.0, |m| m.radial));
             d.obstacle_near.push(if near.is_some() { 1.0 } else { 0.0 });
         }
         k += 1;
@@ -212,6 +229,10 @@ pub struct ProbeScore {
     pub velocity_error_moving_ms: f32,
     /// Velocity: the mean speed of those moving obstacles (the error of answering zero), m/s.
     pub moving_speed_ms: f32,
+    /// Velocity: mean absolute error of the moving obstacles' radial speed, m/s.
+    pub radial_error_moving_ms: f32,
+    /// Velocity: their mean absolute radial speed (the error of answering zero), m/s.
+    pub moving_radial_ms: f32,
     /// Training samples per second (forward + backward + Adam).
     pub samples_per_s: f32,
 }
@@ -274,7 +295,10 @@ pub fn run(
                         .collect();
                     let w: Vec<f32> = chunk.iter().flat_map(|&i| [train.obstacle_near[i]; 2]).collect();
                     let count = w.iter().sum::<f32>().max(1.0);
+                    let r: Vec<f32> = chunk.iter().map(|&i| train.obstacle_radial[i] / VELOCITY_SCALE).collect();
+                    let w1: Vec<f32> = chunk.iter().map(|&i| train.obstacle_near[i]).collect();
                     ((mu - t2(y)) * t2(w)).powi_scalar(2).sum() / count
+                        + ((value - t1(r)) * t1(w1)).powi_scalar(2).sum() / (count / 2.0)
                 }
             };
             let grads = loss.backward();
@@ -290,6 +314,7 @@ pub fn run(
     let all: Vec<usize> = (0..test.len()).collect();
     let (mut abs, mut base_abs, mut ang, mut n_ang, mut correct) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
     let (mut moving_err, mut moving_speed, mut n_moving) = (0.0f64, 0.0f64, 0usize);
+    let (mut radial_err, mut radial_abs) = (0.0f64, 0.0f64);
     let mean_range = test.range.iter().sum::<f32>() / test.len().max(1) as f32;
     let mean_contact = test.contact.iter().sum::<f32>() / test.len().max(1) as f32;
     let n_near = test.obstacle_near.iter().sum::<f32>();
@@ -332,6 +357,9 @@ pub fn run(
                         moving_err += e as f64;
                         moving_speed += vx.hypot(vy) as f64;
                         n_moving += 1;
+                        let r = test.obstacle_radial[i];
+                        radial_err += (value[j] * VELOCITY_SCALE - r).abs() as f64;
+                        radial_abs += r.abs() as f64;
                     }
                 }
                 Probe::Velocity => {}
@@ -360,6 +388,8 @@ pub fn run(
             score.velocity_error_baseline_ms = (base_abs / near) as f32;
             score.velocity_error_moving_ms = (moving_err / n_moving.max(1) as f64) as f32;
             score.moving_speed_ms = (moving_speed / n_moving.max(1) as f64) as f32;
+            score.radial_error_moving_ms = (radial_err / n_moving.max(1) as f64) as f32;
+            score.moving_radial_ms = (radial_abs / n_moving.max(1) as f64) as f32;
         }
     }
     Ok(score)
@@ -414,18 +444,25 @@ mod tests {
     }
 
     #[test]
-    fn nearest_obstacle_velocity_takes_the_nearest_surface() {
+    fn nearest_obstacle_motion_takes_the_nearest_surface() {
         use dynav_sim::world::StaticShape;
         let mut w = World::new(40.0);
-        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 0.0, 1.5], 10.0), None, "only walls, 20 m away");
+        assert_eq!(nearest_obstacle_motion(&w, [0.0, 0.0, 1.5], 10.0), None, "only walls, 20 m away");
         // A static cylinder whose surface is 3 m away, a ball 4.5 m away moving at (1, -2).
         w.add_static(StaticShape::Cylinder { r: 0.5 }, [3.5, 0.0], 0.0, 3.0);
         w.add_dynamic([0.0, 5.0], 1.5, [1.0, -2.0], 0.5);
-        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 0.0, 1.5], 10.0), Some([0.0, 0.0]), "the static one");
-        // From (0, 3) the ball's surface is 1.5 m away, the cylinder's 4.1 m.
-        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 3.0, 1.5], 10.0), Some([1.0, -2.0]));
+        let still = NearestMotion { vel: [0.0, 0.0], radial: 0.0 };
+        assert_eq!(nearest_obstacle_motion(&w, [0.0, 0.0, 1.5], 10.0), Some(still), "the static one");
+        // From (0, 3) the ball's surface is 1.5 m away, the cylinder's 4.1 m. The ball is
+        // straight ahead along +y and comes at the drone at 2 m/s.
+        let m = nearest_obstacle_motion(&w, [0.0, 3.0, 1.5], 10.0).expect("the ball");
+        assert_eq!(m.vel, [1.0, -2.0]);
+        assert!((m.radial + 2.0).abs() < 1e-6, "{m:?}");
+        // From (-2, 5) it is along +x and moves away at 1 m/s.
+        let m = nearest_obstacle_motion(&w, [-2.0, 5.0, 1.5], 10.0).expect("the ball");
+        assert!((m.radial - 1.0).abs() < 1e-6, "{m:?}");
         // Nothing within a 1 m range.
-        assert_eq!(nearest_obstacle_velocity(&w, [0.0, 3.0, 1.5], 1.0), None);
+        assert_eq!(nearest_obstacle_motion(&w, [0.0, 3.0, 1.5], 1.0), None);
     }
 
     #[test]
@@ -436,6 +473,11 @@ mod tests {
         assert_eq!(d.contact.len(), 200);
         assert_eq!(d.obstacle_vel.len(), 400);
         assert_eq!(d.obstacle_near.len(), 200);
+        assert_eq!(d.obstacle_radial.len(), 200);
+        assert!((0..200).all(|i| {
+            let speed = d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]);
+            d.obstacle_radial[i].abs() <= speed + 1e-5
+        }));
         assert!(d.contact.iter().all(|&t| (0.0..=CONTACT_HORIZON_S).contains(&t)));
         // Scenario 2 has 20 moving obstacles: some labels move, none where nothing is near.
         let moving = (0..200).filter(|&i| d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]) > 0.1).count();
