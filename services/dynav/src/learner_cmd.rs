@@ -140,6 +140,18 @@ pub fn probe(
         probe::BLOCKED_RANGE_M,
         share(&test.obstacle_near),
     );
+    for lag in [1, probe::HAND_LAG, 6] {
+        let h = probe::hand_radial_error(&test, lag, rate.d_max, rate.column_s);
+        outln!(
+            "hand-written reader (the nearest sector's range rate over {lag} column(s), own motion out): the moving ones' \
+             radial speed within {:.2} m/s (answering 0: {:.2} m/s), {:.0} % of them within 0.5 m/s; static ones read \
+             {:.2} m/s",
+            h.mae_ms,
+            h.zero_ms,
+            h.within_half * 100.0,
+            h.static_mae_ms
+        );
+    }
     outln!(
         "errors (the mean's or majority's in brackets): range MAE, bearing error, blocked accuracy, time-to-contact MAE \
          (capped at {} s), nearest obstacle's velocity error (all; moving ones, against answering 0) and its radial \

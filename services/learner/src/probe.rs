@@ -119,6 +119,70 @@ pub fn time_to_contact(map: &[f32], vel: [f32; 2], d_max: f32) -> f32 {
     (r * d_max / speed).min(CONTACT_HORIZON_S)
 }
 
+/// Columns the hand reader differences by default ([`hand_radial`]), as the range-rate
+/// channel's default lag.
+pub const HAND_LAG: usize = 3;
+
+/// A hand-written reader of the nearest obstacle's radial speed (m/s, positive away): in the
+/// newest column's nearest sector `s`, the range rate over `lag` columns `column_s` apart, with
+/// the drone's own motion along the sector's centre taken out and clamped to ±6 m/s, as the
+/// range-rate channel computes it; but the older range is the nearest of sectors `s - 1 ..= s +
+/// 1`, so that an obstacle that moved by less than a sector is still the one differenced (the
+/// channel differences each sector with itself). 0 where either range is free.
+pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: usize) -> f32 {
+    let lag = lag.clamp(1, OBS_MAP_COLS - 1);
+    let (s, newest) =
+        (0..OBS_MAP_ROWS)
+            .map(|s| (s, map[s * OBS_MAP_COLS]))
+            .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    let older = [OBS_MAP_ROWS - 1, 0, 1]
+        .iter()
+        .map(|&k| map[((s + k) % OBS_MAP_ROWS) * OBS_MAP_COLS + lag])
+        .fold(f32::INFINITY, f32::min);
+    if newest >= 1.0 || older >= 1.0 {
+        return 0.0;
+    }
+    let th = (s as f32 + 0.5) * TAU / OBS_MAP_ROWS as f32;
+    ((newest - older) * d_max / (lag as f32 * column_s) + vel[0] * th.cos() + vel[1] * th.sin()).clamp(-6.0, 6.0)
+}
+
+/// How well [`hand_radial`] at `lag` reads the radial speed of the moving nearest obstacles of
+/// `d` (speed above 0.1 m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandScore {
+    /// Mean absolute error, m/s.
+    pub mae_ms: f32,
+    /// The same for answering 0, m/s.
+    pub zero_ms: f32,
+    /// Share of those samples read within 0.5 m/s.
+    pub within_half: f32,
+    /// Mean absolute reading where the nearest obstacle is static (the truth is 0), m/s.
+    pub static_mae_ms: f32,
+}
+
+/// Scores [`hand_radial`] at `lag` on `d`, recorded with `d_max` and `column_s`.
+pub fn hand_radial_error(d: &ProbeData, lag: usize, d_max: f32, column_s: f32) -> HandScore {
+    let moving: Vec<usize> =
+        (0..d.len()).filter(|&i| d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]) > 0.1).collect();
+    let n = moving.len().max(1) as f32;
+    let read = |i: usize| {
+        let map = &d.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN];
+        let vel = [d.states[i * STATE_LEN], d.states[i * STATE_LEN + 1]];
+        hand_radial(map, vel, d_max, column_s, lag)
+    };
+    let errors: Vec<f32> = moving.iter().map(|&i| (read(i) - d.obstacle_radial[i]).abs()).collect();
+    let still: Vec<f32> = (0..d.len())
+        .filter(|&i| d.obstacle_near[i] > 0.5 && d.obstacle_vel[2 * i] == 0.0 && d.obstacle_vel[2 * i + 1] == 0.0)
+        .map(|i| read(i).abs())
+        .collect();
+    HandScore {
+        mae_ms: errors.iter().sum::<f32>() / n,
+        zero_ms: moving.iter().map(|&i| d.obstacle_radial[i].abs()).sum::<f32>() / n,
+        within_half: errors.iter().filter(|&&e| e < 0.5).count() as f32 / n,
+        static_mae_ms: still.iter().sum::<f32>() / still.len().max(1) as f32,
+    }
+}
+
 /// What the velocity probe asks about the obstacle nearest to the drone.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NearestMotion {
@@ -463,6 +527,33 @@ mod tests {
         assert!((m.radial - 1.0).abs() < 1e-6, "{m:?}");
         // Nothing within a 1 m range.
         assert_eq!(nearest_obstacle_motion(&w, [0.0, 3.0, 1.5], 1.0), None);
+    }
+
+    #[test]
+    fn hand_radial_by_hand() {
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG), 0.0, "nothing in range");
+        // Sector 0 (centre 5 deg): 4.0 m now, 4.6 m three columns (0.15 s) ago: closing at
+        // 4 m/s. The drone flies along +x at 3 m/s, 2.989 m/s of it towards the sector: the
+        // obstacle itself comes at 1.011 m/s.
+        m[0] = 0.40;
+        m[HAND_LAG] = 0.46;
+        let want = -4.0 + 3.0 * 5f32.to_radians().cos();
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG) - want).abs() < 1e-4);
+        // Over one column (4.2 m 0.05 s ago) the same: 4 m/s closing.
+        m[1] = 0.42;
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, 1) - want).abs() < 1e-4);
+        // Clamped at 6 m/s, as the channel.
+        assert_eq!(hand_radial(&m, [0.0, 0.0], 10.0, 0.005, 1), -6.0);
+        // Three columns ago the obstacle was in the neighbouring sector 35 (across the wrap):
+        // still the one differenced.
+        m[HAND_LAG] = 1.0;
+        m[35 * OBS_MAP_COLS + HAND_LAG] = 0.46;
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG) - want).abs() < 1e-4);
+        // Two sectors away it is not: the older range is free, no rate.
+        m[35 * OBS_MAP_COLS + HAND_LAG] = 1.0;
+        m[34 * OBS_MAP_COLS + HAND_LAG] = 0.46;
+        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG), 0.0);
     }
 
     #[test]
