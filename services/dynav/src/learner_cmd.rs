@@ -76,8 +76,9 @@ pub struct ProbeVariant {
     pub frame: dynav_learner::config::Frame,
     /// `[net] pool`.
     pub pool: dynav_learner::config::Pool,
-    /// `[net] range_rate` (lag 3, the sim config's column period and `d_max`).
-    pub range_rate: bool,
+    /// `[net] range_rate` as `(lag, neighbours)`, with the sim config's column period and
+    /// `d_max`.
+    pub range_rate: Option<(usize, usize)>,
 }
 
 /// Every probe variant, in the table's order (`dynav bench probe --frame goal` keeps the
@@ -93,15 +94,16 @@ pub fn probe_variants() -> Vec<ProbeVariant> {
         range_rate,
     };
     vec![
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both, false),
-        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World, Pool::Both, false),
-        v(MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both, false),
-        v(MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both, false),
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, false),
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, true),
-        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, false),
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, false),
-        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, false),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::World, Pool::Both, None),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::World, Pool::Both, None),
+        v(MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both, None),
+        v(MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both, None),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, None),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((3, 0))),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((1, 1))),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, None),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, None),
+        v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, None),
     ]
 }
 
@@ -119,8 +121,12 @@ pub fn probe(
     if !(1..=5).contains(&scenario) {
         bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
     }
-    let rate =
-        dynav_learner::config::RangeRate { lag: 3, column_s: 1.0 / sim.timing.control_hz, d_max: sim.encoder.d_max };
+    let rate = |(lag, neighbours): (usize, usize)| dynav_learner::config::RangeRate {
+        lag,
+        column_s: 1.0 / sim.timing.control_hz,
+        d_max: sim.encoder.d_max,
+        neighbours,
+    };
     let sim = std::sync::Arc::new(sim.clone());
     let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);
     eprintln!("probe: recording {samples} + {} observations of scenario {scenario} ...", samples / 4);
@@ -141,7 +147,7 @@ pub fn probe(
         share(&test.obstacle_near),
     );
     for lag in [1, probe::HAND_LAG, 6] {
-        let h = probe::hand_radial_error(&test, lag, rate.d_max, rate.column_s);
+        let h = probe::hand_radial_error(&test, lag, rate((1, 0)).d_max, rate((1, 0)).column_s);
         outln!(
             "hand-written reader (the nearest sector's range rate over {lag} column(s), own motion out): the moving ones' \
              radial speed within {:.2} m/s (answering 0: {:.2} m/s), {:.0} % of them within 0.5 m/s; static ones read \
@@ -159,7 +165,7 @@ pub fn probe(
         probe::CONTACT_HORIZON_S
     );
     outln!(
-        "preset  map_input  sectors   skip  frame  pool  rate  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      radial (zero)      samples/s"
+        "preset  map_input  sectors   skip  frame  pool  rate (lag/nb)  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      radial (zero)      samples/s"
     );
     for &p in presets {
         for v in variants {
@@ -169,7 +175,7 @@ pub fn probe(
                 map_skip: v.map_skip,
                 frame: v.frame,
                 pool: v.pool,
-                range_rate: v.range_rate.then_some(rate),
+                range_rate: v.range_rate.map(rate),
                 ..NetConfig::preset(p)
             };
             eprintln!("probe: {p} {v:?} ...");
@@ -179,14 +185,14 @@ pub fn probe(
             let (a, b, c, d) = (a?, b?, c?, d?);
             let lower = |x: String| x.to_lowercase();
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<4}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<12}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
                 p.name(),
                 lower(format!("{:?}", v.map_input)),
                 lower(format!("{:?}", v.sector_padding)),
                 v.map_skip,
                 lower(format!("{:?}", v.frame)),
                 lower(format!("{:?}", v.pool)),
-                if v.range_rate { "yes" } else { "no" },
+                v.range_rate.map_or("no".to_string(), |(lag, nb)| format!("{lag}/{nb}")),
                 a.range_mae_m,
                 a.range_mae_baseline_m,
                 a.bearing_error_deg,

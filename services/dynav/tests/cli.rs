@@ -286,7 +286,7 @@ fn report_writes_the_tables_pictures_and_json() {
 }
 
 #[test]
-fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes() {
+fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_reader() {
     let out = dynav()
         .args(["bench", "probe", "--samples", "512", "--epochs", "1", "--frame", "goal"])
         .output()
@@ -294,8 +294,10 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
     let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("tiny ")).collect();
-    assert_eq!(rows.len(), 5, "the five goal-frame variants: {stdout}");
-    assert!(rows.iter().any(|r| r.contains(" yes ")), "a range-rate variant: {stdout}");
+    assert_eq!(rows.len(), 6, "the six goal-frame variants: {stdout}");
+    assert!(rows.iter().any(|r| r.contains(" 3/0 ")), "the range-rate variant: {stdout}");
+    assert!(rows.iter().any(|r| r.contains(" 1/1 ")), "the range-rate variant with neighbours: {stdout}");
+    assert_eq!(stdout.matches("hand-written reader").count(), 3, "{stdout}");
     for r in rows {
         // range, bearing, blocked, contact, velocity, moving velocity: all measured, all finite.
         for unit in [" m ", " deg ", " % ", " s ", " m/s "] {

@@ -80,7 +80,12 @@ pub enum MapInput {
 /// ```
 ///
 /// where both `D[s, a]` and `D[s, a + lag]` are returns (below 1), and 0 elsewhere (free at
-/// either end, and the oldest `lag` columns). A static obstacle gives ~0 whatever the drone
+/// either end, and the oldest `lag` columns). With `neighbours = k > 0` the older range is the
+/// nearest of sectors `s - k ..= s + k` (around the wrap), `min_j D[j, a + lag]`: an obstacle
+/// that moved sideways by less than `k` sectors is still the one differenced, where one
+/// sector alone would difference it against the free space or the background behind it (the
+/// probes' hand-written reader: with 1 neighbour and lag 1 it reads moving obstacles' radial
+/// speed within 0.94 m/s, against 3.19 m/s with lag 3 and no neighbour). A static obstacle gives ~0 whatever the drone
 /// does (its range shrinks at `v . u_s`), an obstacle coming at the drone a negative rate of its
 /// own radial speed. The observation-only planner reads the same quantity; the network would
 /// otherwise have to learn the ego-motion correction, a product of its velocity input with
@@ -95,11 +100,19 @@ pub struct RangeRate {
     pub column_s: f32,
     /// The encoder's `d_max` in metres (a map value of 1).
     pub d_max: f32,
+    /// Sectors on either side whose older ranges count (0..=4; 0, the default, differences
+    /// each sector with itself).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub neighbours: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for RangeRate {
     fn default() -> Self {
-        Self { lag: 3, column_s: 0.05, d_max: 10.0 }
+        Self { lag: 3, column_s: 0.05, d_max: 10.0, neighbours: 0 }
     }
 }
 
@@ -333,6 +346,9 @@ impl NetConfig {
             if !(r.d_max.is_finite() && r.d_max > 0.0 && r.d_max <= 1000.0) {
                 return bad("range_rate", "d_max must be in (0, 1000] metres");
             }
+            if r.neighbours > 4 {
+                return bad("range_rate", "neighbours must be in 0..=4 sectors");
+            }
         }
         Ok(())
     }
@@ -540,7 +556,15 @@ mod tests {
         assert!(NetConfig::from_toml("head = \"q\"\nprivileged_critic = [64]").is_err());
         let rate =
             NetConfig::from_toml("frame = \"goal\"\nrange_rate = { lag = 2, column_s = 0.1, d_max = 8.0 }").unwrap();
-        assert_eq!(rate.range_rate, Some(RangeRate { lag: 2, column_s: 0.1, d_max: 8.0 }));
+        assert_eq!(rate.range_rate, Some(RangeRate { lag: 2, column_s: 0.1, d_max: 8.0, neighbours: 0 }));
+        let wide =
+            NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, neighbours = 1 }").unwrap();
+        assert_eq!(wide.range_rate.map(|r| (r.lag, r.neighbours)), Some((1, 1)));
+        assert!(toml::to_string(&wide).unwrap().contains("neighbours = 1"));
+        assert!(!toml::to_string(&rate).unwrap().contains("neighbours"), "0 is not written");
+        assert!(
+            NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, neighbours = 5 }").is_err()
+        );
         assert_eq!((rate.label(), rate.input_channels(), NetConfig::default().input_channels()), ("tiny", 2, 1));
         assert!(!toml::to_string(&goal).unwrap().contains("range_rate"), "off is not written");
         assert!(NetConfig::from_toml("range_rate = { lag = 36, column_s = 0.05, d_max = 10.0 }").is_err());

@@ -355,7 +355,32 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
         (g.init_i64("rate.newer.starts", vec![0]), g.init_i64("rate.newer.ends", vec![cols - lag]));
     let (older_s, older_e) = (g.init_i64("rate.older.starts", vec![lag]), g.init_i64("rate.older.ends", vec![cols]));
     let newer = g.op("Slice", "rate.newer", &[map, &newer_s, &newer_e, &time], "rate.newer.out", vec![]);
-    let older = g.op("Slice", "rate.older", &[map, &older_s, &older_e, &time], "rate.older.out", vec![]);
+    let mut older = g.op("Slice", "rate.older", &[map, &older_s, &older_e, &time], "rate.older.out", vec![]);
+    let k = r.neighbours.min(OBS_MAP_ROWS / 2) as i64;
+    if k > 0 {
+        // The nearest of sectors s - k ..= s + k, around the wrap (as net::range_rate_channel).
+        let rows = OBS_MAP_ROWS as i64;
+        let sectors = g.init_i64("rate.sector.axes", vec![2]);
+        let (top_s, top_e) =
+            (g.init_i64("rate.wrap.top.starts", vec![rows - k]), g.init_i64("rate.wrap.top.ends", vec![rows]));
+        let (bot_s, bot_e) =
+            (g.init_i64("rate.wrap.bottom.starts", vec![0]), g.init_i64("rate.wrap.bottom.ends", vec![k]));
+        let top = g.op("Slice", "rate.wrap.top", &[&older, &top_s, &top_e, &sectors], "rate.wrap.top.out", vec![]);
+        let bottom =
+            g.op("Slice", "rate.wrap.bottom", &[&older, &bot_s, &bot_e, &sectors], "rate.wrap.bottom.out", vec![]);
+        let wrapped = g.op("Concat", "rate.wrap", &[&top, &older, &bottom], "rate.wrap.out", vec![int("axis", 2)]);
+        let mut shifted = Vec::new();
+        for j in 0..=2 * k {
+            let (s, e) = (
+                g.init_i64(&format!("rate.shift{j}.starts"), vec![j]),
+                g.init_i64(&format!("rate.shift{j}.ends"), vec![j + rows]),
+            );
+            let name = format!("rate.shift{j}");
+            shifted.push(g.op("Slice", &name, &[&wrapped, &s, &e, &sectors], &format!("{name}.out"), vec![]));
+        }
+        let refs: Vec<&str> = shifted.iter().map(String::as_str).collect();
+        older = g.op("Min", "rate.older.nearest", &refs, "rate.older.nearest.out", vec![]);
+    }
     let diff = g.op("Sub", "rate.diff", &[&newer, &older], "rate.diff.out", vec![]);
     let k = g.init("rate.per_second", &[1], vec![r.d_max / (r.lag as f32 * r.column_s)]);
     let speed = g.op("Mul", "rate.speed", &[&diff, &k], "rate.speed.out", vec![]);

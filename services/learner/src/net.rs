@@ -345,7 +345,25 @@ pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) ->
     let [n, c, rows, cols] = map.dims();
     let lag = r.lag.min(cols);
     let newer = map.clone().slice([0..n, 0..c, 0..rows, 0..cols - lag]);
-    let older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
+    let mut older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
+    let k = r.neighbours.min(rows / 2);
+    if k > 0 {
+        // The nearest of sectors s - k ..= s + k, around the wrap.
+        let w = older.dims()[3];
+        let wrapped = Tensor::cat(
+            vec![
+                older.clone().slice([0..n, 0..c, rows - k..rows, 0..w]),
+                older.clone(),
+                older.clone().slice([0..n, 0..c, 0..k, 0..w]),
+            ],
+            2,
+        );
+        for j in 0..=2 * k {
+            if j != k {
+                older = older.min_pair(wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..w]));
+            }
+        }
+    }
     let seen = newer.clone().lower_elem(1.0).float() * older.clone().lower_elem(1.0).float();
     let centres = Tensor::<2>::from_data(TensorData::new(sector_centres(), [2, rows]), &device);
     let own = velocity.matmul(centres).reshape([n, 1, rows, 1]);
@@ -690,6 +708,40 @@ mod tests {
         assert_eq!(rate[at(30, 0)], -1.0, "clamped");
         let free = (0..OBS_MAP_ROWS).filter(|s| ![0, 9, 30].contains(s)).all(|s| rate[at(s, 0)] == 0.0);
         assert!(free, "free sectors have no rate");
+    }
+
+    #[test]
+    fn with_neighbours_the_older_range_is_the_nearest_of_the_adjacent_sectors() {
+        // lag 1 (0.05 s), 1 neighbour, the drone still. An obstacle at 4.0 m in sector 0 now
+        // was at 4.2 m in sector 35 a column ago (it crossed the wrap): closing at 4 m/s, -2/3.
+        // Sector 10 now 3.0 m, a column ago 3.1 m in sector 10 itself and 2.9 m in sector 12
+        // (two sectors away: not counted): closing at 2 m/s. Sector 20 now 5 m, free around a
+        // column ago: no rate.
+        let r = RangeRate { lag: 1, neighbours: 1, ..RangeRate::default() };
+        let d = Device::flex();
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let at = |s: usize, a: usize| s * OBS_MAP_COLS + a;
+        m[at(0, 0)] = 0.40;
+        m[at(35, 1)] = 0.42;
+        m[at(10, 0)] = 0.30;
+        m[at(10, 1)] = 0.31;
+        m[at(12, 1)] = 0.29;
+        m[at(20, 0)] = 0.5;
+        let map = Tensor::<4>::from_data(TensorData::new(m, [1, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), &d);
+        let v = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &d);
+        let rate = range_rate_channel(map.clone(), v.clone(), &r).into_data().try_into_vec::<f32>().unwrap();
+        assert!((rate[at(0, 0)] + 4.0 / 6.0).abs() < 1e-4, "{}", rate[at(0, 0)]);
+        assert!((rate[at(10, 0)] + 2.0 / 6.0).abs() < 1e-4, "{}", rate[at(10, 0)]);
+        assert_eq!(rate[at(20, 0)], 0.0);
+        // Sector 11 now is free: no rate, although its neighbours have older returns.
+        assert_eq!(rate[at(11, 0)], 0.0);
+        // Without neighbours sector 0 has nothing to difference.
+        let alone = range_rate_channel(map, v, &RangeRate { lag: 1, ..RangeRate::default() })
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        assert_eq!(alone[at(0, 0)], 0.0);
+        assert!((alone[at(10, 0)] + 2.0 / 6.0).abs() < 1e-4);
     }
 
     #[test]

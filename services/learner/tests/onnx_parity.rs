@@ -110,7 +110,8 @@ fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
             pool,
             map_skip,
             actor_gain: 1.0,
-            range_rate: Some(RangeRate { lag: 2 + k, ..RangeRate::default() }),
+            // The last variant takes the older range from the nearest of 3 sectors.
+            range_rate: Some(RangeRate { lag: 2 + k, neighbours: k / 2, ..RangeRate::default() }),
             ..NetConfig::preset(Preset::Tiny)
         };
         let net = PolicyNet::new(&cfg, 6.0, 31 + k as u64, &dev).expect("net");
