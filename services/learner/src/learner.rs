@@ -130,11 +130,20 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     let adds_critic = theirs.net.privileged_critic.is_empty() && !cfg.net.privileged_critic.is_empty();
     // Initialisation-only keys may differ: the weights come from the checkpoint, and a different
     // `init_log_std` resets the learned log-std to it (less exploration noise for a fine-tune).
-    // It may add the range-rate channel: the new input channel's weights start at zero.
+    // It may add the range-rate channel: the new input channel's weights start at zero. It may
+    // change how the channel is read (`lag`, `neighbours`): the channel keeps its shape and its
+    // unit (a radial speed over 6 m/s), so the weights keep their meaning.
     let adds_rate = theirs.net.range_rate.is_none() && cfg.net.range_rate.is_some();
+    let rereads_rate = match (&theirs.net.range_rate, &cfg.net.range_rate) {
+        (Some(a), Some(b)) => a != b && a.column_s == b.column_s && a.d_max == b.d_max,
+        _ => false,
+    };
+    if rereads_rate {
+        tracing::info!(from = ?theirs.net.range_rate, to = ?cfg.net.range_rate, "the range-rate channel is read anew");
+    }
     let comparable = crate::NetConfig {
         privileged_critic: cfg.net.privileged_critic.clone(),
-        range_rate: if adds_rate { cfg.net.range_rate } else { theirs.net.range_rate },
+        range_rate: if adds_rate || rereads_rate { cfg.net.range_rate } else { theirs.net.range_rate },
         init_log_std: cfg.net.init_log_std,
         actor_gain: cfg.net.actor_gain,
         ..theirs.net.clone()
@@ -901,6 +910,20 @@ mod tests {
         let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-5);
         assert!(close(&a.accel_mean, &b.accel_mean) && close(&a.value, &b.value), "{a:?} {b:?}");
         assert!(a.accel_mean.iter().any(|v| v.abs() > 1e-4), "the outputs are not all zero: {a:?}");
+
+        // A widened checkpoint may start a run that reads the channel anew (lag, neighbours):
+        // the same weights.
+        let mut widened = widened;
+        widened.checkpoint(1.0).unwrap();
+        let mut reread = fresh.clone();
+        reread.net.range_rate = Some(crate::config::RangeRate { lag: 1, neighbours: 1, ..Default::default() });
+        reread.run.init_from = Some(widened.run.checkpoint().display().to_string());
+        let r = Learner::prepare(options(&tmp.join("j"), reread.clone())).unwrap();
+        assert_eq!(r.trainer.params, widened.trainer.params);
+        // ... but not with another column period or d_max (the channel's unit would change).
+        reread.net.range_rate = Some(crate::config::RangeRate { d_max: 8.0, ..Default::default() });
+        let e = Learner::prepare(options(&tmp.join("k"), reread)).unwrap_err();
+        assert!(e.to_string().contains("network differs") || e.to_string().contains("d_max"), "{e}");
 
         // Rates of another column period than the simulator's are refused.
         let mut slow = fresh.clone();
