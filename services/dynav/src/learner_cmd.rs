@@ -116,6 +116,7 @@ pub fn probe(
     samples: usize,
     epochs: usize,
     scenario: u8,
+    probes: &[dynav_learner::probe::Probe],
 ) -> Result<()> {
     use dynav_learner::probe::{self, Probe};
     if !(1..=5).contains(&scenario) {
@@ -179,13 +180,39 @@ pub fn probe(
                 ..NetConfig::preset(p)
             };
             eprintln!("probe: {p} {v:?} ...");
-            let scores = [Probe::Nearest, Probe::Blocked, Probe::Contact, Probe::Velocity]
-                .map(|probe| probe::run(&cfg, probe, &train, &test, epochs, 5));
-            let [a, b, c, d] = scores;
-            let (a, b, c, d) = (a?, b?, c?, d?);
+            let score = |probe: Probe| -> Result<Option<probe::ProbeScore>> {
+                Ok(if probes.contains(&probe) {
+                    Some(probe::run(&cfg, probe, &train, &test, epochs, 5)?)
+                } else {
+                    None
+                })
+            };
+            let (a, b, c, d) =
+                (score(Probe::Nearest)?, score(Probe::Blocked)?, score(Probe::Contact)?, score(Probe::Velocity)?);
+            let skipped = |w: usize| format!("{:<w$}", "-");
+            let nearest = a.map_or(skipped(30), |a| {
+                format!("{:>4.2} ({:>4.2}) m  {:>5.1} deg", a.range_mae_m, a.range_mae_baseline_m, a.bearing_error_deg)
+            });
+            let blocked = b.map_or(skipped(16), |b| {
+                format!("{:>5.1} ({:>4.1}) %", b.blocked_accuracy * 100.0, b.blocked_baseline * 100.0)
+            });
+            let contact =
+                c.map_or(skipped(15), |c| format!("{:>4.2} ({:>4.2}) s", c.contact_mae_s, c.contact_mae_baseline_s));
+            let velocity = d.map_or(skipped(52), |d| {
+                format!(
+                    "{:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s",
+                    d.velocity_error_ms,
+                    d.velocity_error_baseline_ms,
+                    d.velocity_error_moving_ms,
+                    d.moving_speed_ms,
+                    d.radial_error_moving_ms,
+                    d.moving_radial_ms
+                )
+            });
+            let rates: Vec<f32> = [a, b, c, d].iter().flatten().map(|s| s.samples_per_s).collect();
             let lower = |x: String| x.to_lowercase();
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<12}  {:>4.2} ({:>4.2}) m  {:>5.1} deg  {:>5.1} ({:>4.1}) %   {:>4.2} ({:>4.2}) s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<12}  {nearest}  {blocked}   {contact}  {velocity}  {:>7.0}",
                 p.name(),
                 lower(format!("{:?}", v.map_input)),
                 lower(format!("{:?}", v.sector_padding)),
@@ -193,20 +220,7 @@ pub fn probe(
                 lower(format!("{:?}", v.frame)),
                 lower(format!("{:?}", v.pool)),
                 v.range_rate.map_or("no".to_string(), |(lag, nb)| format!("{lag}/{nb}")),
-                a.range_mae_m,
-                a.range_mae_baseline_m,
-                a.bearing_error_deg,
-                b.blocked_accuracy * 100.0,
-                b.blocked_baseline * 100.0,
-                c.contact_mae_s,
-                c.contact_mae_baseline_s,
-                d.velocity_error_ms,
-                d.velocity_error_baseline_ms,
-                d.velocity_error_moving_ms,
-                d.moving_speed_ms,
-                d.radial_error_moving_ms,
-                d.moving_radial_ms,
-                (a.samples_per_s + b.samples_per_s + c.samples_per_s + d.samples_per_s) / 4.0
+                rates.iter().sum::<f32>() / rates.len().max(1) as f32
             );
         }
     }

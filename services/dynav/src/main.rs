@@ -121,6 +121,10 @@ enum BenchWhat {
         /// Only the variants that read this frame (`world` or `goal`); default: all.
         #[arg(long, value_parser = ["world", "goal"])]
         frame: Option<String>,
+        /// The probes to train, comma-separated (`nearest`, `blocked`, `contact`, `velocity`);
+        /// default: all four. The others print "-".
+        #[arg(long, value_delimiter = ',', value_parser = ["nearest", "blocked", "contact", "velocity"])]
+        probes: Vec<String>,
         /// Simulator config (TOML); default: the embedded one.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -225,14 +229,21 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
-        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, config } } => {
+        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, probes, config } } => {
+            use dynav_learner::probe::Probe;
+            let all = [Probe::Nearest, Probe::Blocked, Probe::Contact, Probe::Velocity];
+            let probes: Vec<Probe> = if probes.is_empty() {
+                all.to_vec()
+            } else {
+                all.into_iter().filter(|p| probes.iter().any(|q| q.eq_ignore_ascii_case(&format!("{p:?}")))).collect()
+            };
             let sim = load_config(&config)?;
             let presets = presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
             let variants: Vec<_> = learner_cmd::probe_variants()
                 .into_iter()
                 .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.frame).eq_ignore_ascii_case(f)))
                 .collect();
-            learner_cmd::probe(&sim, &presets, &variants, samples, epochs, scenario)
+            learner_cmd::probe(&sim, &presets, &variants, samples, epochs, scenario, &probes)
         }
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),

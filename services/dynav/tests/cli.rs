@@ -305,4 +305,16 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
         }
         assert!(!r.contains("NaN") && !r.contains("inf"), "{r}");
     }
+    // One probe only: the others are skipped and print "-".
+    let out = dynav()
+        .args(["bench", "probe", "--samples", "256", "--epochs", "1", "--frame", "goal", "--probes", "velocity"])
+        .output()
+        .expect("run dynav bench probe --probes velocity");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    for r in stdout.lines().filter(|l| l.starts_with("tiny ")) {
+        assert!(r.contains(" m/s ") && !r.contains(" deg ") && !r.contains(" % ") && r.contains(" - "), "{r}");
+    }
+    let out = dynav().args(["bench", "probe", "--probes", "speed"]).output().expect("run");
+    assert!(!out.status.success(), "an unknown probe is refused");
 }
