@@ -147,10 +147,10 @@ pub fn probe(
         probe::BLOCKED_RANGE_M,
         share(&test.obstacle_near),
     );
-    for lag in [1, probe::HAND_LAG, 6] {
-        let h = probe::hand_radial_error(&test, lag, rate((1, 0)).d_max, rate((1, 0)).column_s);
+    for (lag, nb) in [(1, 0), (1, 1), (probe::HAND_LAG, 0), (probe::HAND_LAG, 1), (6, 1)] {
+        let h = probe::hand_radial_error(&test, lag, nb, rate((1, 0)).d_max, rate((1, 0)).column_s);
         outln!(
-            "hand-written reader (the nearest sector's range rate over {lag} column(s), own motion out): the moving ones' \
+            "hand-written reader (the range-rate channel at lag {lag}, {nb} neighbour(s), in the nearest sector): the moving ones' \
              radial speed within {:.2} m/s (answering 0: {:.2} m/s), {:.0} % of them within 0.5 m/s; static ones read \
              {:.2} m/s",
             h.mae_ms,

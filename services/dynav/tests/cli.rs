@@ -297,7 +297,7 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
     assert_eq!(rows.len(), 6, "the six goal-frame variants: {stdout}");
     assert!(rows.iter().any(|r| r.contains(" 3/0 ")), "the range-rate variant: {stdout}");
     assert!(rows.iter().any(|r| r.contains(" 1/1 ")), "the range-rate variant with neighbours: {stdout}");
-    assert_eq!(stdout.matches("hand-written reader").count(), 3, "{stdout}");
+    assert_eq!(stdout.matches("hand-written reader").count(), 5, "{stdout}");
     for r in rows {
         // range, bearing, blocked, contact, velocity, moving velocity: all measured, all finite.
         for unit in [" m ", " deg ", " % ", " s ", " m/s "] {

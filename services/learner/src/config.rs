@@ -80,12 +80,13 @@ pub enum MapInput {
 /// ```
 ///
 /// where both `D[s, a]` and `D[s, a + lag]` are returns (below 1), and 0 elsewhere (free at
-/// either end, and the oldest `lag` columns). With `neighbours = k > 0` the older range is the
-/// nearest of sectors `s - k ..= s + k` (around the wrap), `min_j D[j, a + lag]`: an obstacle
-/// that moved sideways by less than `k` sectors is still the one differenced, where one
-/// sector alone would difference it against the free space or the background behind it (the
-/// probes' hand-written reader: with 1 neighbour and lag 1 it reads moving obstacles' radial
-/// speed within 0.94 m/s, against 3.19 m/s with lag 3 and no neighbour). A static obstacle gives ~0 whatever the drone
+/// either end, and the oldest `lag` columns). With `neighbours = k > 0` the older range is,
+/// of the returns `D[j, a + lag]` of sectors `j = s - k ..= s + k` (around the wrap), the one
+/// closest to `D[s, a]` (the sector itself first, then -1, +1, -2, +2, ...; 0 where all are
+/// free): an obstacle that moved sideways by up to `k` sectors is still the one differenced,
+/// where its own sector alone would difference it against the free space or the background
+/// behind it. A still scene still reads 0 everywhere, a slanted wall included, since each
+/// sector's own older range is then the closest. A static obstacle gives ~0 whatever the drone
 /// does (its range shrinks at `v . u_s`), an obstacle coming at the drone a negative rate of its
 /// own radial speed. The observation-only planner reads the same quantity; the network would
 /// otherwise have to learn the ego-motion correction, a product of its velocity input with
@@ -108,6 +109,16 @@ pub struct RangeRate {
 
 fn is_zero(n: &usize) -> bool {
     *n == 0
+}
+
+impl RangeRate {
+    /// Whether `other` reads rates in the same unit: the same column period and `d_max`, to
+    /// the 0.1 % the learner allows against the sim config. A checkpoint's channel may then be
+    /// read anew with another `lag` or `neighbours` (`[run] init_from`).
+    pub fn same_unit(&self, other: &RangeRate) -> bool {
+        let close = |a: f32, b: f32| (a - b).abs() <= 1e-3 * b.abs();
+        close(self.column_s, other.column_s) && close(self.d_max, other.d_max)
+    }
 }
 
 impl Default for RangeRate {
@@ -565,6 +576,12 @@ mod tests {
         assert!(
             NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, neighbours = 5 }").is_err()
         );
+        // Another lag or neighbours keeps the unit; another column period or d_max does not.
+        let base = RangeRate::default();
+        assert!(base.same_unit(&RangeRate { lag: 1, neighbours: 2, ..base }));
+        assert!(base.same_unit(&RangeRate { column_s: 1.0 / 20.0, ..base }));
+        assert!(!base.same_unit(&RangeRate { column_s: 0.1, ..base }));
+        assert!(!base.same_unit(&RangeRate { d_max: 8.0, ..base }));
         assert_eq!((rate.label(), rate.input_channels(), NetConfig::default().input_channels()), ("tiny", 2, 1));
         assert!(!toml::to_string(&goal).unwrap().contains("range_rate"), "off is not written");
         assert!(NetConfig::from_toml("range_rate = { lag = 36, column_s = 0.05, d_max = 10.0 }").is_err());

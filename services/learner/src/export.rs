@@ -355,33 +355,74 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
         (g.init_i64("rate.newer.starts", vec![0]), g.init_i64("rate.newer.ends", vec![cols - lag]));
     let (older_s, older_e) = (g.init_i64("rate.older.starts", vec![lag]), g.init_i64("rate.older.ends", vec![cols]));
     let newer = g.op("Slice", "rate.newer", &[map, &newer_s, &newer_e, &time], "rate.newer.out", vec![]);
-    let mut older = g.op("Slice", "rate.older", &[map, &older_s, &older_e, &time], "rate.older.out", vec![]);
-    let k = r.neighbours.min(OBS_MAP_ROWS / 2) as i64;
-    if k > 0 {
-        // The nearest of sectors s - k ..= s + k, around the wrap (as net::range_rate_channel).
+    let older = g.op("Slice", "rate.older", &[map, &older_s, &older_e, &time], "rate.older.out", vec![]);
+    let one = g.init("rate.one", &[1], vec![1.0]);
+    let newer_seen = g.op("Less", "rate.newer.seen", &[&newer, &one], "rate.newer.seen.out", vec![]);
+    let kn = r.neighbours.min(OBS_MAP_ROWS / 2) as i64;
+    let (diff, older_seen) = if kn == 0 {
+        let diff = g.op("Sub", "rate.diff", &[&newer, &older], "rate.diff.out", vec![]);
+        let seen = g.op("Less", "rate.older.seen", &[&older, &one], "rate.older.seen.out", vec![]);
+        (diff, seen)
+    } else {
+        // As net::range_rate_channel: of the older returns in sectors s - k ..= s + k, the one
+        // closest to the newer range, tried in the same order (Less keeps the first on a tie).
         let rows = OBS_MAP_ROWS as i64;
         let sectors = g.init_i64("rate.sector.axes", vec![2]);
         let (top_s, top_e) =
-            (g.init_i64("rate.wrap.top.starts", vec![rows - k]), g.init_i64("rate.wrap.top.ends", vec![rows]));
+            (g.init_i64("rate.wrap.top.starts", vec![rows - kn]), g.init_i64("rate.wrap.top.ends", vec![rows]));
         let (bot_s, bot_e) =
-            (g.init_i64("rate.wrap.bottom.starts", vec![0]), g.init_i64("rate.wrap.bottom.ends", vec![k]));
+            (g.init_i64("rate.wrap.bottom.starts", vec![0]), g.init_i64("rate.wrap.bottom.ends", vec![kn]));
         let top = g.op("Slice", "rate.wrap.top", &[&older, &top_s, &top_e, &sectors], "rate.wrap.top.out", vec![]);
         let bottom =
             g.op("Slice", "rate.wrap.bottom", &[&older, &bot_s, &bot_e, &sectors], "rate.wrap.bottom.out", vec![]);
         let wrapped = g.op("Concat", "rate.wrap", &[&top, &older, &bottom], "rate.wrap.out", vec![int("axis", 2)]);
-        let mut shifted = Vec::new();
-        for j in 0..=2 * k {
-            let (s, e) = (
-                g.init_i64(&format!("rate.shift{j}.starts"), vec![j]),
-                g.init_i64(&format!("rate.shift{j}.ends"), vec![j + rows]),
+        let away = g.init("rate.free_away", &[1], vec![crate::net::FREE_AWAY]);
+        let candidate = |g: &mut Graph, offset: isize| {
+            let j = kn + offset as i64;
+            let name = format!("rate.n{j}");
+            let (s, e) =
+                (g.init_i64(&format!("{name}.starts"), vec![j]), g.init_i64(&format!("{name}.ends"), vec![j + rows]));
+            let cand = g.op("Slice", &name, &[&wrapped, &s, &e, &sectors], &format!("{name}.out"), vec![]);
+            let near = g.op("Less", &format!("{name}.seen"), &[&cand, &one], &format!("{name}.seen.out"), vec![]);
+            let free = g.op("Not", &format!("{name}.free"), &[&near], &format!("{name}.free.out"), vec![]);
+            let free = g.op(
+                "Cast",
+                &format!("{name}.free.cast"),
+                &[&free],
+                &format!("{name}.free.cast.out"),
+                vec![int("to", DataType::FLOAT as i64)],
             );
-            let name = format!("rate.shift{j}");
-            shifted.push(g.op("Slice", &name, &[&wrapped, &s, &e, &sectors], &format!("{name}.out"), vec![]));
+            let pushed = g.op("Mul", &format!("{name}.away"), &[&free, &away], &format!("{name}.away.out"), vec![]);
+            let cand = g.op("Add", &format!("{name}.eff"), &[&cand, &pushed], &format!("{name}.eff.out"), vec![]);
+            let d = g.op("Sub", &format!("{name}.diff"), &[&newer, &cand], &format!("{name}.diff.out"), vec![]);
+            let a = g.op("Abs", &format!("{name}.abs"), &[&d], &format!("{name}.abs.out"), vec![]);
+            (d, a)
+        };
+        let (mut best, mut best_abs) = candidate(g, 0);
+        for offset in crate::net::neighbour_offsets(kn as usize) {
+            let (d, a) = candidate(g, offset);
+            let j = kn + offset as i64;
+            let closer =
+                g.op("Less", &format!("rate.n{j}.closer"), &[&a, &best_abs], &format!("rate.n{j}.closer.out"), vec![]);
+            best = g.op(
+                "Where",
+                &format!("rate.n{j}.best"),
+                &[&closer, &d, &best],
+                &format!("rate.n{j}.best.out"),
+                vec![],
+            );
+            best_abs = g.op(
+                "Where",
+                &format!("rate.n{j}.best_abs"),
+                &[&closer, &a, &best_abs],
+                &format!("rate.n{j}.best_abs.out"),
+                vec![],
+            );
         }
-        let refs: Vec<&str> = shifted.iter().map(String::as_str).collect();
-        older = g.op("Min", "rate.older.nearest", &refs, "rate.older.nearest.out", vec![]);
-    }
-    let diff = g.op("Sub", "rate.diff", &[&newer, &older], "rate.diff.out", vec![]);
+        let two = g.init("rate.two", &[1], vec![2.0]);
+        let seen = g.op("Less", "rate.older.seen", &[&best_abs, &two], "rate.older.seen.out", vec![]);
+        (best, seen)
+    };
     let k = g.init("rate.per_second", &[1], vec![r.d_max / (r.lag as f32 * r.column_s)]);
     let speed = g.op("Mul", "rate.speed", &[&diff, &k], "rate.speed.out", vec![]);
     let (v_s, v_e, v_axes) =
@@ -396,9 +437,6 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
     let rate = g.op("Div", "rate.scale", &[&rate, &scale], "rate.scale.out", vec![]);
     let (lo, hi) = (g.init("rate.min", &[], vec![-1.0]), g.init("rate.max", &[], vec![1.0]));
     let rate = g.op("Clip", "rate.clip", &[&rate, &lo, &hi], "rate.clip.out", vec![]);
-    let one = g.init("rate.one", &[1], vec![1.0]);
-    let newer_seen = g.op("Less", "rate.newer.seen", &[&newer, &one], "rate.newer.seen.out", vec![]);
-    let older_seen = g.op("Less", "rate.older.seen", &[&older, &one], "rate.older.seen.out", vec![]);
     let seen = g.op("And", "rate.seen", &[&newer_seen, &older_seen], "rate.seen.out", vec![]);
     let seen = g.op("Cast", "rate.seen.cast", &[&seen], "rate.seen.cast.out", vec![int("to", DataType::FLOAT as i64)]);
     let rate = g.op("Mul", "rate.masked", &[&rate, &seen], "rate.masked.out", vec![]);

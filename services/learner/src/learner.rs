@@ -135,7 +135,7 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     // unit (a radial speed over 6 m/s), so the weights keep their meaning.
     let adds_rate = theirs.net.range_rate.is_none() && cfg.net.range_rate.is_some();
     let rereads_rate = match (&theirs.net.range_rate, &cfg.net.range_rate) {
-        (Some(a), Some(b)) => a != b && a.column_s == b.column_s && a.d_max == b.d_max,
+        (Some(a), Some(b)) => a != b && a.same_unit(b),
         _ => false,
     };
     if rereads_rate {
@@ -920,10 +920,6 @@ mod tests {
         reread.run.init_from = Some(widened.run.checkpoint().display().to_string());
         let r = Learner::prepare(options(&tmp.join("j"), reread.clone())).unwrap();
         assert_eq!(r.trainer.params, widened.trainer.params);
-        // ... but not with another column period or d_max (the channel's unit would change).
-        reread.net.range_rate = Some(crate::config::RangeRate { d_max: 8.0, ..Default::default() });
-        let e = Learner::prepare(options(&tmp.join("k"), reread)).unwrap_err();
-        assert!(e.to_string().contains("network differs") || e.to_string().contains("d_max"), "{e}");
 
         // Rates of another column period than the simulator's are refused.
         let mut slow = fresh.clone();

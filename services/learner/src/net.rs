@@ -338,6 +338,16 @@ impl GoalFrame {
     }
 }
 
+/// How far a free cell counts from any range when the range-rate channel picks a neighbour's
+/// older return (map units; a real difference is at most 1).
+pub const FREE_AWAY: f32 = 1000.0;
+
+/// The sector offsets the range-rate channel tries after the sector itself, in order: -1, +1,
+/// -2, +2, ... up to `k`.
+pub fn neighbour_offsets(k: usize) -> Vec<isize> {
+    (1..=k as isize).flat_map(|o| [-o, o]).collect()
+}
+
 /// The range-rate channel `[N, 1, 36, 36]` of a distance map `[N, 1, 36, 36]` and the drone's
 /// velocity `[N, 2]` (m/s), both in the same frame (see [`RangeRate`] for the formula).
 pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) -> Tensor<4> {
@@ -345,32 +355,46 @@ pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) ->
     let [n, c, rows, cols] = map.dims();
     let lag = r.lag.min(cols);
     let newer = map.clone().slice([0..n, 0..c, 0..rows, 0..cols - lag]);
-    let mut older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
+    let older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
     let k = r.neighbours.min(rows / 2);
-    if k > 0 {
-        // The nearest of sectors s - k ..= s + k, around the wrap.
+    let (diff, seen) = if k == 0 {
+        let seen = newer.clone().lower_elem(1.0).float() * older.clone().lower_elem(1.0).float();
+        (newer - older, seen)
+    } else {
+        // Of the older returns in sectors s - k ..= s + k (around the wrap), the one whose range
+        // is closest to the newer one: the sector itself first, then -1, +1, -2, +2, ... (the
+        // first wins a tie). A free cell counts as 1000 map units away, so it is never taken
+        // while any of them holds a return.
         let w = older.dims()[3];
         let wrapped = Tensor::cat(
             vec![
                 older.clone().slice([0..n, 0..c, rows - k..rows, 0..w]),
                 older.clone(),
-                older.clone().slice([0..n, 0..c, 0..k, 0..w]),
+                older.slice([0..n, 0..c, 0..k, 0..w]),
             ],
             2,
         );
-        for j in 0..=2 * k {
-            if j != k {
-                older = older.min_pair(wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..w]));
-            }
+        let candidate = |offset: isize| {
+            let j = (k as isize + offset) as usize;
+            let cand = wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..w]);
+            let cand = cand.clone() + cand.greater_equal_elem(1.0).float().mul_scalar(FREE_AWAY);
+            let d = newer.clone() - cand;
+            (d.clone(), d.abs())
+        };
+        let (mut best, mut best_abs) = candidate(0);
+        for offset in neighbour_offsets(k) {
+            let (d, a) = candidate(offset);
+            let closer = a.clone().lower(best_abs.clone());
+            best = best.mask_where(closer.clone(), d);
+            best_abs = best_abs.mask_where(closer, a);
         }
-    }
-    let seen = newer.clone().lower_elem(1.0).float() * older.clone().lower_elem(1.0).float();
+        let seen = newer.lower_elem(1.0).float() * best_abs.lower_elem(2.0).float();
+        (best, seen)
+    };
     let centres = Tensor::<2>::from_data(TensorData::new(sector_centres(), [2, rows]), &device);
     let own = velocity.matmul(centres).reshape([n, 1, rows, 1]);
-    let rate = ((newer - older).mul_scalar(r.d_max / (lag as f32 * r.column_s)) + own)
-        .div_scalar(VELOCITY_SCALE)
-        .clamp(-1.0, 1.0)
-        * seen;
+    let rate =
+        (diff.mul_scalar(r.d_max / (lag as f32 * r.column_s)) + own).div_scalar(VELOCITY_SCALE).clamp(-1.0, 1.0) * seen;
     Tensor::cat(vec![rate, Tensor::<4>::zeros([n, c, rows, lag], &device)], 3)
 }
 
@@ -711,12 +735,12 @@ mod tests {
     }
 
     #[test]
-    fn with_neighbours_the_older_range_is_the_nearest_of_the_adjacent_sectors() {
+    fn with_neighbours_the_older_return_is_the_adjacent_one_closest_in_range() {
         // lag 1 (0.05 s), 1 neighbour, the drone still. An obstacle at 4.0 m in sector 0 now
-        // was at 4.2 m in sector 35 a column ago (it crossed the wrap): closing at 4 m/s, -2/3.
-        // Sector 10 now 3.0 m, a column ago 3.1 m in sector 10 itself and 2.9 m in sector 12
-        // (two sectors away: not counted): closing at 2 m/s. Sector 20 now 5 m, free around a
-        // column ago: no rate.
+        // was at 4.2 m in sector 35 a column ago (it crossed the wrap; sectors 0 and 1 were
+        // free): closing at 4 m/s, -2/3. Sector 10 now 3.0 m, a column ago 3.1 m in sector 10
+        // itself and 2.9 m in sector 12 (two sectors away: not tried): closing at 2 m/s.
+        // Sector 20 now 5 m, free around it a column ago: no rate.
         let r = RangeRate { lag: 1, neighbours: 1, ..RangeRate::default() };
         let d = Device::flex();
         let mut m = vec![1.0f32; OBS_MAP_LEN];
@@ -742,6 +766,35 @@ mod tests {
             .unwrap();
         assert_eq!(alone[at(0, 0)], 0.0);
         assert!((alone[at(10, 0)] + 2.0 / 6.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn with_neighbours_a_still_slanted_wall_has_no_rate_and_a_crossing_obstacle_keeps_its_own() {
+        // The drone still, lag 1, 2 neighbours. A wall seen at an angle across sectors 20-25
+        // (ranges 3.0 ... 5.0 m, the same in every column): every sector differences itself
+        // (0), not its nearer neighbour. Sector 5: 4.0 m now; a column ago its own cell saw the
+        // background at 6 m and sector 4 saw the obstacle at 4.1 m: 2 m/s closing.
+        let r = RangeRate { lag: 1, neighbours: 2, ..RangeRate::default() };
+        let d = Device::flex();
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let at = |s: usize, a: usize| s * OBS_MAP_COLS + a;
+        for (i, range) in [0.30f32, 0.32, 0.36, 0.40, 0.45, 0.50].into_iter().enumerate() {
+            for a in 0..OBS_MAP_COLS {
+                m[at(20 + i, a)] = range;
+            }
+        }
+        m[at(5, 0)] = 0.40;
+        m[at(5, 1)] = 0.60;
+        m[at(4, 1)] = 0.41;
+        let map = Tensor::<4>::from_data(TensorData::new(m, [1, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), &d);
+        let v = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &d);
+        let rate = range_rate_channel(map, v, &r).into_data().try_into_vec::<f32>().unwrap();
+        for s in 20..26 {
+            for a in 0..OBS_MAP_COLS - 1 {
+                assert!(rate[at(s, a)].abs() < 1e-6, "sector {s} column {a}: {}", rate[at(s, a)]);
+            }
+        }
+        assert!((rate[at(5, 0)] + 2.0 / 6.0).abs() < 1e-4, "{}", rate[at(5, 0)]);
     }
 
     #[test]

@@ -125,28 +125,34 @@ pub const HAND_LAG: usize = 3;
 
 /// A hand-written reader of the nearest obstacle's radial speed (m/s, positive away): in the
 /// newest column's nearest sector `s`, the range rate over `lag` columns `column_s` apart, with
-/// the drone's own motion along the sector's centre taken out and clamped to ±6 m/s, as the
-/// range-rate channel computes it; but the older range is the nearest of sectors `s - 1 ..= s +
-/// 1`, so that an obstacle that moved by less than a sector is still the one differenced (the
-/// channel differences each sector with itself). 0 where either range is free.
-pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: usize) -> f32 {
+/// the drone's own motion along the sector's centre taken out and clamped to ±6 m/s: the
+/// range-rate channel's formula (`[net] range_rate`) with its `neighbours` rule (the older
+/// return of sectors `s - neighbours ..= s + neighbours` closest to the newer range). 0 where
+/// the older ranges are all free.
+pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: usize, neighbours: usize) -> f32 {
     let lag = lag.clamp(1, OBS_MAP_COLS - 1);
     let (s, newest) =
         (0..OBS_MAP_ROWS)
             .map(|s| (s, map[s * OBS_MAP_COLS]))
             .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
-    let older = [OBS_MAP_ROWS - 1, 0, 1]
-        .iter()
-        .map(|&k| map[((s + k) % OBS_MAP_ROWS) * OBS_MAP_COLS + lag])
-        .fold(f32::INFINITY, f32::min);
-    if newest >= 1.0 || older >= 1.0 {
+    if newest >= 1.0 {
         return 0.0;
     }
+    let k = neighbours.min(OBS_MAP_ROWS / 2) as isize;
+    let offsets = std::iter::once(0).chain((1..=k).flat_map(|o| [-o, o]));
+    let older = offsets
+        .map(|o| map[(s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize * OBS_MAP_COLS + lag])
+        .filter(|&r| r < 1.0)
+        .fold(None, |best: Option<f32>, r| match best {
+            Some(b) if (newest - b).abs() <= (newest - r).abs() => Some(b),
+            _ => Some(r),
+        });
+    let Some(older) = older else { return 0.0 };
     let th = (s as f32 + 0.5) * TAU / OBS_MAP_ROWS as f32;
     ((newest - older) * d_max / (lag as f32 * column_s) + vel[0] * th.cos() + vel[1] * th.sin()).clamp(-6.0, 6.0)
 }
 
-/// How well [`hand_radial`] at `lag` reads the radial speed of the moving nearest obstacles of
+/// How well [`hand_radial`] at `lag` and `neighbours` reads the radial speed of the moving nearest obstacles of
 /// `d` (speed above 0.1 m/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandScore {
@@ -160,15 +166,16 @@ pub struct HandScore {
     pub static_mae_ms: f32,
 }
 
-/// Scores [`hand_radial`] at `lag` on `d`, recorded with `d_max` and `column_s`.
-pub fn hand_radial_error(d: &ProbeData, lag: usize, d_max: f32, column_s: f32) -> HandScore {
+/// Scores [`hand_radial`] at `lag` and `neighbours` on `d`, recorded with `d_max` and
+/// `column_s`.
+pub fn hand_radial_error(d: &ProbeData, lag: usize, neighbours: usize, d_max: f32, column_s: f32) -> HandScore {
     let moving: Vec<usize> =
         (0..d.len()).filter(|&i| d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]) > 0.1).collect();
     let n = moving.len().max(1) as f32;
     let read = |i: usize| {
         let map = &d.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN];
         let vel = [d.states[i * STATE_LEN], d.states[i * STATE_LEN + 1]];
-        hand_radial(map, vel, d_max, column_s, lag)
+        hand_radial(map, vel, d_max, column_s, lag, neighbours)
     };
     let errors: Vec<f32> = moving.iter().map(|&i| (read(i) - d.obstacle_radial[i]).abs()).collect();
     let still: Vec<f32> = (0..d.len())
@@ -194,8 +201,8 @@ pub struct NearestMotion {
 }
 
 /// The motion of the obstacle whose surface is nearest to the drone at `pos` (static or
-/// dynamic, at the flight height), or `None` when no obstacle surface is within `d_max`. Walls
-/// do not count.
+/// dynamic, at the flight height; the arena's walls count as static ones, as they do in the
+/// map), or `None` when no surface is within `d_max`.
 pub fn nearest_obstacle_motion(world: &World, pos: [f32; 3], d_max: f32) -> Option<NearestMotion> {
     let p = [pos[0], pos[1]];
     let mut best = (world.static_distance(p), NearestMotion { vel: [0.0, 0.0], radial: 0.0 });
@@ -512,6 +519,12 @@ mod tests {
         use dynav_sim::world::StaticShape;
         let mut w = World::new(40.0);
         assert_eq!(nearest_obstacle_motion(&w, [0.0, 0.0, 1.5], 10.0), None, "only walls, 20 m away");
+        let wall = NearestMotion { vel: [0.0, 0.0], radial: 0.0 };
+        assert_eq!(
+            nearest_obstacle_motion(&w, [0.0, 17.0, 1.5], 10.0),
+            Some(wall),
+            "a wall 3 m away is a still surface"
+        );
         // A static cylinder whose surface is 3 m away, a ball 4.5 m away moving at (1, -2).
         w.add_static(StaticShape::Cylinder { r: 0.5 }, [3.5, 0.0], 0.0, 3.0);
         w.add_dynamic([0.0, 5.0], 1.5, [1.0, -2.0], 0.5);
@@ -532,28 +545,34 @@ mod tests {
     #[test]
     fn hand_radial_by_hand() {
         let mut m = vec![1.0f32; OBS_MAP_LEN];
-        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG), 0.0, "nothing in range");
+        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 1), 0.0, "nothing in range");
         // Sector 0 (centre 5 deg): 4.0 m now, 4.6 m three columns (0.15 s) ago: closing at
         // 4 m/s. The drone flies along +x at 3 m/s, 2.989 m/s of it towards the sector: the
         // obstacle itself comes at 1.011 m/s.
         m[0] = 0.40;
         m[HAND_LAG] = 0.46;
         let want = -4.0 + 3.0 * 5f32.to_radians().cos();
-        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG) - want).abs() < 1e-4);
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 0) - want).abs() < 1e-4);
         // Over one column (4.2 m 0.05 s ago) the same: 4 m/s closing.
         m[1] = 0.42;
-        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, 1) - want).abs() < 1e-4);
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, 1, 0) - want).abs() < 1e-4);
         // Clamped at 6 m/s, as the channel.
-        assert_eq!(hand_radial(&m, [0.0, 0.0], 10.0, 0.005, 1), -6.0);
+        assert_eq!(hand_radial(&m, [0.0, 0.0], 10.0, 0.005, 1, 0), -6.0);
+        // A neighbour with a nearer older return does not replace the sector's own, closer one.
+        m[35 * OBS_MAP_COLS + HAND_LAG] = 0.30;
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 1) - want).abs() < 1e-4);
+        m[35 * OBS_MAP_COLS + HAND_LAG] = 1.0;
         // Three columns ago the obstacle was in the neighbouring sector 35 (across the wrap):
-        // still the one differenced.
+        // with 1 neighbour still the one differenced, without none is.
         m[HAND_LAG] = 1.0;
         m[35 * OBS_MAP_COLS + HAND_LAG] = 0.46;
-        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG) - want).abs() < 1e-4);
-        // Two sectors away it is not: the older range is free, no rate.
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 1) - want).abs() < 1e-4);
+        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 0), 0.0);
+        // Two sectors away only 2 neighbours reach it.
         m[35 * OBS_MAP_COLS + HAND_LAG] = 1.0;
         m[34 * OBS_MAP_COLS + HAND_LAG] = 0.46;
-        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG), 0.0);
+        assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 1), 0.0);
+        assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 2) - want).abs() < 1e-4);
     }
 
     #[test]

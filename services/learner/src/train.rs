@@ -377,8 +377,7 @@ pub struct TrainConfig {
 pub fn check_net_against_sim(net: &NetConfig, sim: &dynav_sim::config::SimConfig) -> Result<(), TrainError> {
     let Some(r) = &net.range_rate else { return Ok(()) };
     let (d_max, period) = (sim.encoder.d_max, 1.0 / sim.timing.control_hz);
-    let close = |a: f32, b: f32| (a - b).abs() <= 1e-3 * b.abs();
-    if close(r.d_max, d_max) && close(r.column_s, period) {
+    if r.same_unit(&crate::config::RangeRate { column_s: period, d_max, ..*r }) {
         return Ok(());
     }
     Err(TrainError::Config(format!(

@@ -98,20 +98,22 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
 fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
     use dynav_learner::config::RangeRate;
     let dev = dynav_learner::cpu_device();
+    // (map input, frame, pool, map_skip, lag, neighbours, smooth maps: rates under the clamp)
     let variants = [
-        (MapInput::Distance, Frame::World, Pool::Both, 0),
-        (MapInput::Proximity, Frame::Goal, Pool::Both, 2),
-        (MapInput::Distance, Frame::Goal, Pool::Time, 0),
+        (MapInput::Distance, Frame::World, Pool::Both, 0, 2, 0, false),
+        (MapInput::Proximity, Frame::Goal, Pool::Both, 2, 3, 1, false),
+        (MapInput::Distance, Frame::Goal, Pool::Time, 0, 4, 0, false),
+        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, true),
+        (MapInput::Distance, Frame::World, Pool::Both, 0, 3, 1, true),
     ];
-    for (k, (map_input, frame, pool, map_skip)) in variants.into_iter().enumerate() {
+    for (k, (map_input, frame, pool, map_skip, lag, neighbours, smooth)) in variants.into_iter().enumerate() {
         let cfg = NetConfig {
             map_input,
             frame,
             pool,
             map_skip,
             actor_gain: 1.0,
-            // The last variant takes the older range from the nearest of 3 sectors.
-            range_rate: Some(RangeRate { lag: 2 + k, neighbours: k / 2, ..RangeRate::default() }),
+            range_rate: Some(RangeRate { lag, neighbours, ..RangeRate::default() }),
             ..NetConfig::preset(Preset::Tiny)
         };
         let net = PolicyNet::new(&cfg, 6.0, 31 + k as u64, &dev).expect("net");
@@ -121,6 +123,15 @@ fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
         let n = 9;
         let (mut m, s, c) = inputs(n, 400 + k as u64);
         let mut r = ChaCha8Rng::seed_from_u64(k as u64);
+        if smooth {
+            // Ranges that change little from column to column and sector to sector, with
+            // noise, so the neighbour choice is close and the rates stay under the clamp.
+            for (i, v) in m.iter_mut().enumerate() {
+                let (b, sector, col) = (i / 1296, (i / 36) % 36, i % 36);
+                let x = 0.5 + 0.3 * (sector as f32 * 0.4 + b as f32).sin() + 0.004 * col as f32;
+                *v = x + r.random_range(-0.003..0.003f32);
+            }
+        }
         for v in &mut m {
             if r.random_bool(0.4) {
                 *v = 1.0;
