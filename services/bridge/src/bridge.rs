@@ -229,6 +229,8 @@ struct Inputs {
     policy_ok_at: Option<Instant>,
     /// The horizontal command last sent (the state's `a_prev`).
     cmd_prev: [f32; 2],
+    /// The sub-scans' period against the map's column period the policy reads.
+    column_clock: sensors::ColumnClock,
 }
 
 /// The autopilot as its heartbeats describe it.
@@ -274,6 +276,7 @@ impl Shared {
                 inflight: None,
                 policy_ok_at: None,
                 cmd_prev: [0.0; 2],
+                column_clock: sensors::ColumnClock::new(1.0 / cfg.control_hz),
             }),
             vehicle: Mutex::new(Vehicle::default()),
             transitions: Mutex::new(Vec::new()),

@@ -82,7 +82,22 @@ fn on_points(sh: &Shared, payload: &[u8], odom_timeout: Duration) {
         let Some(o) = g.odom.filter(|o| o.at.elapsed() <= odom_timeout) else { return };
         let pos = V3::new(o.pos[0], o.pos[1], o.pos[2]);
         g.encoder.push(&points, &o.att, &pos);
-        g.lidar_at = Some(Instant::now());
+        let now = Instant::now();
+        if let Some(before) = g.lidar_at {
+            match g.column_clock.tick(now.duration_since(before).as_secs_f32()) {
+                Some(ClockChange::Off { period_s }) => tracing::warn!(
+                    "lidar sub-scans arrive every {:.1} ms, but the policy reads map columns {:.1} ms apart \
+                     (control_hz): the speeds it reads from the map's history are wrong",
+                    period_s * 1e3,
+                    g.column_clock.expected_s() * 1e3
+                ),
+                Some(ClockChange::Back { period_s }) => {
+                    tracing::info!("lidar sub-scans are back at {:.1} ms, the map's column period", period_s * 1e3)
+                }
+                None => {}
+            }
+        }
+        g.lidar_at = Some(now);
         if g.lidar_frame.as_deref() != Some(cloud.header.frame_id.as_str()) {
             g.lidar_frame = Some(cloud.header.frame_id.clone());
         }
@@ -206,5 +221,98 @@ mod tests {
         let map = g.encoder.map();
         assert!(map.iter().any(|&v| (v - 0.2).abs() < 1e-6), "{map:?}");
         assert_eq!(map.iter().filter(|&&v| v < 1.0).count(), 1);
+    }
+}
+
+/// A change of [`ColumnClock`]'s verdict.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum ClockChange {
+    /// The sub-scans' mean period left the tolerance around the column period.
+    Off {
+        /// Mean period, s.
+        period_s: f32,
+    },
+    /// It came back within it.
+    Back {
+        /// Mean period, s.
+        period_s: f32,
+    },
+}
+
+/// Watches the period between lidar sub-scans: each one is a column of the map, and a policy
+/// reads the map's history as columns `1 / control_hz` apart (its observation spec). The mean
+/// is an exponential average of the gaps (gaps over [`Self::MAX_GAP_S`] are dropouts, which the
+/// failsafe handles, and do not count).
+#[derive(Debug, Clone)]
+pub(crate) struct ColumnClock {
+    expected_s: f32,
+    mean_s: Option<f32>,
+    samples: u32,
+    off: bool,
+}
+
+impl ColumnClock {
+    /// Relative deviation of the mean period that counts as another rate.
+    pub const TOLERANCE: f32 = 0.2;
+    /// Gaps judged before the first verdict.
+    pub const WARMUP: u32 = 20;
+    /// Longer gaps are dropouts, not the rate.
+    pub const MAX_GAP_S: f32 = 1.0;
+    const ALPHA: f32 = 0.1;
+
+    /// A clock for columns `expected_s` apart.
+    pub fn new(expected_s: f32) -> Self {
+        Self { expected_s, mean_s: None, samples: 0, off: false }
+    }
+
+    /// The column period the policy reads, s.
+    pub fn expected_s(&self) -> f32 {
+        self.expected_s
+    }
+
+    /// Takes the gap since the previous sub-scan (s); returns the verdict when it changes.
+    pub fn tick(&mut self, gap_s: f32) -> Option<ClockChange> {
+        if !(0.0..=Self::MAX_GAP_S).contains(&gap_s) {
+            return None;
+        }
+        let mean = self.mean_s.map_or(gap_s, |m| m + Self::ALPHA * (gap_s - m));
+        self.mean_s = Some(mean);
+        self.samples = self.samples.saturating_add(1);
+        if self.samples < Self::WARMUP {
+            return None;
+        }
+        let off = (mean - self.expected_s).abs() > Self::TOLERANCE * self.expected_s;
+        if off == self.off {
+            return None;
+        }
+        self.off = off;
+        Some(if off { ClockChange::Off { period_s: mean } } else { ClockChange::Back { period_s: mean } })
+    }
+}
+
+#[cfg(test)]
+mod clock_tests {
+    use super::*;
+
+    #[test]
+    fn the_column_clock_flags_sub_scans_at_another_rate_once_and_their_return() {
+        let mut c = ColumnClock::new(0.05);
+        // 20 Hz with jitter: never flagged.
+        for k in 0..200 {
+            assert_eq!(c.tick(0.05 + if k % 2 == 0 { 0.004 } else { -0.004 }), None);
+        }
+        // A 10 Hz lidar: flagged once, within a few dozen gaps.
+        let flagged: Vec<_> = (0..100).filter_map(|_| c.tick(0.1)).collect();
+        assert_eq!(flagged.len(), 1, "{flagged:?}");
+        assert!(matches!(flagged[0], ClockChange::Off { period_s } if period_s > 0.06));
+        // Dropouts do not count; back at 20 Hz: one all-clear.
+        assert_eq!(c.tick(3.0), None);
+        let back: Vec<_> = (0..100).filter_map(|_| c.tick(0.05)).collect();
+        assert_eq!(back.len(), 1, "{back:?}");
+        assert!(matches!(back[0], ClockChange::Back { .. }));
+        // A 10 Hz lidar from the start: flagged when the warm-up ends, not before.
+        let mut slow = ColumnClock::new(0.05);
+        let first = (1..=100).find(|_| slow.tick(0.1).is_some());
+        assert_eq!(first, Some(ColumnClock::WARMUP));
     }
 }
