@@ -189,16 +189,18 @@ pub fn probe(
             };
             let (a, b, c, d) =
                 (score(Probe::Nearest)?, score(Probe::Blocked)?, score(Probe::Contact)?, score(Probe::Velocity)?);
-            let skipped = |w: usize| format!("{:<w$}", "-");
-            let nearest = a.map_or(skipped(30), |a| {
+            // Each probe's cells, and "-" padded to their width where it was skipped.
+            let cells = |score: Option<probe::ProbeScore>, fmt: &dyn Fn(&probe::ProbeScore) -> String| match score {
+                Some(s) => fmt(&s),
+                None => format!("{:<w$}", "-", w = fmt(&probe::ProbeScore::default()).len()),
+            };
+            let nearest = cells(a, &|a| {
                 format!("{:>4.2} ({:>4.2}) m  {:>5.1} deg", a.range_mae_m, a.range_mae_baseline_m, a.bearing_error_deg)
             });
-            let blocked = b.map_or(skipped(16), |b| {
-                format!("{:>5.1} ({:>4.1}) %", b.blocked_accuracy * 100.0, b.blocked_baseline * 100.0)
-            });
-            let contact =
-                c.map_or(skipped(15), |c| format!("{:>4.2} ({:>4.2}) s", c.contact_mae_s, c.contact_mae_baseline_s));
-            let velocity = d.map_or(skipped(52), |d| {
+            let blocked =
+                cells(b, &|b| format!("{:>5.1} ({:>4.1}) %", b.blocked_accuracy * 100.0, b.blocked_baseline * 100.0));
+            let contact = cells(c, &|c| format!("{:>4.2} ({:>4.2}) s", c.contact_mae_s, c.contact_mae_baseline_s));
+            let velocity = cells(d, &|d| {
                 format!(
                     "{:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s  {:>4.2} ({:>4.2}) m/s",
                     d.velocity_error_ms,
