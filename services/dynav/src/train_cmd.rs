@@ -252,6 +252,10 @@ pub struct EvalArgs {
     /// the deployed mean action loses against the policy that was trained.
     #[arg(long)]
     pub stochastic: bool,
+    /// Do not also fly the blind straight-to-goal baseline (`--planner straight`) on the same
+    /// episodes: by default a model's table ends with its success beside the blind flyer's.
+    #[arg(long)]
+    pub no_blind: bool,
 }
 
 /// Writes each trace as `DIR/{scenario}-{seed}.svg` and the success-vs-density chart of
@@ -556,6 +560,32 @@ fn worker(args: WorkerArgs, rt: tokio::runtime::Runtime) -> Result<()> {
 }
 
 /// Formats evaluation results as a Table III-like table.
+/// The model's success per scenario beside the blind straight-to-goal flyer's on the same
+/// episodes, both with their 95 % Wilson intervals.
+pub fn format_beside_blind(model: &[ScenarioResult], blind: &[ScenarioResult]) -> String {
+    let mut s = String::from(
+        "beside the blind straight-to-goal flyer (--planner straight, 4 m/s) on the same episodes:\n\
+         scenario  model   95% interval      blind   95% interval      difference\n",
+    );
+    for (m, b) in model.iter().zip(blind) {
+        let pct = |r: &ScenarioResult| r.summary.success_rate * 100.0;
+        let (ml, mh) = m.success_interval();
+        let (bl, bh) = b.success_interval();
+        s.push_str(&format!(
+            "{:<8}  {:>5.1}%  [{:>5.1}, {:>5.1}]%  {:>5.1}%  [{:>5.1}, {:>5.1}]%  {:>+6.1} points\n",
+            m.scenario,
+            pct(m),
+            ml * 100.0,
+            mh * 100.0,
+            pct(b),
+            bl * 100.0,
+            bh * 100.0,
+            pct(m) - pct(b)
+        ));
+    }
+    s
+}
+
 pub fn format_results(results: &[ScenarioResult]) -> String {
     let mut s = String::from(
         "scenario  episodes  success  95% interval    collision (static dynamic wall)  timeout  speed_m/s  R_l    time_s  t_p_ms  versions\n",
@@ -682,10 +712,36 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
             serde_json::json!({ "model": model_path, "policy": name }),
         )
     };
+    // The blind straight-to-goal flyer on the same episodes: what the model adds over not
+    // reading the map at all (issue 10's first measurement).
+    let blind = if args.planner.is_none() && !args.no_blind && !stop.is_stopped() {
+        let sets: Vec<EvalSet> = results
+            .iter()
+            .filter_map(|r| args.scenarios.iter().find(|s| s.to_string() == r.scenario).copied())
+            .map(|sc| EvalSet {
+                traces: 0,
+                stochastic: false,
+                progress: progress_bar(format!("blind {sc}")),
+                ..set_of(sc)
+            })
+            .collect();
+        let straight: Pilot = "straight".parse()?;
+        let mut blind = Vec::new();
+        for set in &sets {
+            let Some(e) = evaluate_pilot(&straight, set, &stop)? else { break };
+            blind.push(e.result);
+        }
+        blind
+    } else {
+        Vec::new()
+    };
     let [lo, hi] = sim.benchmark.dynamic_speed;
     let actions = if args.stochastic { "sampled actions (--stochastic)" } else { "deterministic actions" };
     outln!("{what}, seeds from {}, {actions}, dynamic obstacles at {lo}..{hi} m/s", args.seed);
     out!("{}", format_results(&results));
+    if !blind.is_empty() {
+        out!("{}", format_beside_blind(&results, &blind));
+    }
     if let Some(r) = results.first() {
         let p = &r.processing;
         let decide = if args.planner.is_some() { "planning" } else { "inference on one observation, in process" };
@@ -706,6 +762,9 @@ pub fn eval(args: EvalArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         v["actions"] = serde_json::json!(if args.stochastic { "sampled" } else { "mean" });
         v["dynamic_speed"] = serde_json::json!(sim.benchmark.dynamic_speed);
         v["results"] = serde_json::to_value(&results)?;
+        if !blind.is_empty() {
+            v["blind"] = serde_json::to_value(&blind)?;
+        }
         std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())

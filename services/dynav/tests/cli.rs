@@ -158,6 +158,39 @@ fn eval_runs_hand_written_pilots_on_the_same_episodes() {
 }
 
 #[test]
+fn eval_of_a_model_ends_with_the_blind_flyer_on_the_same_episodes() {
+    let dir = dynav_tests::TempDir::new("eval-blind");
+    let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
+    let common = ["eval", "--episodes", "6", "--scenarios", "1,4", "--envs", "3", "--json"];
+    let json = dir.path().join("model.json");
+    let out = dynav().args(common).arg(&json).arg("--model").arg(&model).output().expect("run dynav eval");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("beside the blind straight-to-goal flyer"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    // The blind rows are `--planner straight` on the same episodes, exactly.
+    let planner_json = dir.path().join("straight.json");
+    let out = dynav().args(common).arg(&planner_json).args(["--planner", "straight"]).output().expect("run");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let p: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&planner_json).expect("json")).expect("parse");
+    for k in 0..2 {
+        for field in ["scenario", "success_rate", "collision_rate", "episodes"] {
+            assert_eq!(v["blind"][k][field], p["results"][k][field], "{field} of row {k}");
+        }
+        let rate = |j: &serde_json::Value| j["success_rate"].as_f64().expect("a success rate");
+        let (m, b) = (rate(&v["results"][k]), rate(&p["results"][k]));
+        let row =
+            stdout.lines().find(|l| l.starts_with(&format!("s{} ", [1, 4][k])) && l.contains("points")).expect("row");
+        assert!(row.contains(&format!("{:+.1} points", (m - b) * 100.0)), "{row}");
+    }
+    // --no-blind leaves it out.
+    let out = dynav().args(common).arg(dir.path().join("x.json")).arg("--model").arg(&model).arg("--no-blind").output();
+    let stdout = String::from_utf8_lossy(&out.expect("run").stdout).into_owned();
+    assert!(!stdout.contains("blind straight-to-goal"), "{stdout}");
+}
+
+#[test]
 fn eval_stochastic_samples_the_models_actions_and_repeats_on_the_same_seeds() {
     let dir = dynav_tests::TempDir::new("eval-stochastic");
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
