@@ -138,8 +138,7 @@ pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: u
     if newest >= 1.0 {
         return 0.0;
     }
-    let k = neighbours.min(OBS_MAP_ROWS / 2) as isize;
-    let offsets = std::iter::once(0).chain((1..=k).flat_map(|o| [-o, o]));
+    let offsets = std::iter::once(0).chain(crate::net::neighbour_offsets(neighbours.min(OBS_MAP_ROWS / 2)));
     let older = offsets
         .map(|o| map[(s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize * OBS_MAP_COLS + lag])
         .filter(|&r| r < 1.0)
