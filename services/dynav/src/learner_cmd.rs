@@ -107,17 +107,30 @@ pub fn probe_variants() -> Vec<ProbeVariant> {
     ]
 }
 
-/// `dynav bench probe`: records observations, then trains and scores each network variant on
-/// the four probes (nearest obstacle, blocked path, time to contact, obstacle velocity).
-pub fn probe(
-    sim: &SimConfig,
-    presets: &[Preset],
-    variants: &[ProbeVariant],
-    samples: usize,
-    epochs: usize,
-    scenario: u8,
-    probes: &[dynav_learner::probe::Probe],
-) -> Result<()> {
+/// What `dynav bench probe` runs.
+#[derive(Debug, Clone)]
+pub struct ProbeRun<'a> {
+    /// Network presets.
+    pub presets: &'a [Preset],
+    /// Network variants, each on every preset.
+    pub variants: &'a [ProbeVariant],
+    /// Training observations (the held-out set is a quarter of it, from other seeds).
+    pub samples: usize,
+    /// Passes over the training observations.
+    pub epochs: usize,
+    /// Benchmark scenario the observations come from.
+    pub scenario: u8,
+    /// The probes trained; the others print "-".
+    pub probes: &'a [dynav_learner::probe::Probe],
+    /// Score only the hand-written readers (no network is trained).
+    pub hand_only: bool,
+}
+
+/// `dynav bench probe`: records observations, scores the hand-written radial-speed readers,
+/// then trains and scores each network variant on the four probes (nearest obstacle, blocked
+/// path, time to contact, obstacle velocity).
+pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
+    let ProbeRun { presets, variants, samples, epochs, scenario, probes, hand_only } = *run;
     use dynav_learner::probe::{self, Probe};
     if !(1..=5).contains(&scenario) {
         bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
@@ -158,6 +171,24 @@ pub fn probe(
             h.within_half * 100.0,
             h.static_mae_ms
         );
+    }
+    let (d_max, column_s) = (rate((1, 0)).d_max, rate((1, 0)).column_s);
+    outln!(
+        "hand-written reader following the nearest surface (the least-squares slope of the nearest range among the \
+         nearest sector +- w over the newest K columns, the drone's velocity at the window's middle age added back): \
+         the moving ones' radial speed error / share within 0.5 m/s / static ones' reading, m/s"
+    );
+    let ks = [2usize, 3, 5, 8, 12];
+    outln!("w \\ K  {}", ks.map(|k| format!("{k:<20}")).join(""));
+    for w in [0usize, 1, 2] {
+        let cells = ks.map(|k| {
+            let h = probe::hand_reader_error(&test, |m, st| probe::hand_radial_fit(m, st, d_max, column_s, k, w));
+            format!("{:<20}", format!("{:.2} / {:.0} % / {:.2}", h.mae_ms, h.within_half * 100.0, h.static_mae_ms))
+        });
+        outln!("{w:<7}{}", cells.join(""));
+    }
+    if hand_only {
+        return Ok(());
     }
     outln!(
         "errors (the mean's or majority's in brackets): range MAE, bearing error, blocked accuracy, time-to-contact MAE \

@@ -125,6 +125,10 @@ enum BenchWhat {
         /// default: all four. The others print "-".
         #[arg(long, value_delimiter = ',', value_parser = ["nearest", "blocked", "contact", "velocity"])]
         probes: Vec<String>,
+        /// Only record the observations and score the hand-written readers (no network is
+        /// trained).
+        #[arg(long)]
+        hand_only: bool,
         /// Simulator config (TOML); default: the embedded one.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -229,7 +233,9 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
-        Command::Bench { what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, probes, config } } => {
+        Command::Bench {
+            what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, probes, hand_only, config },
+        } => {
             use dynav_learner::probe::Probe;
             let all = [Probe::Nearest, Probe::Blocked, Probe::Contact, Probe::Velocity];
             let probes: Vec<Probe> = if probes.is_empty() {
@@ -243,7 +249,18 @@ fn main() -> Result<()> {
                 .into_iter()
                 .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.frame).eq_ignore_ascii_case(f)))
                 .collect();
-            learner_cmd::probe(&sim, &presets, &variants, samples, epochs, scenario, &probes)
+            learner_cmd::probe(
+                &sim,
+                &learner_cmd::ProbeRun {
+                    presets: &presets,
+                    variants: &variants,
+                    samples,
+                    epochs,
+                    scenario,
+                    probes: &probes,
+                    hand_only,
+                },
+            )
         }
         Command::Demo(args) => demo_cmd::run(args, runtime()?),
         Command::Train(args) => train_cmd::run(args, runtime()?),

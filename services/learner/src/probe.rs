@@ -151,6 +151,56 @@ pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: u
     ((newest - older) * d_max / (lag as f32 * column_s) + vel[0] * th.cos() + vel[1] * th.sin()).clamp(-6.0, 6.0)
 }
 
+/// A second hand-written reader of the nearest obstacle's radial speed (m/s, positive away),
+/// which follows a surface rather than a sector: in each of the newest `columns` columns, the
+/// nearest range among the sectors `s - half_width ..= s + half_width` around the newest column's
+/// nearest sector `s` (free columns are skipped), and the least-squares slope of those ranges
+/// over their ages (`column_s` apart). For a still convex obstacle the rate of its nearest
+/// distance is the drone's velocity towards it, so the drone's own motion along the sector's
+/// centre is added back, at the velocity of the window's middle age (the state's velocity less
+/// its last command times that age, `state = [v_x, v_y, a_x, a_y]`, m/s and m/s²). Clamped to
+/// ±6 m/s; 0 where fewer than two of the columns hold a return, or the newest holds none.
+pub fn hand_radial_fit(
+    map: &[f32],
+    state: [f32; 4],
+    d_max: f32,
+    column_s: f32,
+    columns: usize,
+    half_width: usize,
+) -> f32 {
+    let columns = columns.clamp(2, OBS_MAP_COLS);
+    let half_width = half_width.min(OBS_MAP_ROWS / 2);
+    let (s, newest) =
+        (0..OBS_MAP_ROWS)
+            .map(|s| (s, map[s * OBS_MAP_COLS]))
+            .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    if newest >= 1.0 {
+        return 0.0;
+    }
+    let w = half_width as isize;
+    let points: Vec<(f32, f32)> = (0..columns)
+        .filter_map(|k| {
+            let r = (-w..=w)
+                .map(|o| map[(s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize * OBS_MAP_COLS + k])
+                .fold(f32::INFINITY, f32::min);
+            (r < 1.0).then_some((-(k as f32) * column_s, r * d_max))
+        })
+        .collect();
+    if points.len() < 2 {
+        return 0.0;
+    }
+    let n = points.len() as f32;
+    let t_mid = points.iter().map(|p| p.0).sum::<f32>() / n;
+    let r_mid = points.iter().map(|p| p.1).sum::<f32>() / n;
+    let (num, den) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), &(t, r)| (a + (t - t_mid) * (r - r_mid), b + (t - t_mid) * (t - t_mid)));
+    let slope = num / den;
+    let th = (s as f32 + 0.5) * TAU / OBS_MAP_ROWS as f32;
+    let v = [state[0] + state[2] * t_mid, state[1] + state[3] * t_mid];
+    (slope + v[0] * th.cos() + v[1] * th.sin()).clamp(-6.0, 6.0)
+}
+
 /// How well [`hand_radial`] at `lag` and `neighbours` reads the radial speed of the moving nearest obstacles of
 /// `d` (speed above 0.1 m/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -168,13 +218,19 @@ pub struct HandScore {
 /// Scores [`hand_radial`] at `lag` and `neighbours` on `d`, recorded with `d_max` and
 /// `column_s`.
 pub fn hand_radial_error(d: &ProbeData, lag: usize, neighbours: usize, d_max: f32, column_s: f32) -> HandScore {
+    hand_reader_error(d, |map, state| hand_radial(map, [state[0], state[1]], d_max, column_s, lag, neighbours))
+}
+
+/// Scores a hand-written reader of the nearest obstacle's radial speed, `read(map, state)`, on
+/// `d`'s moving nearest obstacles (speed above 0.1 m/s) and its static ones.
+pub fn hand_reader_error(d: &ProbeData, read: impl Fn(&[f32], [f32; 4]) -> f32) -> HandScore {
     let moving: Vec<usize> =
         (0..d.len()).filter(|&i| d.obstacle_vel[2 * i].hypot(d.obstacle_vel[2 * i + 1]) > 0.1).collect();
     let n = moving.len().max(1) as f32;
     let read = |i: usize| {
         let map = &d.maps[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN];
-        let vel = [d.states[i * STATE_LEN], d.states[i * STATE_LEN + 1]];
-        hand_radial(map, vel, d_max, column_s, lag, neighbours)
+        let st = &d.states[i * STATE_LEN..(i + 1) * STATE_LEN];
+        read(map, [st[0], st[1], st[2], st[3]])
     };
     let errors: Vec<f32> = moving.iter().map(|&i| (read(i) - d.obstacle_radial[i]).abs()).collect();
     let still: Vec<f32> = (0..d.len())
@@ -572,6 +628,48 @@ mod tests {
         m[34 * OBS_MAP_COLS + HAND_LAG] = 0.46;
         assert_eq!(hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 1), 0.0);
         assert!((hand_radial(&m, [3.0, 0.0], 10.0, 0.05, HAND_LAG, 2) - want).abs() < 1e-4);
+    }
+
+    #[test]
+    fn hand_radial_fit_by_hand() {
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let st = [3.0, 0.0, 2.0, 0.0];
+        assert_eq!(hand_radial_fit(&m, st, 10.0, 0.05, 3, 0), 0.0, "nothing in range");
+        // Sector 0 (centre 5 deg) at 4.0, 4.2 and 4.4 m over the newest three columns: closing
+        // at 4 m/s. The window's middle age is 0.05 s, when the drone flew at 3 - 2 * 0.05 =
+        // 2.9 m/s along +x.
+        m[0] = 0.40;
+        m[1] = 0.42;
+        m[2] = 0.44;
+        let want = -4.0 + 2.9 * 5f32.to_radians().cos();
+        assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 0) - want).abs() < 1e-4);
+        // K is at least 2: the newest two columns, at a middle age of 0.025 s.
+        let two = -4.0 + 2.95 * 5f32.to_radians().cos();
+        assert!((hand_radial_fit(&m, st, 10.0, 0.05, 1, 0) - two).abs() < 1e-4);
+        // Only one column with a return: no slope.
+        m[1] = 1.0;
+        m[2] = 1.0;
+        assert_eq!(hand_radial_fit(&m, st, 10.0, 0.05, 3, 0), 0.0);
+        // The older returns in the neighbouring sector 35 (across the wrap) count with w = 1:
+        // 4.0 and 4.4 m at ages 0 and 0.1 s, the same 4 m/s.
+        m[35 * OBS_MAP_COLS + 2] = 0.44;
+        assert_eq!(hand_radial_fit(&m, st, 10.0, 0.05, 3, 0), 0.0);
+        assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 1) - want).abs() < 1e-4);
+        // Of two returns in one column the nearer counts: 3.9 m at age 0.05 s bends the fit
+        // (ranges 4.0, 3.9, 4.4 over ages 0, 0.05, 0.1: slope -4 m/s about the same middle).
+        m[1] = 0.45;
+        m[35 * OBS_MAP_COLS + 1] = 0.39;
+        assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 1) - want).abs() < 1e-4);
+        // A still obstacle that the drone closes on at its own speed reads 0.
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let v = 2.9 * 5f32.to_radians().cos();
+        for (k, cell) in m.iter_mut().take(5).enumerate() {
+            let age = 0.05 * k as f32;
+            *cell = (4.0 + v * age - 0.5 * 2.0 * 5f32.to_radians().cos() * age * age) / 10.0;
+        }
+        let st = [2.9, 0.0, 2.0, 0.0];
+        let still = hand_radial_fit(&m, st, 10.0, 0.05, 5, 0);
+        assert!(still.abs() < 1e-3, "{still}");
     }
 
     #[test]
