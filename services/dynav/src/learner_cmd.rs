@@ -140,6 +140,7 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
         column_s: 1.0 / sim.timing.control_hz,
         d_max: sim.encoder.d_max,
         neighbours,
+        surface: 0,
     };
     let sim = std::sync::Arc::new(sim.clone());
     let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);

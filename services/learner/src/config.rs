@@ -86,7 +86,13 @@ pub enum MapInput {
 /// free): an obstacle that moved sideways by up to `k` sectors is still the one differenced,
 /// where its own sector alone would difference it against the free space or the background
 /// behind it. A still scene still reads 0 everywhere, a slanted wall included, since each
-/// sector's own older range is then the closest. A static obstacle gives ~0 whatever the drone
+/// sector's own older range is then the closest. With `surface = w > 0` instead, both columns
+/// are first reduced to their nearest range over sectors `s - w ..= s + w` (`N[s, a]`), and the
+/// rate `(D[s, a] - N[s, a + lag])` is kept only where `D[s, a] = N[s, a]` (sector `s` holds the
+/// nearest newer point of its neighbourhood, 0 elsewhere): the nearest point of a convex obstacle,
+/// whose distance changes at the relative velocity along its own bearing, followed as it moves
+/// by up to `w` sectors (`dynav bench probe --hand-only` measures how well this reads the
+/// obstacles' radial speed). A static obstacle gives ~0 whatever the drone
 /// does (its range shrinks at `v . u_s`), an obstacle coming at the drone a negative rate of its
 /// own radial speed. The observation-only planner reads the same quantity; the network would
 /// otherwise have to learn the ego-motion correction, a product of its velocity input with
@@ -105,6 +111,11 @@ pub struct RangeRate {
     /// each sector with itself).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub neighbours: usize,
+    /// Sectors on either side over which each column's nearest range is taken (0..=4; 0, the
+    /// default, off; not with `neighbours`): rates only where a sector holds its
+    /// neighbourhood's nearest newer range, against the neighbourhood's nearest older one.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub surface: usize,
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -123,7 +134,7 @@ impl RangeRate {
 
 impl Default for RangeRate {
     fn default() -> Self {
-        Self { lag: 3, column_s: 0.05, d_max: 10.0, neighbours: 0 }
+        Self { lag: 3, column_s: 0.05, d_max: 10.0, neighbours: 0, surface: 0 }
     }
 }
 
@@ -360,6 +371,12 @@ impl NetConfig {
             if r.neighbours > 4 {
                 return bad("range_rate", "neighbours must be in 0..=4 sectors");
             }
+            if r.surface > 4 {
+                return bad("range_rate", "surface must be in 0..=4 sectors");
+            }
+            if r.surface > 0 && r.neighbours > 0 {
+                return bad("range_rate", "surface and neighbours are two rules for the older range: set one");
+            }
         }
         Ok(())
     }
@@ -567,7 +584,7 @@ mod tests {
         assert!(NetConfig::from_toml("head = \"q\"\nprivileged_critic = [64]").is_err());
         let rate =
             NetConfig::from_toml("frame = \"goal\"\nrange_rate = { lag = 2, column_s = 0.1, d_max = 8.0 }").unwrap();
-        assert_eq!(rate.range_rate, Some(RangeRate { lag: 2, column_s: 0.1, d_max: 8.0, neighbours: 0 }));
+        assert_eq!(rate.range_rate, Some(RangeRate { lag: 2, column_s: 0.1, d_max: 8.0, neighbours: 0, surface: 0 }));
         let wide =
             NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, neighbours = 1 }").unwrap();
         assert_eq!(wide.range_rate.map(|r| (r.lag, r.neighbours)), Some((1, 1)));

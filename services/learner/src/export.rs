@@ -359,7 +359,56 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
     let one = g.init("rate.one", &[1], vec![1.0]);
     let newer_seen = g.op("Less", "rate.newer.seen", &[&newer, &one], "rate.newer.seen.out", vec![]);
     let kn = r.neighbours.min(OBS_MAP_ROWS / 2) as i64;
-    let (diff, older_seen) = if kn == 0 {
+    let ks = r.surface.min(OBS_MAP_ROWS / 2) as i64;
+    let (diff, older_seen) = if ks > 0 {
+        // As net::range_rate_channel: each column's nearest range over sectors s - w ..= s + w,
+        // kept where sector s holds its neighbourhood's nearest newer range.
+        let rows = OBS_MAP_ROWS as i64;
+        let sectors = g.init_i64("rate.surface.axes", vec![2]);
+        let (top_s, top_e) =
+            (g.init_i64("rate.surface.top.starts", vec![rows - ks]), g.init_i64("rate.surface.top.ends", vec![rows]));
+        let (bot_s, bot_e) =
+            (g.init_i64("rate.surface.bottom.starts", vec![0]), g.init_i64("rate.surface.bottom.ends", vec![ks]));
+        let near = |g: &mut Graph, t: &str, tag: &str| {
+            let top =
+                g.op("Slice", &format!("{tag}.top"), &[t, &top_s, &top_e, &sectors], &format!("{tag}.top.out"), vec![]);
+            let bottom = g.op(
+                "Slice",
+                &format!("{tag}.bottom"),
+                &[t, &bot_s, &bot_e, &sectors],
+                &format!("{tag}.bottom.out"),
+                vec![],
+            );
+            let wrapped = g.op(
+                "Concat",
+                &format!("{tag}.wrap"),
+                &[&top, t, &bottom],
+                &format!("{tag}.wrap.out"),
+                vec![int("axis", 2)],
+            );
+            let mut all = vec![t.to_string()];
+            for offset in crate::net::neighbour_offsets(ks as usize) {
+                let j = ks + offset as i64;
+                let name = format!("{tag}.n{j}");
+                let (s, e) = (
+                    g.init_i64(&format!("{name}.starts"), vec![j]),
+                    g.init_i64(&format!("{name}.ends"), vec![j + rows]),
+                );
+                all.push(g.op("Slice", &name, &[&wrapped, &s, &e, &sectors], &format!("{name}.out"), vec![]));
+            }
+            let refs: Vec<&str> = all.iter().map(String::as_str).collect();
+            g.op("Min", &format!("{tag}.min"), &refs, &format!("{tag}.min.out"), vec![])
+        };
+        let newer_near = near(g, &newer, "rate.surface.newer");
+        let older_near = near(g, &older, "rate.surface.older");
+        let diff = g.op("Sub", "rate.diff", &[&newer, &older_near], "rate.diff.out", vec![]);
+        let nearest =
+            g.op("LessOrEqual", "rate.surface.nearest", &[&newer, &newer_near], "rate.surface.nearest.out", vec![]);
+        let older_seen =
+            g.op("Less", "rate.surface.older.seen", &[&older_near, &one], "rate.surface.older.seen.out", vec![]);
+        let seen = g.op("And", "rate.older.seen", &[&nearest, &older_seen], "rate.older.seen.out", vec![]);
+        (diff, seen)
+    } else if kn == 0 {
         let diff = g.op("Sub", "rate.diff", &[&newer, &older], "rate.diff.out", vec![]);
         let seen = g.op("Less", "rate.older.seen", &[&older, &one], "rate.older.seen.out", vec![]);
         (diff, seen)

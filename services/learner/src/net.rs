@@ -357,7 +357,32 @@ pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) ->
     let newer = map.clone().slice([0..n, 0..c, 0..rows, 0..cols - lag]);
     let older = map.slice([0..n, 0..c, 0..rows, lag..cols]);
     let k = r.neighbours.min(rows / 2);
-    let (diff, seen) = if k == 0 {
+    let w = r.surface.min(rows / 2);
+    let (diff, seen) = if w > 0 {
+        // Each column's nearest range over sectors s - w ..= s + w (around the wrap), kept only
+        // where sector s itself holds that nearest newer range: a surface's nearest point,
+        // whose range changes at the relative velocity along the sector's own centre.
+        let near = |t: Tensor<4>| {
+            let c2 = t.dims()[3];
+            let wrapped = Tensor::cat(
+                vec![
+                    t.clone().slice([0..n, 0..c, rows - w..rows, 0..c2]),
+                    t.clone(),
+                    t.clone().slice([0..n, 0..c, 0..w, 0..c2]),
+                ],
+                2,
+            );
+            neighbour_offsets(w).into_iter().fold(t, |m, o| {
+                let j = (w as isize + o) as usize;
+                m.min_pair(wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..c2]))
+            })
+        };
+        let (newer_near, older_near) = (near(newer.clone()), near(older));
+        let seen = newer.clone().lower_equal(newer_near).float()
+            * newer.clone().lower_elem(1.0).float()
+            * older_near.clone().lower_elem(1.0).float();
+        (newer - older_near, seen)
+    } else if k == 0 {
         let seen = newer.clone().lower_elem(1.0).float() * older.clone().lower_elem(1.0).float();
         (newer - older, seen)
     } else {
@@ -766,6 +791,54 @@ mod tests {
             .unwrap();
         assert_eq!(alone[at(0, 0)], 0.0);
         assert!((alone[at(10, 0)] + 2.0 / 6.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn with_surface_only_each_obstacles_nearest_point_has_a_rate_and_follows_it() {
+        // lag 1 (0.05 s), surface 2. An obstacle's nearest point is in sector 0 at 4.0 m now
+        // (sectors 35 and 1 see it at 4.4 and 4.5 m); a column ago it was in sector 35 at 4.2 m
+        // (sector 0 then at 4.6 m): closing at 4 m/s, -2/3 with the drone still. Sectors 35
+        // and 1 are not their neighbourhood's nearest: no rate. A still slanted wall across
+        // sectors 20-25 (3.0 ... 5.0 m in every column): only sector 20 is a nearest point, at
+        // rate 0. Sector 10: a lone return now, 3.0 m, and 2.9 m in sector 12 a column ago
+        // (within 2 sectors): the same point, receding at 2 m/s.
+        let r = RangeRate { lag: 1, surface: 2, ..RangeRate::default() };
+        let d = Device::flex();
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        let at = |s: usize, a: usize| s * OBS_MAP_COLS + a;
+        m[at(0, 0)] = 0.40;
+        m[at(35, 0)] = 0.44;
+        m[at(1, 0)] = 0.45;
+        m[at(35, 1)] = 0.42;
+        m[at(0, 1)] = 0.46;
+        for (i, range) in [0.30f32, 0.32, 0.36, 0.40, 0.45, 0.50].into_iter().enumerate() {
+            for a in 0..OBS_MAP_COLS {
+                m[at(20 + i, a)] = range;
+            }
+        }
+        m[at(10, 0)] = 0.30;
+        m[at(12, 1)] = 0.29;
+        let map = Tensor::<4>::from_data(TensorData::new(m.clone(), [1, 1, OBS_MAP_ROWS, OBS_MAP_COLS]), &d);
+        let still = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &d);
+        let rate = range_rate_channel(map.clone(), still, &r).into_data().try_into_vec::<f32>().unwrap();
+        assert!((rate[at(0, 0)] + 4.0 / 6.0).abs() < 1e-4, "{}", rate[at(0, 0)]);
+        assert!((rate[at(10, 0)] - 2.0 / 6.0).abs() < 1e-4, "{}", rate[at(10, 0)]);
+        for (s, a) in [(35, 0), (1, 0)] {
+            assert_eq!(rate[at(s, a)], 0.0, "sector {s} is not its neighbourhood's nearest");
+        }
+        for s in 20..26 {
+            for a in 0..OBS_MAP_COLS - 1 {
+                assert!(rate[at(s, a)].abs() < 1e-6, "sector {s} column {a}: {}", rate[at(s, a)]);
+            }
+        }
+        let rated = (0..OBS_MAP_LEN).filter(|&i| rate[i] != 0.0).count();
+        assert_eq!(rated, 2, "only the two moving nearest points have a rate");
+        // Flying at (2, 0) m/s, sector 0's nearest point is read with the drone's 2 cos 5 deg
+        // m/s towards it added back.
+        let v = Tensor::<2>::from_data(TensorData::new(vec![2.0f32, 0.0], [1, 2]), &d);
+        let rate = range_rate_channel(map, v, &r).into_data().try_into_vec::<f32>().unwrap();
+        let want = (-4.0 + 2.0 * 5f32.to_radians().cos()) / 6.0;
+        assert!((rate[at(0, 0)] - want).abs() < 1e-4, "{}", rate[at(0, 0)]);
     }
 
     #[test]

@@ -98,22 +98,26 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
 fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
     use dynav_learner::config::RangeRate;
     let dev = dynav_learner::cpu_device();
-    // (map input, frame, pool, map_skip, lag, neighbours, smooth maps: rates under the clamp)
+    // (map input, frame, pool, map_skip, lag, neighbours, surface, smooth maps: rates under the
+    // clamp)
     let variants = [
-        (MapInput::Distance, Frame::World, Pool::Both, 0, 2, 0, false),
-        (MapInput::Proximity, Frame::Goal, Pool::Both, 2, 3, 1, false),
-        (MapInput::Distance, Frame::Goal, Pool::Time, 0, 4, 0, false),
-        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, true),
-        (MapInput::Distance, Frame::World, Pool::Both, 0, 3, 1, true),
+        (MapInput::Distance, Frame::World, Pool::Both, 0, 2, 0, 0, false),
+        (MapInput::Proximity, Frame::Goal, Pool::Both, 2, 3, 1, 0, false),
+        (MapInput::Distance, Frame::Goal, Pool::Time, 0, 4, 0, 0, false),
+        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, 0, true),
+        (MapInput::Distance, Frame::World, Pool::Both, 0, 3, 1, 0, true),
+        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 0, 2, true),
+        (MapInput::Proximity, Frame::World, Pool::Both, 0, 3, 0, 1, false),
+        (MapInput::Distance, Frame::World, Pool::Time, 0, 1, 0, 4, true),
     ];
-    for (k, (map_input, frame, pool, map_skip, lag, neighbours, smooth)) in variants.into_iter().enumerate() {
+    for (k, (map_input, frame, pool, map_skip, lag, neighbours, surface, smooth)) in variants.into_iter().enumerate() {
         let cfg = NetConfig {
             map_input,
             frame,
             pool,
             map_skip,
             actor_gain: 1.0,
-            range_rate: Some(RangeRate { lag, neighbours, ..RangeRate::default() }),
+            range_rate: Some(RangeRate { lag, neighbours, surface, ..RangeRate::default() }),
             ..NetConfig::preset(Preset::Tiny)
         };
         let net = PolicyNet::new(&cfg, 6.0, 31 + k as u64, &dev).expect("net");
