@@ -76,9 +76,9 @@ pub struct ProbeVariant {
     pub frame: dynav_learner::config::Frame,
     /// `[net] pool`.
     pub pool: dynav_learner::config::Pool,
-    /// `[net] range_rate` as `(lag, neighbours)`, with the sim config's column period and
+    /// `[net] range_rate` as `(lag, neighbours, surface)`, with the sim config's column period and
     /// `d_max`.
-    pub range_rate: Option<(usize, usize)>,
+    pub range_rate: Option<(usize, usize, usize)>,
 }
 
 /// Every probe variant, in the table's order (`dynav bench probe --frame goal` keeps the
@@ -99,8 +99,9 @@ pub fn probe_variants() -> Vec<ProbeVariant> {
         v(MapInput::Proximity, SectorPadding::Circular, 0, Frame::World, Pool::Both, None),
         v(MapInput::Proximity, SectorPadding::Zeros, 4, Frame::World, Pool::Both, None),
         v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, None),
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((3, 0))),
-        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((1, 1))),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((3, 0, 0))),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((1, 1, 0))),
+        v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, Some((1, 0, 2))),
         v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Both, None),
         v(MapInput::Distance, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, None),
         v(MapInput::Proximity, SectorPadding::Zeros, 0, Frame::Goal, Pool::Time, None),
@@ -135,12 +136,12 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
     if !(1..=5).contains(&scenario) {
         bail!("--scenario {scenario}: expected a benchmark scenario 1..5");
     }
-    let rate = |(lag, neighbours): (usize, usize)| dynav_learner::config::RangeRate {
+    let rate = |(lag, neighbours, surface): (usize, usize, usize)| dynav_learner::config::RangeRate {
         lag,
         column_s: 1.0 / sim.timing.control_hz,
         d_max: sim.encoder.d_max,
         neighbours,
-        surface: 0,
+        surface,
     };
     let sim = std::sync::Arc::new(sim.clone());
     let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);
@@ -162,7 +163,7 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
         share(&test.obstacle_near),
     );
     for (lag, nb) in [(1, 0), (1, 1), (probe::HAND_LAG, 0), (probe::HAND_LAG, 1), (6, 1)] {
-        let h = probe::hand_radial_error(&test, lag, nb, rate((1, 0)).d_max, rate((1, 0)).column_s);
+        let h = probe::hand_radial_error(&test, lag, nb, rate((1, 0, 0)).d_max, rate((1, 0, 0)).column_s);
         outln!(
             "hand-written reader (the range-rate channel at lag {lag}, {nb} neighbour(s), in the nearest sector): the moving ones' \
              radial speed within {:.2} m/s (answering 0: {:.2} m/s), {:.0} % of them within 0.5 m/s; static ones read \
@@ -173,7 +174,7 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
             h.static_mae_ms
         );
     }
-    let (d_max, column_s) = (rate((1, 0)).d_max, rate((1, 0)).column_s);
+    let (d_max, column_s) = (rate((1, 0, 0)).d_max, rate((1, 0, 0)).column_s);
     outln!(
         "hand-written reader following the nearest surface (the least-squares slope of the nearest range among the \
          nearest sector +- w over the newest K columns, the drone's velocity at the window's middle age added back): \
@@ -198,7 +199,7 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
         probe::CONTACT_HORIZON_S
     );
     outln!(
-        "preset  map_input  sectors   skip  frame  pool  rate (lag/nb)  range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      radial (zero)      samples/s"
+        "preset  map_input  sectors   skip  frame  pool  rate (lag/nb)   range (mean)     bearing   blocked (majority)  contact (mean)   velocity (mean)    moving (zero)      radial (zero)      samples/s"
     );
     for &p in presets {
         for v in variants {
@@ -246,14 +247,16 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
             let rates: Vec<f32> = [a, b, c, d].iter().flatten().map(|s| s.samples_per_s).collect();
             let lower = |x: String| x.to_lowercase();
             outln!(
-                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<12}  {nearest}  {blocked}   {contact}  {velocity}  {:>7.0}",
+                "{:<6}  {:<9}  {:<8}  {:>4}  {:<5}  {:<4}  {:<13}  {nearest}  {blocked}   {contact}  {velocity}  {:>7.0}",
                 p.name(),
                 lower(format!("{:?}", v.map_input)),
                 lower(format!("{:?}", v.sector_padding)),
                 v.map_skip,
                 lower(format!("{:?}", v.frame)),
                 lower(format!("{:?}", v.pool)),
-                v.range_rate.map_or("no".to_string(), |(lag, nb)| format!("{lag}/{nb}")),
+                v.range_rate.map_or("no".to_string(), |(lag, nb, sf)| {
+                    if sf > 0 { format!("{lag}/surface {sf}") } else { format!("{lag}/{nb}") }
+                }),
                 rates.iter().sum::<f32>() / rates.len().max(1) as f32
             );
         }

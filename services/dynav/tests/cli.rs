@@ -327,10 +327,12 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
     let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("tiny ")).collect();
-    assert_eq!(rows.len(), 6, "the six goal-frame variants: {stdout}");
+    assert_eq!(rows.len(), 7, "the seven goal-frame variants: {stdout}");
     assert!(rows.iter().any(|r| r.contains(" 3/0 ")), "the range-rate variant: {stdout}");
     assert!(rows.iter().any(|r| r.contains(" 1/1 ")), "the range-rate variant with neighbours: {stdout}");
-    assert_eq!(stdout.matches("hand-written reader").count(), 5, "{stdout}");
+    assert!(rows.iter().any(|r| r.contains(" 1/surface 2 ")), "the range-rate variant with surface: {stdout}");
+    // Five sector readers and the surface reader's table.
+    assert_eq!(stdout.matches("hand-written reader").count(), 6, "{stdout}");
     for r in rows {
         // range, bearing, blocked, contact, velocity, moving velocity: all measured, all finite.
         for unit in [" m ", " deg ", " % ", " s ", " m/s "] {
@@ -347,6 +349,16 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
     assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
     for r in stdout.lines().filter(|l| l.starts_with("tiny ")) {
         assert!(r.contains(" m/s ") && !r.contains(" deg ") && !r.contains(" % ") && r.contains(" - "), "{r}");
+    }
+    // The hand readers alone: no network row, and the surface reader's 3 x 5 table.
+    let out = dynav().args(["bench", "probe", "--samples", "256", "--hand-only"]).output().expect("run --hand-only");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    assert!(!stdout.lines().any(|l| l.starts_with("tiny ")), "{stdout}");
+    for w in ["0 ", "1 ", "2 "] {
+        let row = stdout.lines().find(|l| l.starts_with(w)).unwrap_or_else(|| panic!("row w = {w}: {stdout}"));
+        assert_eq!(row.matches(" % ").count(), 5, "one cell per K: {row}");
+        assert!(!row.contains("NaN"), "{row}");
     }
     let out = dynav().args(["bench", "probe", "--probes", "speed"]).output().expect("run");
     assert!(!out.status.success(), "an unknown probe is refused");
