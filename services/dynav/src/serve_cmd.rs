@@ -109,6 +109,10 @@ pub struct BenchPolicyArgs {
     /// ONNX Runtime library to load.
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
+    /// A Zenoh config overlay (JSON5) for the bench's two sessions, e.g. a deployment's
+    /// transport settings (`deploy/zenoh/`); the sections dynav's flags own are refused.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 /// `dynav bench policy`.
@@ -119,6 +123,7 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         agents: args.agents,
         duration: Duration::from_secs_f64(args.seconds),
         max_wait: Duration::from_micros(args.max_wait_us),
+        zenoh_config: args.zenoh_config.clone(),
     };
     let rows = rt.block_on(dynav_policy::bench::run(&args.models, &opts, |s| eprintln!("bench: {s} ...")))?;
     out!("{}", dynav_policy::bench::format_table(&rows));

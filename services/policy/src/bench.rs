@@ -60,6 +60,9 @@ pub struct Options {
     pub duration: Duration,
     /// The server's `max_wait` for the concurrent-agents figure (0 = greedy batching).
     pub max_wait: Duration,
+    /// A Zenoh config overlay (JSON5, [`BusConfig::zenoh_config`]) for both sessions, e.g. a
+    /// deployment's transport settings.
+    pub zenoh_config: Option<PathBuf>,
 }
 
 pub use dynav_proto::table::{format as format_table, Row};
@@ -125,8 +128,12 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             let port = free_loopback_port()
                 .map_err(|source| BenchError::Io { what: "no free loopback TCP port for the bench".into(), source })?;
             let ep = format!("tcp/127.0.0.1:{port}");
-            let srv_session = open(&BusConfig::peer(vec![ep.clone()], vec![])).await?;
-            let cli_session = open(&BusConfig::peer(vec![], vec![ep])).await?;
+            let overlay = |mut bus: BusConfig| {
+                bus.zenoh_config = opts.zenoh_config.clone();
+                bus
+            };
+            let srv_session = open(&overlay(BusConfig::peer(vec![ep.clone()], vec![]))).await?;
+            let cli_session = open(&overlay(BusConfig::peer(vec![], vec![ep]))).await?;
             let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
             cfg.options = mopts.clone();
             cfg.watch = None;
