@@ -125,6 +125,10 @@ enum BenchWhat {
         /// default: all four. The others print "-".
         #[arg(long, value_delimiter = ',', value_parser = ["nearest", "blocked", "contact", "velocity"])]
         probes: Vec<String>,
+        /// Only these variants, by their 1-based place in the full table (see
+        /// `probe_variants`), comma-separated; default: all (after `--frame`).
+        #[arg(long, value_delimiter = ',')]
+        variants: Vec<usize>,
         /// Only record the observations and score the hand-written readers (no network is
         /// trained).
         #[arg(long)]
@@ -234,7 +238,8 @@ fn main() -> Result<()> {
         }
         Command::Bench { what: BenchWhat::Policy(args) } => serve_cmd::bench(args, runtime()?),
         Command::Bench {
-            what: BenchWhat::Probe { presets, samples, epochs, scenario, frame, probes, hand_only, config },
+            what:
+                BenchWhat::Probe { presets, samples, epochs, scenario, frame, probes, variants: picked, hand_only, config },
         } => {
             use dynav_learner::probe::Probe;
             let all = [Probe::Nearest, Probe::Blocked, Probe::Contact, Probe::Velocity];
@@ -245,8 +250,15 @@ fn main() -> Result<()> {
             };
             let sim = load_config(&config)?;
             let presets = presets.iter().map(|p| p.parse()).collect::<Result<Vec<_>, _>>()?;
-            let variants: Vec<_> = learner_cmd::probe_variants()
+            let every = learner_cmd::probe_variants();
+            if let Some(bad) = picked.iter().find(|&&i| i == 0 || i > every.len()) {
+                anyhow::bail!("--variants {bad}: the table has variants 1..={}", every.len());
+            }
+            let variants: Vec<_> = every
                 .into_iter()
+                .enumerate()
+                .filter(|(i, _)| picked.is_empty() || picked.contains(&(i + 1)))
+                .map(|(_, v)| v)
                 .filter(|v| frame.as_deref().is_none_or(|f| format!("{:?}", v.frame).eq_ignore_ascii_case(f)))
                 .collect();
             learner_cmd::probe(
