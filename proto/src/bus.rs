@@ -346,7 +346,7 @@ pub fn zenoh_config(bus: &BusConfig) -> Result<zenoh::Config, OpenError> {
         let sections = value.as_object().ok_or_else(|| bad("not a JSON5 object".into()))?;
         for (key, section) in sections {
             if RESERVED_ZENOH_SECTIONS.contains(&key.as_str()) {
-                return Err(bad(format!("sets `{key}`, which dynav's flags set (--mode, --listen, --connect, --acl)")));
+                return Err(bad(format!("sets `{key}`, which dynav's own bus settings set (mode, listen, connect, scouting, access control, id)")));
             }
             config.insert_json5(key, &section.to_string()).map_err(|e| bad(format!("zenoh refuses `{key}`: {e}")))?;
         }

@@ -145,19 +145,28 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
     };
     let sim = std::sync::Arc::new(sim.clone());
     let sc = dynav_sim::scenario::Scenario::Benchmark(scenario);
-    eprintln!("probe: recording {samples} + {} observations of scenario {scenario} ...", samples / 4);
+    // --hand-only scores the held-out observations alone: no training set.
+    let samples = if hand_only { 0 } else { samples };
+    eprintln!("probe: recording {samples} + {} observations of scenario {scenario} ...", (run.samples / 4).max(1));
     let train = probe::record(&sim, sc, samples, 1)?;
-    let test = probe::record(&sim, sc, (samples / 4).max(1), 7_777)?;
+    let test = probe::record(&sim, sc, (run.samples / 4).max(1), 7_777)?;
     let share = |v: &[f32]| v.iter().filter(|&&b| b > 0.5).count() as f32 / test.len().max(1) as f32 * 100.0;
     let moving = (0..test.len()).filter(|&i| test.obstacle_vel[2 * i].hypot(test.obstacle_vel[2 * i + 1]) > 0.1).count()
         as f32
         / test.len().max(1) as f32
         * 100.0;
+    let sets = if hand_only {
+        format!("{} held-out observations of scenario {scenario} (the hand-written readers only)", test.len())
+    } else {
+        format!(
+            "{} training / {} held-out observations of scenario {scenario}, {epochs} epochs",
+            train.len(),
+            test.len()
+        )
+    };
     outln!(
-        "probe: {} training / {} held-out observations of scenario {scenario}, {epochs} epochs; of the held-out ones \
-         {:.0} % blocked within {} m, {:.0} % with an obstacle within d_max, {moving:.0} % with a moving one nearest",
-        train.len(),
-        test.len(),
+        "probe: {sets}; of the held-out ones {:.0} % blocked within {} m, {:.0} % with an obstacle within d_max, \
+         {moving:.0} % with a moving one nearest",
         share(&test.blocked),
         probe::BLOCKED_RANGE_M,
         share(&test.obstacle_near),
@@ -177,7 +186,7 @@ pub fn probe(sim: &SimConfig, run: &ProbeRun<'_>) -> Result<()> {
     let (d_max, column_s) = (rate((1, 0, 0)).d_max, rate((1, 0, 0)).column_s);
     outln!(
         "hand-written reader following the nearest surface (the least-squares slope of the nearest range among the \
-         nearest sector +- w over the newest K columns, the drone's velocity at the window's middle age added back): \
+         nearest sector +- w over the newest K columns, the drone's velocity and bearing at the fit's mean age added back): \
          the moving ones' radial speed error / share within 0.5 m/s / static ones' reading, m/s"
     );
     let ks = [2usize, 3, 5, 8, 12];

@@ -360,6 +360,18 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
         assert_eq!(row.matches(" % ").count(), 5, "one cell per K: {row}");
         assert!(!row.contains("NaN"), "{row}");
     }
+    // --variants picks by place in the full table; a place past its end is refused.
+    let out = dynav()
+        .args(["bench", "probe", "--samples", "256", "--epochs", "1", "--probes", "contact", "--variants", "1,8"])
+        .output()
+        .expect("run --variants");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("tiny ")).collect();
+    assert_eq!(rows.len(), 2, "{stdout}");
+    assert!(rows[0].contains(" world ") && rows[1].contains(" 1/surface 2 "), "{rows:?}");
+    let out = dynav().args(["bench", "probe", "--variants", "99"]).output().expect("run");
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--variants 99"));
     let out = dynav().args(["bench", "probe", "--probes", "speed"]).output().expect("run");
     assert!(!out.status.success(), "an unknown probe is refused");
 }

@@ -125,7 +125,7 @@ fn is_zero(n: &usize) -> bool {
 impl RangeRate {
     /// Whether `other` reads rates in the same unit: the same column period and `d_max`, to
     /// the 0.1 % the learner allows against the sim config. A checkpoint's channel may then be
-    /// read anew with another `lag` or `neighbours` (`[run] init_from`).
+    /// read anew with another `lag`, `neighbours` or `surface` (`[run] init_from`).
     pub fn same_unit(&self, other: &RangeRate) -> bool {
         let close = |a: f32, b: f32| (a - b).abs() <= 1e-3 * b.abs();
         close(self.column_s, other.column_s) && close(self.d_max, other.d_max)
@@ -593,8 +593,19 @@ mod tests {
         assert!(
             NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, neighbours = 5 }").is_err()
         );
-        // Another lag or neighbours keeps the unit; another column period or d_max does not.
+        let surface =
+            NetConfig::from_toml("range_rate = { lag = 1, column_s = 0.05, d_max = 10.0, surface = 2 }").unwrap();
+        assert_eq!(surface.range_rate.map(|r| (r.lag, r.neighbours, r.surface)), Some((1, 0, 2)));
+        assert!(toml::to_string(&surface).unwrap().contains("surface = 2"));
+        assert!(!toml::to_string(&wide).unwrap().contains("surface"), "0 is not written");
+        for bad in ["surface = 5", "surface = 1, neighbours = 1"] {
+            let text = format!("range_rate = {{ lag = 1, column_s = 0.05, d_max = 10.0, {bad} }}");
+            assert!(NetConfig::from_toml(&text).is_err(), "{bad} is refused");
+        }
+        // Another lag, neighbours or surface keeps the unit; another column period or d_max
+        // does not.
         let base = RangeRate::default();
+        assert!(base.same_unit(&RangeRate { lag: 1, surface: 2, ..base }));
         assert!(base.same_unit(&RangeRate { lag: 1, neighbours: 2, ..base }));
         assert!(base.same_unit(&RangeRate { column_s: 1.0 / 20.0, ..base }));
         assert!(!base.same_unit(&RangeRate { column_s: 0.1, ..base }));

@@ -20,7 +20,10 @@
 //! * with `range_rate` the rate channel (`net::range_rate_channel`) is Concatenated to the map on
 //!   axis 1 before the first Conv: Slices of the newer and older columns, Sub, Mul, a Slice of
 //!   the velocity, MatMul with the sector centres, Reshape, Add, Div, Clip, Less + And + Cast for
-//!   the mask, Mul, and Pad of the oldest columns;
+//!   the mask, Mul, and Pad of the oldest columns; with `neighbours` the older columns wrapped
+//!   (Slice + Concat on the sector axis) and, per neighbour, Slice, Less + Not + Cast + Mul + Add
+//!   (free cells pushed away), Sub, Abs, Less and Where; with `surface` both columns wrapped the
+//!   same way, Min over the neighbours' Slices, and LessOrEqual + Less + And for the mask;
 //! * with `head = "q"` (the DQN baseline) the actor Gemm gives the Q-values `[N, 9]`: ArgMax
 //!   (keepdims 0) and Gather of the action table [`DQN_ACTIONS`] give the greedy acceleration (no
 //!   Tanh), turned back from the goal frame like the mean; `value` is their ReduceMax;

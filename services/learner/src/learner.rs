@@ -131,7 +131,7 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     // Initialisation-only keys may differ: the weights come from the checkpoint, and a different
     // `init_log_std` resets the learned log-std to it (less exploration noise for a fine-tune).
     // It may add the range-rate channel: the new input channel's weights start at zero. It may
-    // change how the channel is read (`lag`, `neighbours`): the channel keeps its shape and its
+    // change how the channel is read (`lag`, `neighbours`, `surface`): the channel keeps its shape and its
     // unit (a radial speed over 6 m/s), so the weights keep their meaning.
     let adds_rate = theirs.net.range_rate.is_none() && cfg.net.range_rate.is_some();
     let rereads_rate = match (&theirs.net.range_rate, &cfg.net.range_rate) {
@@ -911,7 +911,8 @@ mod tests {
         assert!(close(&a.accel_mean, &b.accel_mean) && close(&a.value, &b.value), "{a:?} {b:?}");
         assert!(a.accel_mean.iter().any(|v| v.abs() > 1e-4), "the outputs are not all zero: {a:?}");
 
-        // A widened checkpoint may start a run that reads the channel anew (lag, neighbours):
+        // A widened checkpoint may start a run that reads the channel anew (lag, neighbours,
+        // surface):
         // the same weights.
         let mut widened = widened;
         widened.checkpoint(1.0).unwrap();

@@ -154,12 +154,15 @@ pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: u
 /// A second hand-written reader of the nearest obstacle's radial speed (m/s, positive away),
 /// which follows a surface rather than a sector: in each of the newest `columns` columns, the
 /// nearest range among the sectors `s - half_width ..= s + half_width` around the newest column's
-/// nearest sector `s` (free columns are skipped), and the least-squares slope of those ranges
-/// over their ages (`column_s` apart). For a still convex obstacle the rate of its nearest
-/// distance is the drone's velocity towards it, so the drone's own motion along the sector's
-/// centre is added back, at the velocity of the window's middle age (the state's velocity less
-/// its last command times that age, `state = [v_x, v_y, a_x, a_y]`, m/s and m/s²). Clamped to
-/// ±6 m/s; 0 where fewer than two of the columns hold a return, or the newest holds none.
+/// nearest sector `s` (columns with no return there are skipped), and the least-squares slope of
+/// those ranges over their ages (`column_s` apart). For a still convex obstacle the rate of its
+/// nearest distance is minus the drone's velocity along the bearing of that point, so the
+/// drone's own motion is added back at the fit's mean age `t_m` (the mean age of the columns
+/// used): the velocity then (the state's velocity less its last command times `t_m`, `state =
+/// [v_x, v_y, a_x, a_y]`, m/s and m/s²; the command stands in for the achieved acceleration)
+/// along the centre of the sector that held the nearest range in the used column closest to
+/// `t_m` (the newer on a tie). Clamped to ±6 m/s; 0 where fewer than two columns hold a return,
+/// or the newest holds none.
 pub fn hand_radial_fit(
     map: &[f32],
     state: [f32; 4],
@@ -177,13 +180,18 @@ pub fn hand_radial_fit(
     if newest >= 1.0 {
         return 0.0;
     }
-    let w = half_width as isize;
-    let points: Vec<(f32, f32)> = (0..columns)
+    // (age as a time, s, range, m, the sector holding it): the sector itself first, then -1,
+    // +1, ... on a tie.
+    let points: Vec<(f32, f32, usize)> = (0..columns)
         .filter_map(|k| {
-            let r = (-w..=w)
-                .map(|o| map[(s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize * OBS_MAP_COLS + k])
-                .fold(f32::INFINITY, f32::min);
-            (r < 1.0).then_some((-(k as f32) * column_s, r * d_max))
+            let (r, j) = std::iter::once(0)
+                .chain(crate::net::neighbour_offsets(half_width))
+                .map(|o| {
+                    let j = (s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize;
+                    (map[j * OBS_MAP_COLS + k], j)
+                })
+                .fold((f32::INFINITY, s), |a, b| if b.0 < a.0 { b } else { a });
+            (r < 1.0).then_some((-(k as f32) * column_s, r * d_max, j))
         })
         .collect();
     if points.len() < 2 {
@@ -194,15 +202,22 @@ pub fn hand_radial_fit(
     let r_mid = points.iter().map(|p| p.1).sum::<f32>() / n;
     let (num, den) = points
         .iter()
-        .fold((0.0, 0.0), |(a, b), &(t, r)| (a + (t - t_mid) * (r - r_mid), b + (t - t_mid) * (t - t_mid)));
+        .fold((0.0, 0.0), |(a, b), &(t, r, _)| (a + (t - t_mid) * (r - r_mid), b + (t - t_mid) * (t - t_mid)));
     let slope = num / den;
-    let th = (s as f32 + 0.5) * TAU / OBS_MAP_ROWS as f32;
+    let bearing_sector = points
+        .iter()
+        .fold(
+            (f32::INFINITY, s),
+            |a, &(t, _, j)| if (t - t_mid).abs() < a.0 - 1e-6 { ((t - t_mid).abs(), j) } else { a },
+        )
+        .1;
+    let th = (bearing_sector as f32 + 0.5) * TAU / OBS_MAP_ROWS as f32;
     let v = [state[0] + state[2] * t_mid, state[1] + state[3] * t_mid];
     (slope + v[0] * th.cos() + v[1] * th.sin()).clamp(-6.0, 6.0)
 }
 
-/// How well [`hand_radial`] at `lag` and `neighbours` reads the radial speed of the moving nearest obstacles of
-/// `d` (speed above 0.1 m/s).
+/// How well a hand-written reader ([`hand_radial`], [`hand_radial_fit`]) reads the radial speed
+/// of the moving nearest obstacles of `d` (speed above 0.1 m/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandScore {
     /// Mean absolute error, m/s.
@@ -655,11 +670,18 @@ mod tests {
         m[35 * OBS_MAP_COLS + 2] = 0.44;
         assert_eq!(hand_radial_fit(&m, st, 10.0, 0.05, 3, 0), 0.0);
         assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 1) - want).abs() < 1e-4);
-        // Of two returns in one column the nearer counts: 3.9 m at age 0.05 s bends the fit
-        // (ranges 4.0, 3.9, 4.4 over ages 0, 0.05, 0.1: slope -4 m/s about the same middle).
-        m[1] = 0.45;
-        m[35 * OBS_MAP_COLS + 1] = 0.39;
+        // Of two returns in one column the nearer counts: sector 0 at 5.0 m 0.1 s ago does not
+        // replace sector 35's 4.4 m (it would read -10 m/s).
+        m[2] = 0.50;
         assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 1) - want).abs() < 1e-4);
+        // The nearest point moves across sectors 0, 1 and 2 over the three columns (4.0, 4.2
+        // and 4.4 m): the drone's motion is taken along the middle column's sector 1 (15 deg).
+        let mut m = vec![1.0f32; OBS_MAP_LEN];
+        m[0] = 0.40;
+        m[OBS_MAP_COLS + 1] = 0.42;
+        m[2 * OBS_MAP_COLS + 2] = 0.44;
+        let across = -4.0 + 2.9 * 15f32.to_radians().cos();
+        assert!((hand_radial_fit(&m, st, 10.0, 0.05, 3, 2) - across).abs() < 1e-4);
         // A still obstacle that the drone closes on at its own speed reads 0.
         let mut m = vec![1.0f32; OBS_MAP_LEN];
         let v = 2.9 * 5f32.to_radians().cos();

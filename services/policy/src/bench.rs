@@ -87,6 +87,11 @@ async fn open(bus: &BusConfig) -> Result<zenoh::Session, BenchError> {
 
 /// Measures every model with 1 and 2 intra-op threads.
 pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&str)) -> Result<Vec<Row>, BenchError> {
+    if opts.zenoh_config.is_some() {
+        // A bad overlay is reported before anything is measured.
+        let bus = BusConfig { zenoh_config: opts.zenoh_config.clone(), ..BusConfig::loopback_peer() };
+        dynav_proto::bus::zenoh_config(&bus)?;
+    }
     let mut rows = Vec::new();
     let row = |name: String, value: f64, unit: &'static str, note: &str| Row::new(name, value, unit, note);
     for path in models {
