@@ -123,6 +123,16 @@ pub fn time_to_contact(map: &[f32], vel: [f32; 2], d_max: f32) -> f32 {
 /// channel's default lag.
 pub const HAND_LAG: usize = 3;
 
+/// The newest column's nearest sector and its range (map units; the first on a tie), or `None`
+/// when the column is free.
+fn nearest_sector(map: &[f32]) -> Option<(usize, f32)> {
+    let (s, newest) =
+        (0..OBS_MAP_ROWS)
+            .map(|s| (s, map[s * OBS_MAP_COLS]))
+            .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    (newest < 1.0).then_some((s, newest))
+}
+
 /// A hand-written reader of the nearest obstacle's radial speed (m/s, positive away): in the
 /// newest column's nearest sector `s`, the range rate over `lag` columns `column_s` apart, with
 /// the drone's own motion along the sector's centre taken out and clamped to ±6 m/s: the
@@ -131,13 +141,7 @@ pub const HAND_LAG: usize = 3;
 /// the older ranges are all free.
 pub fn hand_radial(map: &[f32], vel: [f32; 2], d_max: f32, column_s: f32, lag: usize, neighbours: usize) -> f32 {
     let lag = lag.clamp(1, OBS_MAP_COLS - 1);
-    let (s, newest) =
-        (0..OBS_MAP_ROWS)
-            .map(|s| (s, map[s * OBS_MAP_COLS]))
-            .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
-    if newest >= 1.0 {
-        return 0.0;
-    }
+    let Some((s, newest)) = nearest_sector(map) else { return 0.0 };
     let offsets = std::iter::once(0).chain(crate::net::neighbour_offsets(neighbours.min(OBS_MAP_ROWS / 2)));
     let older = offsets
         .map(|o| map[(s as isize + o).rem_euclid(OBS_MAP_ROWS as isize) as usize * OBS_MAP_COLS + lag])
@@ -173,13 +177,7 @@ pub fn hand_radial_fit(
 ) -> f32 {
     let columns = columns.clamp(2, OBS_MAP_COLS);
     let half_width = half_width.min(OBS_MAP_ROWS / 2);
-    let (s, newest) =
-        (0..OBS_MAP_ROWS)
-            .map(|s| (s, map[s * OBS_MAP_COLS]))
-            .fold((0, f32::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
-    if newest >= 1.0 {
-        return 0.0;
-    }
+    let Some((s, _)) = nearest_sector(map) else { return 0.0 };
     // (age as a time, s, range, m, the sector holding it): the sector itself first, then -1,
     // +1, ... on a tie.
     let points: Vec<(f32, f32, usize)> = (0..columns)
