@@ -307,6 +307,15 @@ fn write(args: &ReportArgs, tables: &Tables<'_>, traces: &[dynav_eval::plot::Tra
         },
         table_iv(tables.sweeps)
     );
+    if tables.ablation_trained {
+        if let [_, (_, r_d), (_, static_form)] = tables.sweeps {
+            let _ = writeln!(
+                md,
+                "The ablation pair, static form against r_d (the paper's difference beside it):\n\n{}",
+                dynav_eval::report::ablation_verdict(r_d, static_form)
+            );
+        }
+    }
     let _ = writeln!(md, "## Trajectories\n\nThe first episodes of each scenario flown by {ours} (grey: static obstacles, orange: dynamic obstacle tracks, blue: the drone, red cross: a collision).\n");
     for p in &pictures {
         let _ = writeln!(md, "![{p}](trajectories/{p})");

@@ -169,6 +169,28 @@ pub fn table_iv(columns: &[(String, Vec<(f64, ScenarioResult)>)]) -> String {
     s
 }
 
+/// One line per speed of the reward ablation: the static form's success minus r_d's, in points,
+/// whether their 95 % intervals overlap, and the paper's difference at that speed.
+pub fn ablation_verdict(r_d: &[(f64, ScenarioResult)], static_form: &[(f64, ScenarioResult)]) -> String {
+    let mut s = String::new();
+    for (speed, a) in r_d {
+        let Some((_, b)) = static_form.iter().find(|(v, _)| (v - speed).abs() < 1e-9) else { continue };
+        let ((alo, ahi), (blo, bhi)) = (a.success_interval(), b.success_interval());
+        let diff = (b.summary.success_rate - a.summary.success_rate) * 100.0;
+        let apart = blo > ahi || alo > bhi;
+        let paper = PAPER_TABLE_IV
+            .iter()
+            .find(|p| (p.0 - speed).abs() < 1e-9)
+            .map_or(String::new(), |p| format!("; the paper: {:+.0}", p.2 - p.1));
+        let _ = writeln!(
+            s,
+            "- {speed:.0} m/s: the static form {diff:+.0} points against r_d ({}){paper}",
+            if apart { "the intervals apart" } else { "the intervals overlap: level" }
+        );
+    }
+    s
+}
+
 /// The ball-dodge table (paper Sec. IV-C): per ball speed, each method's dodge rate (trials in
 /// which every ball passed without a hit) with its 95 % Wilson interval. `rows` are (ball speed
 /// in m/s, one result per name of `methods`, in that order).
@@ -248,6 +270,24 @@ mod tests {
     fn below_paper_names_each_shortfall() {
         let m = Method { name: "PPO".into(), results: vec![result("s1", 100, 100), result("s2", 40, 100)] };
         assert_eq!(below_paper(&m), vec!["s2: 40 % against the paper's 70 % (-30 points)".to_string()]);
+    }
+
+    #[test]
+    fn the_ablation_verdict_gives_the_difference_and_whether_the_intervals_overlap() {
+        let r_d = vec![(1.0, result("s3", 31, 100)), (2.0, result("s3", 22, 100)), (2.5, result("s3", 5, 100))];
+        let sf = vec![(1.0, result("s3", 60, 100)), (2.0, result("s3", 28, 100))];
+        let v = ablation_verdict(&r_d, &sf);
+        // 31/100 is [23, 41] %, 60/100 [50, 69] %: apart. 22 and 28 overlap. The paper: 50 - 60
+        // and 30 - 50.
+        assert!(
+            v.contains("- 1 m/s: the static form +29 points against r_d (the intervals apart); the paper: -10"),
+            "{v}"
+        );
+        assert!(
+            v.contains("- 2 m/s: the static form +6 points against r_d (the intervals overlap: level); the paper: -20"),
+            "{v}"
+        );
+        assert_eq!(v.lines().count(), 2, "a speed only one side measured is left out: {v}");
     }
 
     #[test]
