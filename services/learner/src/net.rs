@@ -224,10 +224,7 @@ fn padding(sectors: SectorPadding) -> PaddingConfig2d {
 /// `[N, C, H, W]` -> `[N, C, H + 2, W]`: the last row above the first and the first below the
 /// last, so that a 3x3 window at sector 1 sees sector 36.
 pub fn wrap_sectors(x: Tensor<4>) -> Tensor<4> {
-    let [n, c, h, w] = x.dims();
-    let top = x.clone().slice([0..n, 0..c, h - 1..h, 0..w]);
-    let bottom = x.clone().slice([0..n, 0..c, 0..1, 0..w]);
-    Tensor::cat(vec![top, x, bottom], 2)
+    wrap_sectors_by(x, 1)
 }
 
 fn pool(sectors: SectorPadding, merge: Pool) -> MaxPool2d {
@@ -348,6 +345,16 @@ pub fn neighbour_offsets(k: usize) -> Vec<isize> {
     (1..=k as isize).flat_map(|o| [-o, o]).collect()
 }
 
+/// `t` `[N, C, rows, W]` with its last `k` sector rows put before the first and its first `k`
+/// after the last (the sector axis wrapped by `k`): row `k + j` of the result is row `j`.
+fn wrap_sectors_by(t: Tensor<4>, k: usize) -> Tensor<4> {
+    let [n, c, rows, w] = t.dims();
+    Tensor::cat(
+        vec![t.clone().slice([0..n, 0..c, rows - k..rows, 0..w]), t.clone(), t.slice([0..n, 0..c, 0..k, 0..w])],
+        2,
+    )
+}
+
 /// The range-rate channel `[N, 1, 36, 36]` of a distance map `[N, 1, 36, 36]` and the drone's
 /// velocity `[N, 2]` (m/s), both in the same frame (see [`RangeRate`] for the formula).
 pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) -> Tensor<4> {
@@ -364,14 +371,7 @@ pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) ->
         // whose range changes at the relative velocity along the sector's own centre.
         let near = |t: Tensor<4>| {
             let c2 = t.dims()[3];
-            let wrapped = Tensor::cat(
-                vec![
-                    t.clone().slice([0..n, 0..c, rows - w..rows, 0..c2]),
-                    t.clone(),
-                    t.clone().slice([0..n, 0..c, 0..w, 0..c2]),
-                ],
-                2,
-            );
+            let wrapped = wrap_sectors_by(t.clone(), w);
             neighbour_offsets(w).into_iter().fold(t, |m, o| {
                 let j = (w as isize + o) as usize;
                 m.min_pair(wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..c2]))
@@ -391,14 +391,7 @@ pub fn range_rate_channel(map: Tensor<4>, velocity: Tensor<2>, r: &RangeRate) ->
         // first wins a tie). A free cell counts as 1000 map units away, so it is never taken
         // while any of them holds a return.
         let w = older.dims()[3];
-        let wrapped = Tensor::cat(
-            vec![
-                older.clone().slice([0..n, 0..c, rows - k..rows, 0..w]),
-                older.clone(),
-                older.slice([0..n, 0..c, 0..k, 0..w]),
-            ],
-            2,
-        );
+        let wrapped = wrap_sectors_by(older, k);
         let candidate = |offset: isize| {
             let j = (k as isize + offset) as usize;
             let cand = wrapped.clone().slice([0..n, 0..c, j..j + rows, 0..w]);
