@@ -208,14 +208,24 @@ impl Graph {
 
     /// The sector wrap of `x` (see `net::wrap_sectors`) when the graph is circular, else `x`.
     fn wrap(&mut self, x: &str, name: &str) -> String {
-        if !self.circular {
-            return x.to_string();
+        if self.circular {
+            self.wrap_by(x, 1, name)
+        } else {
+            x.to_string()
         }
+    }
+
+    /// `x` with its last `k` sectors put before its first and its first `k` after its last (see
+    /// `net::wrap_sectors_by`): Slice, Slice and Concat on the sector axis. The Concat is node
+    /// `name`; the Slices are `name.top` and `name.bottom`.
+    fn wrap_by(&mut self, x: &str, k: usize, name: &str) -> String {
+        // Counted from the end, so it serves any sector count (the pooled stages have fewer).
+        let k = k as i64;
         let axis = self.init_i64("wrap.axes", vec![2]);
         let (last_s, last_e) =
-            (self.init_i64("wrap.last.starts", vec![-1]), self.init_i64("wrap.last.ends", vec![i64::MAX]));
+            (self.init_i64(&format!("wrap{k}.last.starts"), vec![-k]), self.init_i64("wrap.last.ends", vec![i64::MAX]));
         let (first_s, first_e) =
-            (self.init_i64("wrap.first.starts", vec![0]), self.init_i64("wrap.first.ends", vec![1]));
+            (self.init_i64("wrap.first.starts", vec![0]), self.init_i64(&format!("wrap{k}.first.ends"), vec![k]));
         let top =
             self.op("Slice", &format!("{name}.top"), &[x, &last_s, &last_e, &axis], &format!("{name}.top.out"), vec![]);
         let bottom = self.op(
@@ -367,28 +377,9 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
         // As net::range_rate_channel: each column's nearest range over sectors s - w ..= s + w,
         // kept where sector s holds its neighbourhood's nearest newer range.
         let rows = OBS_MAP_ROWS as i64;
-        let sectors = g.init_i64("rate.surface.axes", vec![2]);
-        let (top_s, top_e) =
-            (g.init_i64("rate.surface.top.starts", vec![rows - ks]), g.init_i64("rate.surface.top.ends", vec![rows]));
-        let (bot_s, bot_e) =
-            (g.init_i64("rate.surface.bottom.starts", vec![0]), g.init_i64("rate.surface.bottom.ends", vec![ks]));
+        let sectors = g.init_i64("wrap.axes", vec![2]);
         let near = |g: &mut Graph, t: &str, tag: &str| {
-            let top =
-                g.op("Slice", &format!("{tag}.top"), &[t, &top_s, &top_e, &sectors], &format!("{tag}.top.out"), vec![]);
-            let bottom = g.op(
-                "Slice",
-                &format!("{tag}.bottom"),
-                &[t, &bot_s, &bot_e, &sectors],
-                &format!("{tag}.bottom.out"),
-                vec![],
-            );
-            let wrapped = g.op(
-                "Concat",
-                &format!("{tag}.wrap"),
-                &[&top, t, &bottom],
-                &format!("{tag}.wrap.out"),
-                vec![int("axis", 2)],
-            );
+            let wrapped = g.wrap_by(t, ks as usize, &format!("{tag}.wrap"));
             let mut all = vec![t.to_string()];
             for offset in crate::net::neighbour_offsets(ks as usize) {
                 let j = ks + offset as i64;
@@ -419,15 +410,8 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
         // As net::range_rate_channel: of the older returns in sectors s - k ..= s + k, the one
         // closest to the newer range, tried in the same order (Less keeps the first on a tie).
         let rows = OBS_MAP_ROWS as i64;
-        let sectors = g.init_i64("rate.sector.axes", vec![2]);
-        let (top_s, top_e) =
-            (g.init_i64("rate.wrap.top.starts", vec![rows - kn]), g.init_i64("rate.wrap.top.ends", vec![rows]));
-        let (bot_s, bot_e) =
-            (g.init_i64("rate.wrap.bottom.starts", vec![0]), g.init_i64("rate.wrap.bottom.ends", vec![kn]));
-        let top = g.op("Slice", "rate.wrap.top", &[&older, &top_s, &top_e, &sectors], "rate.wrap.top.out", vec![]);
-        let bottom =
-            g.op("Slice", "rate.wrap.bottom", &[&older, &bot_s, &bot_e, &sectors], "rate.wrap.bottom.out", vec![]);
-        let wrapped = g.op("Concat", "rate.wrap", &[&top, &older, &bottom], "rate.wrap.out", vec![int("axis", 2)]);
+        let sectors = g.init_i64("wrap.axes", vec![2]);
+        let wrapped = g.wrap_by(&older, kn as usize, "rate.wrap");
         let away = g.init("rate.free_away", &[1], vec![crate::net::FREE_AWAY]);
         let candidate = |g: &mut Graph, offset: isize| {
             let j = kn + offset as i64;
