@@ -1,4 +1,5 @@
-//! `dynav policy init`: a randomly initialised policy network, exported to the policy contract.
+//! `dynav policy init` and `dynav policy export`: a randomly initialised policy network, or a
+//! training checkpoint, exported to the policy contract.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -59,6 +60,49 @@ pub fn init(args: InitArgs, sim: &SimConfig) -> Result<()> {
         net.parameter_count(),
         sim.drone.a_max,
         args.seed
+    );
+    Ok(())
+}
+
+/// `dynav policy export`: a training checkpoint as an ONNX model.
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// A training run's checkpoint (`RUN_DIR/checkpoint.bin`).
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: PathBuf,
+    /// Output ONNX file.
+    #[arg(short = 'o', long = "output", value_name = "FILE")]
+    pub output: PathBuf,
+    /// Policy name written to the model (`dynav serve --name` must match); default: the run's
+    /// `[run] policy`.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Simulator config (TOML) the run trained with; default: the `sim.toml` beside the
+    /// checkpoint (where `dynav train` keeps it), else the embedded one.
+    #[arg(long, value_name = "FILE")]
+    pub sim_config: Option<PathBuf>,
+}
+
+/// `dynav policy export`.
+pub fn export(args: ExportArgs) -> Result<()> {
+    let beside = args.checkpoint.parent().map(|d| d.join("sim.toml")).filter(|p| p.is_file());
+    let sim_path = args.sim_config.clone().or(beside);
+    let sim = crate::load_config(&sim_path)?;
+    let bytes = dynav_learner::learner::checkpoint_onnx(&args.checkpoint, &sim, args.name.as_deref())
+        .with_context(|| format!("exporting {}", args.checkpoint.display()))?;
+    std::fs::write(&args.output, &bytes).with_context(|| format!("writing {}", args.output.display()))?;
+    let meta = dynav_policy::model::PolicyModel::from_bytes(&bytes, &Default::default())
+        .context("the exported model does not meet the policy contract")?
+        .meta()
+        .clone();
+    outln!(
+        "wrote {}: policy {:?} version {}, preset {}, from {} with {}",
+        args.output.display(),
+        meta.name,
+        meta.version,
+        meta.preset,
+        args.checkpoint.display(),
+        sim_path.as_ref().map_or_else(|| "the embedded sim config".to_string(), |p| p.display().to_string())
     );
     Ok(())
 }

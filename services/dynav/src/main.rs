@@ -79,6 +79,9 @@ enum PolicyWhat {
     },
     /// Write a randomly initialised model: `--preset P --seed S -o FILE [--name N --version V]`.
     Init(learner_cmd::InitArgs),
+    /// Write a training checkpoint as an ONNX model, under its run's policy name or `--name`:
+    /// `--checkpoint RUN_DIR/checkpoint.bin -o FILE [--name N]`.
+    Export(learner_cmd::ExportArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -222,6 +225,7 @@ fn main() -> Result<()> {
             serve_cmd::print_contract(&load_config(&config)?);
             Ok(())
         }
+        Command::Policy { what: PolicyWhat::Export(args) } => learner_cmd::export(args),
         Command::Policy { what: PolicyWhat::Init(args) } => {
             let sim = load_config(&args.config)?;
             learner_cmd::init(args, &sim)

@@ -243,6 +243,33 @@ fn a_privileged_critic_fine_tunes_a_plain_checkpoint() {
     let onnx = std::fs::metadata(tmp.path().join("critic").join("policy.onnx")).expect("the model is exported");
     let plain_onnx = std::fs::metadata(tmp.path().join("plain").join("policy.onnx")).expect("plain model");
     assert_eq!(onnx.len(), plain_onnx.len(), "the exported model has no privileged branch");
+
+    // `dynav policy export` writes the run's own model from its checkpoint, or the same model
+    // under another name.
+    let export = |dir: &str, name: Option<&str>, out: &Path| {
+        Command::new(DYNAV)
+            .args(["policy", "export", "--checkpoint"])
+            .arg(tmp.path().join(dir).join("checkpoint.bin"))
+            .arg("-o")
+            .arg(out)
+            .args(name.map(|n| vec!["--name", n]).unwrap_or_default())
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("run dynav policy export")
+    };
+    let again = tmp.path().join("again.onnx");
+    let out = export("critic", None, &again);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let written = std::fs::read(tmp.path().join("critic").join("policy.onnx")).expect("read");
+    assert_eq!(std::fs::read(&again).expect("read"), written, "the checkpoint exports to the run's own file");
+    let renamed = tmp.path().join("renamed.onnx");
+    let out = export("critic", Some("promoted"), &renamed);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && stdout.contains("policy \"promoted\""), "{stdout}");
+    assert_ne!(std::fs::read(&renamed).expect("read"), written);
+    let out = export("nowhere", None, &renamed);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("nowhere"), "a missing checkpoint is named: {err}");
 }
 
 #[test]

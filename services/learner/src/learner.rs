@@ -181,6 +181,28 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     Ok(if cfg.ppo.normalize_values { c.meta.value_norm } else { None })
 }
 
+/// The ONNX model of the checkpoint at `path` (its network, weights and policy version), served as
+/// `name`, or as its run's `[run] policy` when `None`: the file the run itself wrote as
+/// `policy.onnx` at that checkpoint, under another name where one is given (e.g. an experiment
+/// promoted to the default model). `sim` gives the observation spec and `a_max`, as in training:
+/// the run directory's `sim.toml`.
+///
+/// # Errors
+/// [`TrainError`] for an unreadable checkpoint, a config in it that no longer parses, weights
+/// that do not fit its network, or a name the export refuses.
+pub fn checkpoint_onnx(path: &Path, sim: &SimConfig, name: Option<&str>) -> Result<Vec<u8>, TrainError> {
+    let c = Checkpoint::load(path)?;
+    let cfg = TrainConfig::from_toml(&c.meta.config_toml)
+        .map_err(|e| TrainError::Checkpoint { path: path.display().to_string(), detail: format!("its config: {e}") })?;
+    crate::train::check_net_against_sim(&cfg.net, sim)?;
+    let device = Device::flex();
+    let net = PolicyNet::new(&cfg.net, sim.drone.a_max, cfg.run.seed, &device)?;
+    let net = crate::ppo::load_params(net, &c.params, false)
+        .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
+    let name = name.map_or_else(|| cfg.run.policy.clone(), str::to_string);
+    Ok(export_onnx(&net, &ExportMeta::for_sim(name, c.meta.counters.version, sim))?)
+}
+
 impl Learner {
     /// Builds (or, with `resume`, restores) the learner and writes the current model to
     /// `policy.onnx`.
