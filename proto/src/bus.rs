@@ -28,8 +28,8 @@ pub enum BusError {
     /// The mode is not `peer` or `client`.
     #[error("zenoh mode must be \"peer\" or \"client\", got {0:?}")]
     Mode(String),
-    /// An endpoint is not `proto/address:port`.
-    #[error("zenoh endpoint {0:?} is not of the form tcp/HOST:PORT")]
+    /// An endpoint is neither `proto/address:port` nor `unixsock-stream/ABSOLUTE_PATH`.
+    #[error("zenoh endpoint {0:?} is not of the form tcp/HOST:PORT, tls/HOST:PORT or unixsock-stream//ABSOLUTE/PATH")]
     Endpoint(String),
     /// A client without anything to connect to.
     #[error("client mode needs at least one connect endpoint (a zenohd router)")]
@@ -169,6 +169,23 @@ pub struct BusConfig {
     pub zenoh_config: Option<PathBuf>,
 }
 
+/// The start of a Unix-domain socket endpoint, `unixsock-stream//run/dynav/policy.sock`: a link
+/// between processes of one machine, without TCP's loopback stack, that only processes allowed
+/// by the socket file's permissions can open.
+pub const UNIX_SOCKET_PREFIX: &str = "unixsock-stream/";
+
+/// A socket path Zenoh and the kernel take: absolute, without `?` or `#` (they start an endpoint's
+/// metadata and config in Zenoh's syntax) or NUL, and short enough for `sun_path` (107 bytes on
+/// Linux).
+fn is_socket_path(path: &str) -> bool {
+    path.starts_with('/') && path.len() > 1 && path.len() < 108 && !path.contains(['?', '#', '\0'])
+}
+
+/// The Unix-domain socket endpoint at `path` (see [`UNIX_SOCKET_PREFIX`]).
+pub fn unix_socket_endpoint(path: &Path) -> String {
+    format!("{UNIX_SOCKET_PREFIX}{}", path.display())
+}
+
 impl Default for BusConfig {
     fn default() -> Self {
         Self::loopback_peer()
@@ -192,11 +209,14 @@ impl BusConfig {
             return Err(BusError::Mode(self.mode.clone()));
         }
         for e in self.listen.iter().chain(&self.connect) {
-            let ok = e.split_once('/').is_some_and(|(proto, rest)| {
-                !proto.is_empty()
-                    && proto.chars().all(|c| c.is_ascii_alphanumeric())
-                    && rest.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
-            });
+            let ok = match e.strip_prefix(UNIX_SOCKET_PREFIX) {
+                Some(path) => is_socket_path(path),
+                None => e.split_once('/').is_some_and(|(proto, rest)| {
+                    !proto.is_empty()
+                        && proto.chars().all(|c| c.is_ascii_alphanumeric())
+                        && rest.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok())
+                }),
+            };
             if !ok {
                 return Err(BusError::Endpoint(e.clone()));
             }
@@ -424,6 +444,26 @@ mod tests {
         };
         assert!(c.validate().is_ok());
         assert!(!c.json5_entries().expect("valid").iter().any(|(k, _)| *k == "listen/endpoints"));
+    }
+
+    #[test]
+    fn unix_socket_endpoints_need_an_absolute_path_that_fits_sun_path() {
+        let ep = unix_socket_endpoint(Path::new("/run/dynav/policy.sock"));
+        assert_eq!(ep, "unixsock-stream//run/dynav/policy.sock");
+        assert!(BusConfig::peer(vec![ep.clone()], vec![]).validate().is_ok());
+        assert!(BusConfig::peer(vec![], vec![ep]).validate().is_ok());
+        let long = format!("unixsock-stream//{}", "a".repeat(107));
+        for bad in
+            ["unixsock-stream/", "unixsock-stream/relative.sock", "unixsock-stream//", "unixsock-stream//a?b", &long]
+        {
+            assert_eq!(
+                BusConfig::peer(vec![bad.into()], vec![]).validate(),
+                Err(BusError::Endpoint(bad.into())),
+                "{bad}"
+            );
+        }
+        // Other protocols still need HOST:PORT.
+        assert!(BusConfig::peer(vec!["udp//tmp/x.sock".into()], vec![]).validate().is_err());
     }
 
     fn tls_files() -> TlsConfig {

@@ -113,6 +113,19 @@ pub struct BenchPolicyArgs {
     /// transport settings (`deploy/zenoh/`); the sections dynav's flags own are refused.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Links to measure the server over, in turn (comma-separated): `tcp` (127.0.0.1, a free
+    /// port) and `unix` (a Unix-domain socket: processes of one machine).
+    #[arg(long = "link", value_enum, value_delimiter = ',', default_value = "tcp")]
+    pub links: Vec<BenchLink>,
+}
+
+/// A link of `dynav bench policy --link`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BenchLink {
+    /// TCP on 127.0.0.1.
+    Tcp,
+    /// A Unix-domain socket in the temp directory.
+    Unix,
 }
 
 /// `dynav bench policy`.
@@ -124,6 +137,14 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         duration: Duration::from_secs_f64(args.seconds),
         max_wait: Duration::from_micros(args.max_wait_us),
         zenoh_config: args.zenoh_config.clone(),
+        links: args
+            .links
+            .iter()
+            .map(|l| match l {
+                BenchLink::Tcp => dynav_policy::bench::Link::Tcp,
+                BenchLink::Unix => dynav_policy::bench::Link::Unix,
+            })
+            .collect(),
     };
     let rows = rt.block_on(dynav_policy::bench::run(&args.models, &opts, |s| eprintln!("bench: {s} ...")))?;
     out!("{}", dynav_policy::bench::format_table(&rows));

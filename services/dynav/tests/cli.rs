@@ -377,29 +377,37 @@ fn bench_probe_scores_every_goal_frame_variant_on_the_four_probes_and_the_hand_r
 }
 
 #[test]
-fn bench_policy_runs_over_a_zenoh_overlay_and_refuses_one_that_sets_a_section_the_flags_own() {
+fn bench_policy_runs_over_tcp_and_a_unix_socket_with_a_zenoh_overlay_and_refuses_one_that_sets_a_section_the_flags_own()
+{
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/dynav-default/policy.onnx");
     let dir = dynav_tests::TempDir::new("bench-policy-overlay");
     let no_batching = dir.path().join("no-batching.json5");
     std::fs::write(&no_batching, "{ transport: { link: { tx: { queue: { batching: { enabled: false } } } } } }")
         .expect("write");
-    let bench = |overlay: &std::path::Path| {
+    let bench = |overlay: &std::path::Path, links: &str| {
         dynav()
             .args(["bench", "policy", "--model", model, "--requests", "20", "--agents", "2", "--seconds", "0.05"])
+            .args(["--link", links])
             .arg("--zenoh-config")
             .arg(overlay)
             .output()
             .expect("run dynav bench policy")
     };
-    let out = bench(&no_batching);
+    let out = bench(&no_batching, "tcp,unix");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&out.stderr));
-    for row in ["t=1: act round trip b=1 p50", "t=1:   of which zenoh echo p50", "t=2: served, 2 clients x b=1"] {
+    for row in [
+        "t=1: act round trip b=1 p50",
+        "t=1:   of which zenoh echo p50",
+        "t=2: served, 2 clients x b=1",
+        "t=1 unix: act round trip b=1 p50",
+        "t=2 unix: served, 2 clients x b=1",
+    ] {
         assert!(stdout.contains(row), "{row:?} missing: {stdout}");
     }
     let client = dir.path().join("client.json5");
     std::fs::write(&client, "{ mode: \"client\" }").expect("write");
-    let out = bench(&client);
+    let out = bench(&client, "tcp");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "an overlay that sets the mode is refused");
     assert!(stderr.contains("client.json5") && stderr.contains("mode"), "{stderr}");

@@ -63,6 +63,39 @@ pub struct Options {
     /// A Zenoh config overlay (JSON5, [`BusConfig::zenoh_config`]) for both sessions, e.g. a
     /// deployment's transport settings.
     pub zenoh_config: Option<PathBuf>,
+    /// The links the server is measured over, each in turn (the bare figures once).
+    pub links: Vec<Link>,
+}
+
+/// How the bench's client reaches its server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Link {
+    /// TCP on 127.0.0.1, a free port: what a simulator or learner on the same host uses today.
+    Tcp,
+    /// A Unix-domain socket in the temp directory (`dynav_proto::bus::UNIX_SOCKET_PREFIX`):
+    /// same-host processes without the loopback TCP stack.
+    Unix,
+}
+
+impl Link {
+    /// The server's endpoint, and the socket file to remove afterwards.
+    fn endpoint(self, run: usize) -> Result<(String, Option<PathBuf>), BenchError> {
+        match self {
+            Link::Tcp => {
+                let port = free_loopback_port().map_err(|source| BenchError::Io {
+                    what: "no free loopback TCP port for the bench".into(),
+                    source,
+                })?;
+                Ok((format!("tcp/127.0.0.1:{port}"), None))
+            }
+            Link::Unix => {
+                let path = std::env::temp_dir().join(format!("dynav-bench-{}-{run}.sock", std::process::id()));
+                // A socket left by a killed run of this process id would refuse the listen.
+                let _ = std::fs::remove_file(&path);
+                Ok((dynav_proto::bus::unix_socket_endpoint(&path), Some(path)))
+            }
+        }
+    }
 }
 
 pub use dynav_proto::table::{format as format_table, Row};
@@ -129,113 +162,125 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
             drop(model);
             rows.push(row(format!("{tag}: bare ort b={n} throughput"), raw, "samples/s", "baseline"));
 
-            // The server, in this process, on loopback.
-            let port = free_loopback_port()
-                .map_err(|source| BenchError::Io { what: "no free loopback TCP port for the bench".into(), source })?;
-            let ep = format!("tcp/127.0.0.1:{port}");
-            let overlay = |mut bus: BusConfig| {
-                bus.zenoh_config = opts.zenoh_config.clone();
-                bus
-            };
-            let srv_session = open(&overlay(BusConfig::peer(vec![ep.clone()], vec![]))).await?;
-            let cli_session = open(&overlay(BusConfig::peer(vec![], vec![ep]))).await?;
-            let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
-            cfg.options = mopts.clone();
-            cfg.watch = None;
-            cfg.max_batch = n;
-            cfg.max_wait = opts.max_wait;
-            let srv = server::start(&srv_session, cfg).await?;
-            let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
-            let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
-            req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
-            let act = || async { client.act(&req).await.map(drop).map_err(BenchError::from) };
-            let mut rt = timed_round_trips("the bench client never reached the server", opts.requests, act).await?;
-            let floor = zenoh_floor(&srv_session, &cli_session, &client, &req, opts.requests).await?;
-            let rt_p50 = percentile(&mut rt, 0.5);
-            rows.push(row(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
-            rows.push(row(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
-            rows.push(row(format!("{tag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
-            rows.push(row(
-                format!("{tag}:   of which zenoh echo p50"),
-                floor.echo_p50,
-                "us",
-                "same payloads, a callback queryable that answers at once",
-            ));
-            rows.push(row(
-                format!("{tag}:   of which CDR + checks"),
-                floor.codec_us,
-                "us",
-                "encode, decode and validate request and reply, one thread",
-            ));
-            rows.push(row(
-                format!("{tag}:   the server's own hand-offs"),
-                rt_p50 - bare_p50 - floor.echo_p50 - floor.codec_us,
-                "us",
-                "the rest: queues, thread wake-ups",
-            ));
-            // Concurrent agents: one observation per request, then the same agents as 4 rollout
-            // workers of n/4 observations per request (how SEED-style workers ask).
-            for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
-                let served = Arc::new(AtomicU64::new(0));
-                let failed = Arc::new(AtomicU64::new(0));
-                let before = srv
-                    .stats("bench")
-                    .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
-                let stop_at = Instant::now() + opts.duration;
-                let t0 = Instant::now();
-                let mut tasks = Vec::new();
-                let (mp, sp, cp) = observations(per, 3);
-                for c in 0..clients {
-                    let client = client.clone();
-                    let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
-                    for i in 0..per {
-                        r.push(
-                            (c * per + i) as u32,
-                            &mp[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN],
-                            [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
-                            [cp[2 * i], cp[2 * i + 1]],
-                        )
-                        .map_err(BenchError::Request)?;
-                    }
-                    let (served, failed) = (served.clone(), failed.clone());
-                    tasks.push(tokio::spawn(async move {
-                        while Instant::now() < stop_at {
-                            match client.act(&r).await {
-                                Ok(_) => served.fetch_add(per as u64, Ordering::Relaxed),
-                                Err(_) => failed.fetch_add(1, Ordering::Relaxed),
-                            };
-                        }
-                    }));
-                }
-                for t in tasks {
-                    let _ = t.await;
-                }
-                let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
-                let after = srv
-                    .stats("bench")
-                    .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
-                let (batches, obs) = match (before, after) {
-                    (Some(b), Some(a)) => (a.0 - b.0, a.1 - b.1),
-                    _ => (0, 0),
+            // The server, in this process, over each link asked for.
+            for &link in &opts.links {
+                let ltag = match link {
+                    Link::Tcp => tag.clone(),
+                    Link::Unix => format!("{tag} unix"),
                 };
-                let what = format!("{clients} clients x b={per}");
+                let (ep, socket) = link.endpoint(threads)?;
+                let overlay = |mut bus: BusConfig| {
+                    bus.zenoh_config = opts.zenoh_config.clone();
+                    bus
+                };
+                let srv_session = open(&overlay(BusConfig::peer(vec![ep.clone()], vec![]))).await?;
+                let cli_session = open(&overlay(BusConfig::peer(vec![], vec![ep]))).await?;
+                let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
+                cfg.options = mopts.clone();
+                cfg.watch = None;
+                cfg.max_batch = n;
+                cfg.max_wait = opts.max_wait;
+                let srv = server::start(&srv_session, cfg).await?;
+                let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
+                let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+                req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
+                let act = || async { client.act(&req).await.map(drop).map_err(BenchError::from) };
+                let mut rt = timed_round_trips("the bench client never reached the server", opts.requests, act).await?;
+                let floor = zenoh_floor(&srv_session, &cli_session, &client, &req, opts.requests).await?;
+                let rt_p50 = percentile(&mut rt, 0.5);
+                rows.push(row(format!("{ltag}: act round trip b=1 p50"), rt_p50, "us", ""));
+                rows.push(row(format!("{ltag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
+                rows.push(row(format!("{ltag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
                 rows.push(row(
-                    format!("{tag}: served, {what}"),
-                    rate,
-                    "samples/s",
-                    &format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
+                    format!("{ltag}:   of which zenoh echo p50"),
+                    floor.echo_p50,
+                    "us",
+                    "same payloads, a callback queryable that answers at once",
                 ));
-                rows.push(row(format!("{tag}:   ratio to bare b={n} throughput"), rate / raw, "x", "target >= 0.9"));
                 rows.push(row(
-                    format!("{tag}:   mean batch formed"),
-                    obs as f64 / batches.max(1) as f64,
-                    "obs",
-                    &format!("{} failed requests", failed.load(Ordering::Relaxed)),
+                    format!("{ltag}:   of which CDR + checks"),
+                    floor.codec_us,
+                    "us",
+                    "encode, decode and validate request and reply, one thread",
                 ));
+                rows.push(row(
+                    format!("{ltag}:   the server's own hand-offs"),
+                    rt_p50 - bare_p50 - floor.echo_p50 - floor.codec_us,
+                    "us",
+                    "the rest: queues, thread wake-ups",
+                ));
+                // Concurrent agents: one observation per request, then the same agents as 4 rollout
+                // workers of n/4 observations per request (how SEED-style workers ask).
+                for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
+                    let served = Arc::new(AtomicU64::new(0));
+                    let failed = Arc::new(AtomicU64::new(0));
+                    let before = srv
+                        .stats("bench")
+                        .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
+                    let stop_at = Instant::now() + opts.duration;
+                    let t0 = Instant::now();
+                    let mut tasks = Vec::new();
+                    let (mp, sp, cp) = observations(per, 3);
+                    for c in 0..clients {
+                        let client = client.clone();
+                        let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+                        for i in 0..per {
+                            r.push(
+                                (c * per + i) as u32,
+                                &mp[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN],
+                                [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
+                                [cp[2 * i], cp[2 * i + 1]],
+                            )
+                            .map_err(BenchError::Request)?;
+                        }
+                        let (served, failed) = (served.clone(), failed.clone());
+                        tasks.push(tokio::spawn(async move {
+                            while Instant::now() < stop_at {
+                                match client.act(&r).await {
+                                    Ok(_) => served.fetch_add(per as u64, Ordering::Relaxed),
+                                    Err(_) => failed.fetch_add(1, Ordering::Relaxed),
+                                };
+                            }
+                        }));
+                    }
+                    for t in tasks {
+                        let _ = t.await;
+                    }
+                    let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
+                    let after = srv
+                        .stats("bench")
+                        .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
+                    let (batches, obs) = match (before, after) {
+                        (Some(b), Some(a)) => (a.0 - b.0, a.1 - b.1),
+                        _ => (0, 0),
+                    };
+                    let what = format!("{clients} clients x b={per}");
+                    rows.push(row(
+                        format!("{ltag}: served, {what}"),
+                        rate,
+                        "samples/s",
+                        &format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
+                    ));
+                    rows.push(row(
+                        format!("{ltag}:   ratio to bare b={n} throughput"),
+                        rate / raw,
+                        "x",
+                        "target >= 0.9",
+                    ));
+                    rows.push(row(
+                        format!("{ltag}:   mean batch formed"),
+                        obs as f64 / batches.max(1) as f64,
+                        "obs",
+                        &format!("{} failed requests", failed.load(Ordering::Relaxed)),
+                    ));
+                }
+                srv.shutdown().await;
+                let _ = cli_session.close().await;
+                let _ = srv_session.close().await;
+                if let Some(path) = socket {
+                    let _ = std::fs::remove_file(path);
+                }
             }
-            srv.shutdown().await;
-            let _ = cli_session.close().await;
-            let _ = srv_session.close().await;
         }
     }
     Ok(rows)
