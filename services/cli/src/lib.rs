@@ -105,7 +105,8 @@ impl TlsArgs {
 /// The Zenoh session flags of every command that joins the bus.
 #[derive(Args, Debug, Clone)]
 pub struct ZenohArgs {
-    /// Zenoh endpoints to listen on (default: a free loopback port).
+    /// Zenoh endpoints to listen on: tcp/HOST:PORT, tls/HOST:PORT or unixsock-stream//PATH (a
+    /// Unix-domain socket, for processes of one machine); default: a free loopback port.
     #[arg(long = "listen", value_name = "ENDPOINT")]
     listen: Vec<String>,
     /// Zenoh endpoints to connect to (peers or a zenohd router).
