@@ -37,6 +37,9 @@ pub enum BusError {
     /// A `tls/` endpoint without the certificates to use on it.
     #[error("the endpoint {0:?} is TLS but no certificates are given (--tls-ca, --tls-cert, --tls-key)")]
     TlsWithoutCertificates(String),
+    /// An ACL with a Unix-socket listen endpoint, whose links carry no certificate to name.
+    #[error("the ACL names peers by their TLS certificates, and a link on {0:?} (a Unix socket) carries none")]
+    AclOnUnixSocket(String),
     /// An ACL in a process that does not listen (the ACL is enforced on the links a process accepts).
     #[error("an ACL needs a listen endpoint: it is enforced by the process that others connect to")]
     AclWithoutListen,
@@ -170,15 +173,20 @@ pub struct BusConfig {
 }
 
 /// The start of a Unix-domain socket endpoint, `unixsock-stream//run/dynav/policy.sock`: a link
-/// between processes of one machine, without TCP's loopback stack, that only processes allowed
-/// by the socket file's permissions can open.
+/// between processes of one machine, without TCP's loopback stack. It carries no identity (no
+/// TLS, so no ACL can name its peers): who may connect is whoever the socket file's directory
+/// and mode let in, so keep it in a directory of mode 0700 or 0750.
 pub const UNIX_SOCKET_PREFIX: &str = "unixsock-stream/";
 
-/// A socket path Zenoh and the kernel take: absolute, without `?` or `#` (they start an endpoint's
-/// metadata and config in Zenoh's syntax) or NUL, and short enough for `sun_path` (107 bytes on
-/// Linux).
+/// A socket path Zenoh and the kernel take: absolute, a file name (no trailing `/`), without `?`
+/// or `#` (they start an endpoint's metadata and config in Zenoh's syntax) or control
+/// characters, and short enough for `sun_path` (107 bytes on Linux).
 fn is_socket_path(path: &str) -> bool {
-    path.starts_with('/') && path.len() > 1 && path.len() < 108 && !path.contains(['?', '#', '\0'])
+    path.starts_with('/')
+        && !path.ends_with('/')
+        && path.len() < 108
+        && !path.contains(['?', '#'])
+        && !path.chars().any(char::is_control)
 }
 
 /// The Unix-domain socket endpoint at `path` (see [`UNIX_SOCKET_PREFIX`]).
@@ -235,6 +243,9 @@ impl BusConfig {
             }
             if self.tls.is_none() {
                 return Err(BusError::AclWithoutTls);
+            }
+            if let Some(e) = self.listen.iter().find(|e| e.starts_with(UNIX_SOCKET_PREFIX)) {
+                return Err(BusError::AclOnUnixSocket(e.clone()));
             }
         }
         Ok(())
@@ -452,10 +463,18 @@ mod tests {
         assert_eq!(ep, "unixsock-stream//run/dynav/policy.sock");
         assert!(BusConfig::peer(vec![ep.clone()], vec![]).validate().is_ok());
         assert!(BusConfig::peer(vec![], vec![ep]).validate().is_ok());
+        let longest = format!("unixsock-stream//{}", "a".repeat(106));
+        assert!(BusConfig::peer(vec![longest], vec![]).validate().is_ok(), "107 bytes fit sun_path");
         let long = format!("unixsock-stream//{}", "a".repeat(107));
-        for bad in
-            ["unixsock-stream/", "unixsock-stream/relative.sock", "unixsock-stream//", "unixsock-stream//a?b", &long]
-        {
+        for bad in [
+            "unixsock-stream/",
+            "unixsock-stream/relative.sock",
+            "unixsock-stream//",
+            "unixsock-stream//run/dynav/",
+            "unixsock-stream//a?b",
+            "unixsock-stream//a\u{1}b",
+            &long,
+        ] {
             assert_eq!(
                 BusConfig::peer(vec![bad.into()], vec![]).validate(),
                 Err(BusError::Endpoint(bad.into())),
@@ -524,6 +543,9 @@ mod tests {
             zenoh_config: None,
         };
         assert_eq!(client.validate(), Err(BusError::AclWithoutListen));
+        let unix = unix_socket_endpoint(Path::new("/run/dynav/policy.sock"));
+        let on_socket = BusConfig { listen: vec![unix.clone()], ..acl };
+        assert_eq!(on_socket.validate(), Err(BusError::AclOnUnixSocket(unix)));
     }
 
     #[test]

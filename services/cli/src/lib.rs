@@ -109,7 +109,7 @@ pub struct ZenohArgs {
     /// Unix-domain socket, for processes of one machine); default: a free loopback port.
     #[arg(long = "listen", value_name = "ENDPOINT")]
     listen: Vec<String>,
-    /// Zenoh endpoints to connect to (peers or a zenohd router).
+    /// Zenoh endpoints to connect to (peers or a zenohd router), in the forms --listen takes.
     #[arg(long = "connect", value_name = "ENDPOINT")]
     connect: Vec<String>,
     /// Zenoh session mode.

@@ -70,31 +70,44 @@ pub struct ExportArgs {
     /// A training run's checkpoint (`RUN_DIR/checkpoint.bin`).
     #[arg(long, value_name = "FILE")]
     pub checkpoint: PathBuf,
-    /// Output ONNX file.
+    /// Output ONNX file (written through a temporary file and a rename).
     #[arg(short = 'o', long = "output", value_name = "FILE")]
     pub output: PathBuf,
     /// Policy name written to the model (`dynav serve --name` must match); default: the run's
     /// `[run] policy`.
     #[arg(long)]
     pub name: Option<String>,
-    /// Simulator config (TOML) the run trained with; default: the `sim.toml` beside the
-    /// checkpoint (where `dynav train` keeps it), else the embedded one.
+    /// Model version; default: the checkpoint's policy version. A server watching the file
+    /// swaps only to a newer one: promoting a model over another needs a higher version.
+    #[arg(long)]
+    pub version: Option<u64>,
+    /// Simulator config (TOML) the run trained with (its `a_max` and encoder are the model's);
+    /// default: the `sim.toml` beside the checkpoint, where `dynav train` keeps it.
     #[arg(long, value_name = "FILE")]
     pub sim_config: Option<PathBuf>,
 }
 
 /// `dynav policy export`.
 pub fn export(args: ExportArgs) -> Result<()> {
-    let beside = args.checkpoint.parent().map(|d| d.join("sim.toml")).filter(|p| p.is_file());
-    let sim_path = args.sim_config.clone().or(beside);
-    let sim = crate::load_config(&sim_path)?;
-    let bytes = dynav_learner::learner::checkpoint_onnx(&args.checkpoint, &sim, args.name.as_deref())
+    let sim_path = match &args.sim_config {
+        Some(p) => p.clone(),
+        None => match args.checkpoint.parent().map(|d| d.join("sim.toml")).filter(|p| p.is_file()) {
+            Some(p) => p,
+            // The checkpoint holds neither a_max nor the encoder: a guess would export another model.
+            None => bail!(
+                "no sim.toml beside {}: give the run's simulator config with --sim-config",
+                args.checkpoint.display()
+            ),
+        },
+    };
+    let sim = crate::load_config(&Some(sim_path.clone()))?;
+    let bytes = dynav_learner::learner::checkpoint_onnx(&args.checkpoint, &sim, args.name.as_deref(), args.version)
         .with_context(|| format!("exporting {}", args.checkpoint.display()))?;
-    std::fs::write(&args.output, &bytes).with_context(|| format!("writing {}", args.output.display()))?;
     let meta = dynav_policy::model::PolicyModel::from_bytes(&bytes, &Default::default())
         .context("the exported model does not meet the policy contract")?
         .meta()
         .clone();
+    dynav_learner::write_model_file(&args.output, &bytes)?;
     outln!(
         "wrote {}: policy {:?} version {}, preset {}, from {} with {}",
         args.output.display(),
@@ -102,7 +115,7 @@ pub fn export(args: ExportArgs) -> Result<()> {
         meta.version,
         meta.preset,
         args.checkpoint.display(),
-        sim_path.as_ref().map_or_else(|| "the embedded sim config".to_string(), |p| p.display().to_string())
+        sim_path.display()
     );
     Ok(())
 }

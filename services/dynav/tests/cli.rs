@@ -405,6 +405,13 @@ fn bench_policy_runs_over_tcp_and_a_unix_socket_with_a_zenoh_overlay_and_refuses
     ] {
         assert!(stdout.contains(row), "{row:?} missing: {stdout}");
     }
+    let left: Vec<_> = std::fs::read_dir(std::env::temp_dir())
+        .expect("temp dir")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("dynav-bench-"))
+        .map(|e| e.path())
+        .collect();
+    assert!(left.is_empty(), "the bench's socket directories are removed: {left:?}");
     let client = dir.path().join("client.json5");
     std::fs::write(&client, "{ mode: \"client\" }").expect("write");
     let out = bench(&client, "tcp");

@@ -245,29 +245,49 @@ fn a_privileged_critic_fine_tunes_a_plain_checkpoint() {
     assert_eq!(onnx.len(), plain_onnx.len(), "the exported model has no privileged branch");
 
     // `dynav policy export` writes the run's own model from its checkpoint, or the same model
-    // under another name.
-    let export = |dir: &str, name: Option<&str>, out: &Path| {
+    // under another name and version.
+    let export = |checkpoint: &Path, extra: &[&str], out: &Path| {
         Command::new(DYNAV)
             .args(["policy", "export", "--checkpoint"])
-            .arg(tmp.path().join(dir).join("checkpoint.bin"))
+            .arg(checkpoint)
             .arg("-o")
             .arg(out)
-            .args(name.map(|n| vec!["--name", n]).unwrap_or_default())
+            .args(extra)
             .env("RUST_LOG", "warn")
             .output()
             .expect("run dynav policy export")
     };
+    let ckpt = tmp.path().join("critic").join("checkpoint.bin");
     let again = tmp.path().join("again.onnx");
-    let out = export("critic", None, &again);
+    let out = export(&ckpt, &[], &again);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let written = std::fs::read(tmp.path().join("critic").join("policy.onnx")).expect("read");
     assert_eq!(std::fs::read(&again).expect("read"), written, "the checkpoint exports to the run's own file");
     let renamed = tmp.path().join("renamed.onnx");
-    let out = export("critic", Some("promoted"), &renamed);
+    let out = export(&ckpt, &["--name", "promoted", "--version", "77"], &renamed);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success() && stdout.contains("policy \"promoted\""), "{stdout}");
+    assert!(out.status.success() && stdout.contains("policy \"promoted\" version 77"), "{stdout}");
     assert_ne!(std::fs::read(&renamed).expect("read"), written);
-    let out = export("nowhere", None, &renamed);
+    let out = export(&ckpt, &["--name", "a/b"], &tmp.path().join("bad.onnx"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("a/b"), "a name that is no key chunk is refused: {err}");
+    assert!(!tmp.path().join("bad.onnx").exists(), "nothing is written");
+    // Away from its run directory the simulator config must be given: the checkpoint holds
+    // neither a_max nor the encoder.
+    let alone = tmp.path().join("alone.bin");
+    std::fs::copy(&ckpt, &alone).expect("copy");
+    let out = export(&alone, &[], &renamed);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--sim-config"), "{err}");
+    let sim = tmp.path().join("critic").join("sim.toml");
+    let out = export(&alone, &["--sim-config", sim.to_str().expect("utf-8 path")], &renamed);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read(&renamed).expect("read"), written);
+    let out = export(
+        &tmp.path().join("nowhere").join("checkpoint.bin"),
+        &["--sim-config", sim.to_str().expect("utf-8")],
+        &renamed,
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nowhere"), "a missing checkpoint is named: {err}");
 }

@@ -85,8 +85,8 @@ pub mod keys {
 /// Errors of the export.
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
-    /// The policy name is empty or unprintable.
-    #[error("policy name {0:?} must be non-empty and without control characters")]
+    /// The policy name is not one key chunk of `dynav/policy/{name}/*`.
+    #[error("policy name {0:?} must be non-empty, without whitespace, control characters or any of / * $ # ?")]
     Name(String),
     /// A parameter could not be read back from the network.
     #[error("cannot read parameter {name}: {detail}")]
@@ -482,7 +482,9 @@ fn range_rate(g: &mut Graph, map: &str, state: &str, r: &RangeRate) -> String {
 
 /// Builds the ONNX ModelProto of `net` with `meta`.
 pub fn to_model_proto(net: &PolicyNet, meta: &ExportMeta) -> Result<ModelProto, ExportError> {
-    if meta.name.is_empty() || meta.name.chars().any(char::is_control) {
+    // The server serves the model on dynav/policy/{name}/*: a name that is not one key chunk
+    // would only fail there.
+    if dynav_proto::keys::validate_chunk("policy name", &meta.name).is_err() {
         return Err(ExportError::Name(meta.name.clone()));
     }
     let circular = net.config.sector_padding == SectorPadding::Circular;
@@ -638,16 +640,22 @@ pub fn export_onnx(net: &PolicyNet, meta: &ExportMeta) -> Result<Vec<u8>, Export
 /// server watching `path` never sees half a model).
 pub fn write_onnx(net: &PolicyNet, meta: &ExportMeta, path: &Path) -> Result<(), ExportError> {
     let bytes = export_onnx(net, meta)?;
+    write_model_file(path, &bytes)?;
+    tracing::info!(path = %path.display(), bytes = bytes.len(), name = %meta.name, version = meta.version, "wrote ONNX policy");
+    Ok(())
+}
+
+/// Writes model bytes to `path` through a temporary file beside it and a rename, so a policy
+/// server watching `path` never sees half a model.
+pub fn write_model_file(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
     let io = |e: std::io::Error| ExportError::Io { path: path.display().to_string(), detail: e.to_string() };
     let file_name = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
     let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, &bytes).map_err(io)?;
+    std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         io(e)
-    })?;
-    tracing::info!(path = %path.display(), bytes = bytes.len(), name = %meta.name, version = meta.version, "wrote ONNX policy");
-    Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -672,7 +680,9 @@ mod tests {
         assert!(meta.contains(&("dynav.preset", "tiny")));
         assert!(meta.contains(&("dynav.a_max", "6")));
         assert!(meta.contains(&("dynav.version", "3")));
-        assert!(matches!(export_onnx(&net, &ExportMeta::new("", 1)), Err(ExportError::Name(_))));
+        for bad in ["", "a/b", "x*", "two words"] {
+            assert!(matches!(export_onnx(&net, &ExportMeta::new(bad, 1)), Err(ExportError::Name(_))), "{bad:?}");
+        }
         // Same seed, same bytes.
         let again = PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 1, &Device::flex()).unwrap();
         assert_eq!(export_onnx(&again, &ExportMeta::new("p", 3)).unwrap(), bytes);

@@ -181,16 +181,23 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     Ok(if cfg.ppo.normalize_values { c.meta.value_norm } else { None })
 }
 
-/// The ONNX model of the checkpoint at `path` (its network, weights and policy version), served as
-/// `name`, or as its run's `[run] policy` when `None`: the file the run itself wrote as
-/// `policy.onnx` at that checkpoint, under another name where one is given (e.g. an experiment
-/// promoted to the default model). `sim` gives the observation spec and `a_max`, as in training:
-/// the run directory's `sim.toml`.
+/// The ONNX model of the checkpoint at `path` (its network and weights): what its run wrote as
+/// `policy.onnx` at that checkpoint (byte for byte when this build's exporter wrote that file),
+/// served as `name` and numbered `version` where they are given, else as the run's `[run]
+/// policy` at the checkpoint's policy version. A server watching a file swaps only to a newer
+/// version, so a model promoted over another needs a higher one. `sim` gives the observation
+/// spec and `a_max`, which the checkpoint does not hold: the run directory's `sim.toml`.
 ///
 /// # Errors
 /// [`TrainError`] for an unreadable checkpoint, a config in it that no longer parses, weights
-/// that do not fit its network, or a name the export refuses.
-pub fn checkpoint_onnx(path: &Path, sim: &SimConfig, name: Option<&str>) -> Result<Vec<u8>, TrainError> {
+/// that do not fit its network or a network that does not fit `sim`, or a name that is not one
+/// key chunk.
+pub fn checkpoint_onnx(
+    path: &Path,
+    sim: &SimConfig,
+    name: Option<&str>,
+    version: Option<u64>,
+) -> Result<Vec<u8>, TrainError> {
     let c = Checkpoint::load(path)?;
     let cfg = TrainConfig::from_toml(&c.meta.config_toml)
         .map_err(|e| TrainError::Checkpoint { path: path.display().to_string(), detail: format!("its config: {e}") })?;
@@ -200,7 +207,8 @@ pub fn checkpoint_onnx(path: &Path, sim: &SimConfig, name: Option<&str>) -> Resu
     let net = crate::ppo::load_params(net, &c.params, false)
         .map_err(|source| TrainError::CheckpointFit { path: path.display().to_string(), source })?;
     let name = name.map_or_else(|| cfg.run.policy.clone(), str::to_string);
-    Ok(export_onnx(&net, &ExportMeta::for_sim(name, c.meta.counters.version, sim))?)
+    let version = version.unwrap_or(c.meta.counters.version);
+    Ok(export_onnx(&net, &ExportMeta::for_sim(name, version, sim))?)
 }
 
 impl Learner {

@@ -51,7 +51,7 @@ pub mod train;
 pub mod worker;
 
 pub use config::{ConfigError, NetConfig, Preset, DEFAULT_PRESET};
-pub use export::{export_onnx, to_model_proto, write_onnx, ExportError, ExportMeta};
+pub use export::{export_onnx, to_model_proto, write_model_file, write_onnx, ExportError, ExportMeta};
 pub use net::{HostOutput, NetError, NetOutput, PolicyNet, COMMAND_SCALE, VELOCITY_SCALE};
 
 /// The burn device the learner runs on by default: the `flex` CPU backend, without autodiff.

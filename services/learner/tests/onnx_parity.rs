@@ -98,20 +98,26 @@ fn onnx_runtime_and_burn_agree_for_every_preset() {
 fn onnx_runtime_and_burn_agree_with_the_range_rate_channel() {
     use dynav_learner::config::RangeRate;
     let dev = dynav_learner::cpu_device();
-    // (map input, frame, pool, map_skip, lag, neighbours, surface, smooth maps: rates under the
-    // clamp)
+    // (sector padding, map input, frame, pool, map_skip, lag, neighbours, surface, smooth maps:
+    // rates under the clamp); circular padding with a range-rate rule puts two sector wraps of
+    // different widths in one graph
     let variants = [
-        (MapInput::Distance, Frame::World, Pool::Both, 0, 2, 0, 0, false),
-        (MapInput::Proximity, Frame::Goal, Pool::Both, 2, 3, 1, 0, false),
-        (MapInput::Distance, Frame::Goal, Pool::Time, 0, 4, 0, 0, false),
-        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, 0, true),
-        (MapInput::Distance, Frame::World, Pool::Both, 0, 3, 1, 0, true),
-        (MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 0, 2, true),
-        (MapInput::Proximity, Frame::World, Pool::Both, 0, 3, 0, 1, false),
-        (MapInput::Distance, Frame::World, Pool::Time, 0, 1, 0, 4, true),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::World, Pool::Both, 0, 2, 0, 0, false),
+        (SectorPadding::Zeros, MapInput::Proximity, Frame::Goal, Pool::Both, 2, 3, 1, 0, false),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::Goal, Pool::Time, 0, 4, 0, 0, false),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, 0, true),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::World, Pool::Both, 0, 3, 1, 0, true),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 0, 2, true),
+        (SectorPadding::Zeros, MapInput::Proximity, Frame::World, Pool::Both, 0, 3, 0, 1, false),
+        (SectorPadding::Zeros, MapInput::Distance, Frame::World, Pool::Time, 0, 1, 0, 4, true),
+        (SectorPadding::Circular, MapInput::Distance, Frame::Goal, Pool::Both, 0, 1, 2, 0, true),
+        (SectorPadding::Circular, MapInput::Distance, Frame::World, Pool::Both, 0, 1, 0, 2, true),
     ];
-    for (k, (map_input, frame, pool, map_skip, lag, neighbours, surface, smooth)) in variants.into_iter().enumerate() {
+    for (k, (sector_padding, map_input, frame, pool, map_skip, lag, neighbours, surface, smooth)) in
+        variants.into_iter().enumerate()
+    {
         let cfg = NetConfig {
+            sector_padding,
             map_input,
             frame,
             pool,

@@ -63,7 +63,8 @@ pub struct Options {
     /// A Zenoh config overlay (JSON5, [`BusConfig::zenoh_config`]) for both sessions, e.g. a
     /// deployment's transport settings.
     pub zenoh_config: Option<PathBuf>,
-    /// The links the server is measured over, each in turn (the bare figures once).
+    /// The links the server is measured over, each in turn (the bare figures once; none: only
+    /// the bare figures).
     pub links: Vec<Link>,
 }
 
@@ -78,8 +79,9 @@ pub enum Link {
 }
 
 impl Link {
-    /// The server's endpoint, and the socket file to remove afterwards.
-    fn endpoint(self, run: usize) -> Result<(String, Option<PathBuf>), BenchError> {
+    /// The server's endpoint, and for a Unix socket the private directory that holds it
+    /// (removed, with the socket and Zenoh's lock file, when the guard drops: on every return).
+    fn endpoint(self, run: usize) -> Result<(String, Option<SocketDir>), BenchError> {
         match self {
             Link::Tcp => {
                 let port = free_loopback_port().map_err(|source| BenchError::Io {
@@ -89,12 +91,27 @@ impl Link {
                 Ok((format!("tcp/127.0.0.1:{port}"), None))
             }
             Link::Unix => {
-                let path = std::env::temp_dir().join(format!("dynav-bench-{}-{run}.sock", std::process::id()));
-                // A socket left by a killed run of this process id would refuse the listen.
-                let _ = std::fs::remove_file(&path);
-                Ok((dynav_proto::bus::unix_socket_endpoint(&path), Some(path)))
+                use std::os::unix::fs::DirBuilderExt;
+                let dir = std::env::temp_dir().join(format!("dynav-bench-{}-{run}", std::process::id()));
+                // One left by a killed run of this process id: nothing in it is in use.
+                let _ = std::fs::remove_dir_all(&dir);
+                std::fs::DirBuilder::new().mode(0o700).create(&dir).map_err(|source| BenchError::Io {
+                    what: format!("cannot create the bench's socket directory {}", dir.display()),
+                    source,
+                })?;
+                let endpoint = dynav_proto::bus::unix_socket_endpoint(&dir.join("policy.sock"));
+                Ok((endpoint, Some(SocketDir(dir))))
             }
         }
+    }
+}
+
+/// A directory removed with everything in it when dropped.
+struct SocketDir(PathBuf);
+
+impl Drop for SocketDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 
@@ -168,7 +185,7 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
                     Link::Tcp => tag.clone(),
                     Link::Unix => format!("{tag} unix"),
                 };
-                let (ep, socket) = link.endpoint(threads)?;
+                let (ep, _socket_dir) = link.endpoint(threads)?;
                 let overlay = |mut bus: BusConfig| {
                     bus.zenoh_config = opts.zenoh_config.clone();
                     bus
@@ -277,9 +294,6 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
                 srv.shutdown().await;
                 let _ = cli_session.close().await;
                 let _ = srv_session.close().await;
-                if let Some(path) = socket {
-                    let _ = std::fs::remove_file(path);
-                }
             }
         }
     }
