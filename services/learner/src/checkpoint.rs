@@ -125,6 +125,18 @@ impl Checkpoint {
         write().map_err(|e| TrainError::io(path, e))
     }
 
+    /// The training config of the run that wrote this checkpoint (`meta.config_toml`), read from
+    /// the checkpoint at `path` (named in the error).
+    ///
+    /// # Errors
+    /// [`TrainError::Checkpoint`] when the stored config no longer parses.
+    pub fn train_config(&self, path: &Path) -> Result<crate::train::TrainConfig, TrainError> {
+        crate::train::TrainConfig::from_toml(&self.meta.config_toml).map_err(|e| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            detail: format!("its config: {e}"),
+        })
+    }
+
     /// Reads a checkpoint.
     ///
     /// # Errors

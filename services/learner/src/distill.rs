@@ -573,8 +573,7 @@ pub fn student_for(cfg: &TrainConfig, sim: &SimConfig) -> Result<Student, TrainE
     if let Some(from) = &cfg.run.init_from {
         let path = std::path::Path::new(from);
         let c = Checkpoint::load(path)?;
-        let theirs = TrainConfig::from_toml(&c.meta.config_toml)
-            .map_err(|e| TrainError::Checkpoint { path: from.clone(), detail: format!("its config: {e}") })?;
+        let theirs = c.train_config(path)?;
         if theirs.net != cfg.net {
             return Err(TrainError::Checkpoint {
                 path: from.clone(),

@@ -123,7 +123,7 @@ fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
 fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Option<ValueNorm>, TrainError> {
     let c = Checkpoint::load(path)?;
     let bad = |detail: String| TrainError::Checkpoint { path: path.display().to_string(), detail };
-    let theirs = TrainConfig::from_toml(&c.meta.config_toml).map_err(|e| bad(format!("its config: {e}")))?;
+    let theirs = c.train_config(path)?;
     // A run may add a privileged critic to the source's network: its parameters come last (see
     // `PolicyNet::privileged`), so the source's are a prefix, and its zero output layer keeps the
     // source's values at the start.
@@ -199,8 +199,7 @@ pub fn checkpoint_onnx(
     version: Option<u64>,
 ) -> Result<Vec<u8>, TrainError> {
     let c = Checkpoint::load(path)?;
-    let cfg = TrainConfig::from_toml(&c.meta.config_toml)
-        .map_err(|e| TrainError::Checkpoint { path: path.display().to_string(), detail: format!("its config: {e}") })?;
+    let cfg = c.train_config(path)?;
     crate::train::check_net_against_sim(&cfg.net, sim)?;
     let device = Device::flex();
     let net = PolicyNet::new(&cfg.net, sim.drone.a_max, cfg.run.seed, &device)?;
