@@ -135,7 +135,8 @@ async fn open(bus: &BusConfig) -> Result<zenoh::Session, BenchError> {
     Ok(dynav_proto::bus::open(bus).await?)
 }
 
-/// Measures every model with 1 and 2 intra-op threads.
+/// Measures every model with 1 and 2 intra-op threads: the bare figures once, then the server
+/// over each link asked for.
 pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&str)) -> Result<Vec<Row>, BenchError> {
     if opts.zenoh_config.is_some() {
         // A bad overlay is reported before anything is measured.
@@ -143,161 +144,251 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
         dynav_proto::bus::zenoh_config(&bus)?;
     }
     let mut rows = Vec::new();
-    let row = |name: String, value: f64, unit: &'static str, note: &str| Row::new(name, value, unit, note);
     for path in models {
         let label = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_string();
         for threads in [1usize, 2] {
             progress(&format!("{label}, {threads} intra-op thread(s)"));
             let mopts = ModelOptions { intra_threads: threads, ..Default::default() };
             let tag = format!("{label} t={threads}");
-            // Bare inference, batch 1.
-            let mut model = PolicyModel::from_file(path, &mopts)?;
-            let (m1, s1, c1) = observations(1, 1);
-            for _ in 0..50 {
-                model.run(1, &m1, &s1, &c1)?;
-            }
-            let mut bare: Vec<f64> = Vec::with_capacity(opts.requests);
-            for _ in 0..opts.requests {
-                let t0 = Instant::now();
-                model.run(1, &m1, &s1, &c1)?;
-                bare.push(t0.elapsed().as_secs_f64() * 1e6);
-            }
-            let bare_p50 = percentile(&mut bare, 0.5);
-            rows.push(row(format!("{tag}: bare ort b=1 p50"), bare_p50, "us", "baseline"));
-            rows.push(row(format!("{tag}: bare ort b=1 p99"), percentile(&mut bare, 0.99), "us", ""));
-            // Raw batched throughput.
-            let n = opts.agents.max(1);
-            let (mb, sb, cb) = observations(n, 2);
-            model.run(n, &mb, &sb, &cb)?;
-            let t0 = Instant::now();
-            let mut runs = 0u64;
-            while t0.elapsed() < opts.duration {
-                model.run(n, &mb, &sb, &cb)?;
-                runs += 1;
-            }
-            let raw = (runs * n as u64) as f64 / t0.elapsed().as_secs_f64();
-            drop(model);
-            rows.push(row(format!("{tag}: bare ort b={n} throughput"), raw, "samples/s", "baseline"));
-
-            // The server, in this process, over each link asked for.
+            let bare = bare_figures(path, &mopts, &tag, opts, &mut rows)?;
             for &link in &opts.links {
                 let ltag = match link {
                     Link::Tcp => tag.clone(),
                     Link::Unix => format!("{tag} unix"),
                 };
-                let (ep, _socket_dir) = link.endpoint(threads)?;
-                let overlay = |mut bus: BusConfig| {
-                    bus.zenoh_config = opts.zenoh_config.clone();
-                    bus
-                };
-                let srv_session = open(&overlay(BusConfig::peer(vec![ep.clone()], vec![]))).await?;
-                let cli_session = open(&overlay(BusConfig::peer(vec![], vec![ep]))).await?;
-                let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: path.clone() }]);
-                cfg.options = mopts.clone();
-                cfg.watch = None;
-                cfg.max_batch = n;
-                cfg.max_wait = opts.max_wait;
-                let srv = server::start(&srv_session, cfg).await?;
-                let client = PolicyClient::new(&cli_session, "bench", Duration::from_secs(2))?;
-                let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
-                req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
-                let act = || async { client.act(&req).await.map(drop).map_err(BenchError::from) };
-                let mut rt = timed_round_trips("the bench client never reached the server", opts.requests, act).await?;
-                let floor = zenoh_floor(&srv_session, &cli_session, &client, &req, opts.requests).await?;
-                let rt_p50 = percentile(&mut rt, 0.5);
-                rows.push(row(format!("{ltag}: act round trip b=1 p50"), rt_p50, "us", ""));
-                rows.push(row(format!("{ltag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
-                rows.push(row(format!("{ltag}: round trip overhead p50"), rt_p50 - bare_p50, "us", "target <= 150"));
-                rows.push(row(
-                    format!("{ltag}:   of which zenoh echo p50"),
-                    floor.echo_p50,
-                    "us",
-                    "same payloads, a callback queryable that answers at once",
-                ));
-                rows.push(row(
-                    format!("{ltag}:   of which CDR + checks"),
-                    floor.codec_us,
-                    "us",
-                    "encode, decode and validate request and reply, one thread",
-                ));
-                rows.push(row(
-                    format!("{ltag}:   the server's own hand-offs"),
-                    rt_p50 - bare_p50 - floor.echo_p50 - floor.codec_us,
-                    "us",
-                    "the rest: queues, thread wake-ups",
-                ));
-                // Concurrent agents: one observation per request, then the same agents as 4 rollout
-                // workers of n/4 observations per request (how SEED-style workers ask).
-                for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
-                    let served = Arc::new(AtomicU64::new(0));
-                    let failed = Arc::new(AtomicU64::new(0));
-                    let before = srv
-                        .stats("bench")
-                        .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
-                    let stop_at = Instant::now() + opts.duration;
-                    let t0 = Instant::now();
-                    let mut tasks = Vec::new();
-                    let (mp, sp, cp) = observations(per, 3);
-                    for c in 0..clients {
-                        let client = client.clone();
-                        let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
-                        for i in 0..per {
-                            r.push(
-                                (c * per + i) as u32,
-                                &mp[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN],
-                                [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
-                                [cp[2 * i], cp[2 * i + 1]],
-                            )
-                            .map_err(BenchError::Request)?;
-                        }
-                        let (served, failed) = (served.clone(), failed.clone());
-                        tasks.push(tokio::spawn(async move {
-                            while Instant::now() < stop_at {
-                                match client.act(&r).await {
-                                    Ok(_) => served.fetch_add(per as u64, Ordering::Relaxed),
-                                    Err(_) => failed.fetch_add(1, Ordering::Relaxed),
-                                };
-                            }
-                        }));
-                    }
-                    for t in tasks {
-                        let _ = t.await;
-                    }
-                    let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
-                    let after = srv
-                        .stats("bench")
-                        .map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)));
-                    let (batches, obs) = match (before, after) {
-                        (Some(b), Some(a)) => (a.0 - b.0, a.1 - b.1),
-                        _ => (0, 0),
-                    };
-                    let what = format!("{clients} clients x b={per}");
-                    rows.push(row(
-                        format!("{ltag}: served, {what}"),
-                        rate,
-                        "samples/s",
-                        &format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
-                    ));
-                    rows.push(row(
-                        format!("{ltag}:   ratio to bare b={n} throughput"),
-                        rate / raw,
-                        "x",
-                        "target >= 0.9",
-                    ));
-                    rows.push(row(
-                        format!("{ltag}:   mean batch formed"),
-                        obs as f64 / batches.max(1) as f64,
-                        "obs",
-                        &format!("{} failed requests", failed.load(Ordering::Relaxed)),
-                    ));
-                }
-                srv.shutdown().await;
-                let _ = cli_session.close().await;
-                let _ = srv_session.close().await;
+                let served = Served { path, mopts: &mopts, link, run: threads, tag: &ltag, bare: &bare };
+                served.measure(opts, &mut rows).await?;
             }
         }
     }
     Ok(rows)
+}
+
+/// ONNX Runtime alone: what the server's figures are ratios of.
+struct Bare {
+    /// Batch-1 inference p50, in microseconds.
+    p50: f64,
+    /// Samples/s at batch = agents.
+    throughput: f64,
+}
+
+/// Bare inference at batch 1 (p50/p99) and ort's raw batched throughput at batch = agents.
+fn bare_figures(
+    path: &std::path::Path,
+    mopts: &ModelOptions,
+    tag: &str,
+    opts: &Options,
+    rows: &mut Vec<Row>,
+) -> Result<Bare, BenchError> {
+    let mut model = PolicyModel::from_file(path, mopts)?;
+    let (m1, s1, c1) = observations(1, 1);
+    for _ in 0..50 {
+        model.run(1, &m1, &s1, &c1)?;
+    }
+    let mut bare: Vec<f64> = Vec::with_capacity(opts.requests);
+    for _ in 0..opts.requests {
+        let t0 = Instant::now();
+        model.run(1, &m1, &s1, &c1)?;
+        bare.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    let p50 = percentile(&mut bare, 0.5);
+    rows.push(Row::new(format!("{tag}: bare ort b=1 p50"), p50, "us", "baseline"));
+    rows.push(Row::new(format!("{tag}: bare ort b=1 p99"), percentile(&mut bare, 0.99), "us", ""));
+    let n = opts.agents.max(1);
+    let (mb, sb, cb) = observations(n, 2);
+    model.run(n, &mb, &sb, &cb)?;
+    let t0 = Instant::now();
+    let mut runs = 0u64;
+    while t0.elapsed() < opts.duration {
+        model.run(n, &mb, &sb, &cb)?;
+        runs += 1;
+    }
+    let throughput = (runs * n as u64) as f64 / t0.elapsed().as_secs_f64();
+    rows.push(Row::new(format!("{tag}: bare ort b={n} throughput"), throughput, "samples/s", "baseline"));
+    Ok(Bare { p50, throughput })
+}
+
+/// The server, in this process, measured over one link against the bare figures.
+struct Served<'a> {
+    path: &'a std::path::Path,
+    mopts: &'a ModelOptions,
+    link: Link,
+    /// Distinguishes this measurement's socket directory from the others of the run.
+    run: usize,
+    /// The rows' prefix.
+    tag: &'a str,
+    bare: &'a Bare,
+}
+
+impl Served<'_> {
+    /// Starts a server and a client over the link, then the batch-1 round trip with its split,
+    /// and the concurrent-agents figures; stops both sessions whatever the outcome.
+    async fn measure(&self, opts: &Options, rows: &mut Vec<Row>) -> Result<(), BenchError> {
+        let (ep, _socket_dir) = self.link.endpoint(self.run)?;
+        let overlay = |mut bus: BusConfig| {
+            bus.zenoh_config = opts.zenoh_config.clone();
+            bus
+        };
+        let srv_session = open(&overlay(BusConfig::peer(vec![ep.clone()], vec![]))).await?;
+        let cli_session = match open(&overlay(BusConfig::peer(vec![], vec![ep]))).await {
+            Ok(s) => s,
+            Err(e) => {
+                let _ = srv_session.close().await;
+                return Err(e);
+            }
+        };
+        let result = self.measure_sessions(&srv_session, &cli_session, opts, rows).await;
+        let _ = cli_session.close().await;
+        let _ = srv_session.close().await;
+        result
+    }
+
+    async fn measure_sessions(
+        &self,
+        srv_session: &zenoh::Session,
+        cli_session: &zenoh::Session,
+        opts: &Options,
+        rows: &mut Vec<Row>,
+    ) -> Result<(), BenchError> {
+        let n = opts.agents.max(1);
+        let mut cfg = ServerConfig::new(vec![ModelSource { name: "bench".into(), path: self.path.to_path_buf() }]);
+        cfg.options = self.mopts.clone();
+        cfg.watch = None;
+        cfg.max_batch = n;
+        cfg.max_wait = opts.max_wait;
+        let srv = server::start(srv_session, cfg).await?;
+        let result = async {
+            let client = PolicyClient::new(cli_session, "bench", Duration::from_secs(2))?;
+            self.round_trip(srv_session, cli_session, &client, opts, rows).await?;
+            // Concurrent agents: one observation per request, then the same agents as 4 rollout
+            // workers of n/4 observations per request (how SEED-style workers ask).
+            for (clients, per) in [(n, 1usize), (4.min(n), n.div_ceil(4.min(n)))] {
+                self.concurrent(&srv, &client, clients, per, opts, rows).await?;
+            }
+            Ok(())
+        }
+        .await;
+        srv.shutdown().await;
+        result
+    }
+
+    /// The act round trip at batch 1, its overhead over bare inference and that overhead's split
+    /// (Zenoh echo, codecs, the server's own).
+    async fn round_trip(
+        &self,
+        srv_session: &zenoh::Session,
+        cli_session: &zenoh::Session,
+        client: &PolicyClient,
+        opts: &Options,
+        rows: &mut Vec<Row>,
+    ) -> Result<(), BenchError> {
+        let tag = self.tag;
+        let (m1, s1, c1) = observations(1, 1);
+        let mut req = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+        req.push(0, &m1, [s1[0], s1[1], s1[2], s1[3]], [c1[0], c1[1]]).map_err(BenchError::Request)?;
+        let act = || async { client.act(&req).await.map(drop).map_err(BenchError::from) };
+        let mut rt = timed_round_trips("the bench client never reached the server", opts.requests, act).await?;
+        let floor = zenoh_floor(srv_session, cli_session, client, &req, opts.requests).await?;
+        let rt_p50 = percentile(&mut rt, 0.5);
+        let overhead = rt_p50 - self.bare.p50;
+        rows.push(Row::new(format!("{tag}: act round trip b=1 p50"), rt_p50, "us", ""));
+        rows.push(Row::new(format!("{tag}: act round trip b=1 p99"), percentile(&mut rt, 0.99), "us", ""));
+        rows.push(Row::new(format!("{tag}: round trip overhead p50"), overhead, "us", "target <= 150"));
+        rows.push(Row::new(
+            format!("{tag}:   of which zenoh echo p50"),
+            floor.echo_p50,
+            "us",
+            "same payloads, a callback queryable that answers at once",
+        ));
+        rows.push(Row::new(
+            format!("{tag}:   of which CDR + checks"),
+            floor.codec_us,
+            "us",
+            "encode, decode and validate request and reply, one thread",
+        ));
+        rows.push(Row::new(
+            format!("{tag}:   the server's own hand-offs"),
+            overhead - floor.echo_p50 - floor.codec_us,
+            "us",
+            "the rest: queues, thread wake-ups",
+        ));
+        Ok(())
+    }
+
+    /// `clients` concurrent clients asking `per` observations each, flat out for the options'
+    /// duration: samples/s served, as a ratio of bare batched throughput, and the mean batch the
+    /// server formed.
+    async fn concurrent(
+        &self,
+        srv: &server::Server,
+        client: &PolicyClient,
+        clients: usize,
+        per: usize,
+        opts: &Options,
+        rows: &mut Vec<Row>,
+    ) -> Result<(), BenchError> {
+        let (tag, n) = (self.tag, opts.agents.max(1));
+        let counters = |srv: &server::Server| {
+            srv.stats("bench").map(|s| (s.batches.load(Ordering::Relaxed), s.observations.load(Ordering::Relaxed)))
+        };
+        let served = Arc::new(AtomicU64::new(0));
+        let failed = Arc::new(AtomicU64::new(0));
+        let before = counters(srv);
+        let stop_at = Instant::now() + opts.duration;
+        let t0 = Instant::now();
+        let mut tasks = Vec::new();
+        let (mp, sp, cp) = observations(per, 3);
+        for c in 0..clients {
+            let client = client.clone();
+            let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
+            for i in 0..per {
+                r.push(
+                    (c * per + i) as u32,
+                    &mp[i * OBS_MAP_LEN..(i + 1) * OBS_MAP_LEN],
+                    [sp[4 * i], sp[4 * i + 1], sp[4 * i + 2], sp[4 * i + 3]],
+                    [cp[2 * i], cp[2 * i + 1]],
+                )
+                .map_err(BenchError::Request)?;
+            }
+            let (served, failed) = (served.clone(), failed.clone());
+            tasks.push(tokio::spawn(async move {
+                while Instant::now() < stop_at {
+                    match client.act(&r).await {
+                        Ok(_) => served.fetch_add(per as u64, Ordering::Relaxed),
+                        Err(_) => failed.fetch_add(1, Ordering::Relaxed),
+                    };
+                }
+            }));
+        }
+        for t in tasks {
+            let _ = t.await;
+        }
+        let rate = served.load(Ordering::Relaxed) as f64 / t0.elapsed().as_secs_f64();
+        let (batches, obs) = match (before, counters(srv)) {
+            (Some(b), Some(a)) => (a.0 - b.0, a.1 - b.1),
+            _ => (0, 0),
+        };
+        let what = format!("{clients} clients x b={per}");
+        rows.push(Row::new(
+            format!("{tag}: served, {what}"),
+            rate,
+            "samples/s",
+            format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
+        ));
+        rows.push(Row::new(
+            format!("{tag}:   ratio to bare b={n} throughput"),
+            rate / self.bare.throughput,
+            "x",
+            "target >= 0.9",
+        ));
+        rows.push(Row::new(
+            format!("{tag}:   mean batch formed"),
+            obs as f64 / batches.max(1) as f64,
+            "obs",
+            format!("{} failed requests", failed.load(Ordering::Relaxed)),
+        ));
+        Ok(())
+    }
 }
 
 /// What the act round trip costs without the server: Zenoh alone and the message codecs.
