@@ -68,6 +68,55 @@ impl RunDir {
     pub fn curve(&self) -> PathBuf {
         self.dir.join("curve.svg")
     }
+
+    /// Opens `log.jsonl` for appending, for a run whose checkpoint holds `env_steps` (0 for a
+    /// fresh run). A session that was killed (not stopped: a stop writes a checkpoint) logged
+    /// the updates after its last checkpoint, and the resumed run trains those env steps again:
+    /// their lines, and a last line cut off mid-write, are dropped first, so that the log (and
+    /// the curve and windows read from it) counts every env step once. Lines that are not JSON
+    /// objects with an `env_steps` are kept as they are. Returns the file and how many lines went.
+    ///
+    /// # Errors
+    /// [`TrainError::Io`] when the log cannot be read, rewritten or opened.
+    pub fn open_log(&self, env_steps: u64) -> Result<(std::fs::File, usize), TrainError> {
+        let path = self.log();
+        let dropped = match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                let (kept, dropped) = lines_up_to(&text, env_steps);
+                if dropped > 0 {
+                    let tmp = path.with_extension("jsonl.tmp");
+                    std::fs::write(&tmp, kept).map_err(|e| TrainError::io(&tmp, e))?;
+                    std::fs::rename(&tmp, &path).map_err(|e| TrainError::io(&path, e))?;
+                }
+                dropped
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(TrainError::io(&path, e)),
+        };
+        let file =
+            std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(|e| TrainError::io(&path, e))?;
+        Ok((file, dropped))
+    }
+}
+
+/// The lines of a run log that a run checkpointed at `env_steps` keeps (each with its newline),
+/// and how many it drops: those with a larger `env_steps`, and a last line without a newline.
+fn lines_up_to(text: &str, env_steps: u64) -> (String, usize) {
+    let mut kept = String::with_capacity(text.len());
+    let mut dropped = 0;
+    for line in text.split_inclusive('\n') {
+        let after = line.ends_with('\n')
+            && serde_json::from_str::<serde_json::Value>(line)
+                .ok()
+                .and_then(|v| v.get("env_steps").and_then(serde_json::Value::as_u64))
+                .is_some_and(|s| s > env_steps);
+        if after || !line.ends_with('\n') {
+            dropped += 1;
+        } else {
+            kept.push_str(line);
+        }
+    }
+    (kept, dropped)
 }
 
 /// How to start the learner.
@@ -415,11 +464,15 @@ impl Learner {
             .wait()
             .zenoh(|| format!("declare a publisher on {}", keys::TRAIN_STATS))?;
         let log_path = self.run.log();
-        let mut log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&log_path)
-            .map_err(|e| TrainError::io(&log_path, e))?;
+        let (mut log, dropped) = self.run.open_log(self.counters.env_steps)?;
+        if dropped > 0 {
+            tracing::warn!(
+                dropped,
+                env_steps = self.counters.env_steps,
+                "dropped the log lines written after the checkpoint (a session killed before it could stop): \
+                 those env steps are trained again"
+            );
+        }
         let started = Instant::now();
         let total = self.cfg.run.total_env_steps;
         let ppo = self.cfg.ppo.clone();
@@ -829,6 +882,37 @@ pub fn append_chunk(buf: &mut RolloutBuffer, c: &RolloutChunk, gamma: f32, lambd
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A session killed after update 3 but checkpointed at update 2 (env steps 20): resuming
+    /// must drop update 3's line, the eval line of update 3 and the half-written line, and keep
+    /// everything up to the checkpoint, a line without `env_steps` included, byte for byte.
+    #[test]
+    fn resuming_drops_the_log_lines_a_killed_session_wrote_after_its_checkpoint() {
+        let up_to_ckpt = "{\"kind\":\"update\",\"env_steps\":10}\n\
+                          {\"kind\":\"eval\",\"env_steps\":10,\"results\":[]}\n\
+                          not json, kept\n\
+                          {\"kind\":\"update\",\"env_steps\":20}\n";
+        let after = "{\"kind\":\"update\",\"env_steps\":30}\n{\"kind\":\"eval\",\"env_steps\":30}\n{\"kind\":\"upd";
+        assert_eq!(lines_up_to(&format!("{up_to_ckpt}{after}"), 20), (up_to_ckpt.to_string(), 3));
+        // Nothing after the checkpoint: nothing dropped.
+        assert_eq!(lines_up_to(up_to_ckpt, 20), (up_to_ckpt.to_string(), 0));
+
+        let dir = std::env::temp_dir().join(format!("dynav-log-trim-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir { dir: dir.clone() };
+        // No log yet: created empty.
+        let (_, dropped) = run.open_log(0).unwrap();
+        assert_eq!((dropped, std::fs::read_to_string(run.log()).unwrap()), (0, String::new()));
+        std::fs::write(run.log(), format!("{up_to_ckpt}{after}")).unwrap();
+        let (mut log, dropped) = run.open_log(20).unwrap();
+        assert_eq!(dropped, 3);
+        writeln!(log, "{{\"kind\":\"update\",\"env_steps\":30}}").unwrap();
+        drop(log);
+        let text = std::fs::read_to_string(run.log()).unwrap();
+        assert_eq!(text, format!("{up_to_ckpt}{{\"kind\":\"update\",\"env_steps\":30}}\n"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// One env, two steps, the second terminal: with the values normalised (mean 5, std 2),
     /// GAE must see the raw values 6 and 4.
