@@ -9,7 +9,6 @@ use crate::ppo::Adam;
 use crate::train::TrainError;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"DYNAVCK1";
@@ -115,14 +114,7 @@ impl Checkpoint {
                 bytes.extend_from_slice(&x.to_le_bytes());
             }
         }
-        let tmp = path.with_extension("tmp");
-        let write = || -> std::io::Result<()> {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&bytes)?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        };
-        write().map_err(|e| TrainError::io(path, e))
+        crate::atomic::write_atomically(path, &bytes).map_err(|e| TrainError::io(path, e))
     }
 
     /// The training config of the run that wrote this checkpoint (`meta.config_toml`), read from

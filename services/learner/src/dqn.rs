@@ -654,7 +654,7 @@ pub fn run(
     // A resumed run flies new episodes: the envs' seeds move on with the env steps done.
     let mut venv = VecEnv::new(sim.clone(), cfg.scenario()?, d.envs, cfg.run.seed ^ counters.env_steps, 0)?;
     let mut replay = Replay::new(d.buffer);
-    let (mut log, dropped) = run.open_log(counters.env_steps)?;
+    let (mut log, dropped) = run.open_log(opts.resume.then_some(counters.env_steps))?;
     if dropped > 0 {
         tracing::warn!(dropped, env_steps = counters.env_steps, "dropped the log lines written after the checkpoint");
     }

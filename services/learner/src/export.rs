@@ -648,14 +648,8 @@ pub fn write_onnx(net: &PolicyNet, meta: &ExportMeta, path: &Path) -> Result<(),
 /// Writes model bytes to `path` through a temporary file beside it and a rename, so a policy
 /// server watching `path` never sees half a model.
 pub fn write_model_file(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let io = |e: std::io::Error| ExportError::Io { path: path.display().to_string(), detail: e.to_string() };
-    let file_name = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
-    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
+    crate::atomic::write_atomically(path, bytes)
+        .map_err(|e| ExportError::Io { path: path.display().to_string(), detail: e.to_string() })
 }
 
 #[cfg(test)]

@@ -69,29 +69,29 @@ impl RunDir {
         self.dir.join("curve.svg")
     }
 
-    /// Opens `log.jsonl` for appending, for a run whose checkpoint holds `env_steps` (0 for a
-    /// fresh run). A session that was killed (not stopped: a stop writes a checkpoint) logged
-    /// the updates after its last checkpoint, and the resumed run trains those env steps again:
-    /// their lines, and a last line cut off mid-write, are dropped first, so that the log (and
-    /// the curve and windows read from it) counts every env step once. Lines that are not JSON
-    /// objects with an `env_steps` are kept as they are. Returns the file and how many lines went.
+    /// Opens `log.jsonl` for appending. A fresh run (`resume_at` none) appends to what is there.
+    /// A run resumed from a checkpoint at `resume_at` env steps first drops what a session that
+    /// was killed (not stopped: a stop writes a checkpoint) logged after its last checkpoint:
+    /// the resumed run trains those env steps again, so their lines, and a last line cut off
+    /// mid-write, would count twice in the log and in the curve and windows read from it. Lines
+    /// that are not JSON objects with an `env_steps` are kept as they are. The log is rewritten
+    /// atomically. Returns the file and how many lines went.
     ///
     /// # Errors
     /// [`TrainError::Io`] when the log cannot be read, rewritten or opened.
-    pub fn open_log(&self, env_steps: u64) -> Result<(std::fs::File, usize), TrainError> {
+    pub fn open_log(&self, resume_at: Option<u64>) -> Result<(std::fs::File, usize), TrainError> {
         let path = self.log();
-        let dropped = match std::fs::read_to_string(&path) {
-            Ok(text) => {
-                let (kept, dropped) = lines_up_to(&text, env_steps);
+        let dropped = match (resume_at, std::fs::read(&path)) {
+            (None, _) => 0,
+            (Some(env_steps), Ok(bytes)) => {
+                let (kept, dropped) = lines_up_to(&bytes, env_steps);
                 if dropped > 0 {
-                    let tmp = path.with_extension("jsonl.tmp");
-                    std::fs::write(&tmp, kept).map_err(|e| TrainError::io(&tmp, e))?;
-                    std::fs::rename(&tmp, &path).map_err(|e| TrainError::io(&path, e))?;
+                    crate::atomic::write_atomically(&path, &kept).map_err(|e| TrainError::io(&path, e))?;
                 }
                 dropped
             }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
-            Err(e) => return Err(TrainError::io(&path, e)),
+            (Some(_), Err(e)) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            (Some(_), Err(e)) => return Err(TrainError::io(&path, e)),
         };
         let file =
             std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(|e| TrainError::io(&path, e))?;
@@ -99,21 +99,31 @@ impl RunDir {
     }
 }
 
-/// The lines of a run log that a run checkpointed at `env_steps` keeps (each with its newline),
-/// and how many it drops: those with a larger `env_steps`, and a last line without a newline.
-fn lines_up_to(text: &str, env_steps: u64) -> (String, usize) {
-    let mut kept = String::with_capacity(text.len());
+/// The lines of a run log that a run checkpointed at `env_steps` keeps (each ending in a
+/// newline), and how many it drops: those whose `env_steps` is larger, and a last line without
+/// a newline unless it is a whole JSON line at or before the checkpoint (kept, its newline
+/// added). Bytes that are not UTF-8 are kept on lines that are kept.
+fn lines_up_to(bytes: &[u8], env_steps: u64) -> (Vec<u8>, usize) {
+    let mut kept = Vec::with_capacity(bytes.len());
     let mut dropped = 0;
-    for line in text.split_inclusive('\n') {
-        let after = line.ends_with('\n')
-            && serde_json::from_str::<serde_json::Value>(line)
-                .ok()
-                .and_then(|v| v.get("env_steps").and_then(serde_json::Value::as_u64))
-                .is_some_and(|s| s > env_steps);
-        if after || !line.ends_with('\n') {
-            dropped += 1;
+    for line in bytes.split_inclusive(|&b| b == b'\n') {
+        let complete = line.ends_with(b"\n");
+        let steps = serde_json::from_slice::<serde_json::Value>(line)
+            .ok()
+            .map(|v| v.get("env_steps").and_then(serde_json::Value::as_u64));
+        let keep = match steps {
+            Some(Some(s)) => s <= env_steps,
+            // JSON without env_steps: kept whole; a fragment only when it parses.
+            Some(None) => true,
+            None => complete,
+        };
+        if keep {
+            kept.extend_from_slice(line);
+            if !complete {
+                kept.push(b'\n');
+            }
         } else {
-            kept.push_str(line);
+            dropped += 1;
         }
     }
     (kept, dropped)
@@ -464,7 +474,7 @@ impl Learner {
             .wait()
             .zenoh(|| format!("declare a publisher on {}", keys::TRAIN_STATS))?;
         let log_path = self.run.log();
-        let (mut log, dropped) = self.run.open_log(self.counters.env_steps)?;
+        let (mut log, dropped) = self.run.open_log(self.opts.resume.then_some(self.counters.env_steps))?;
         if dropped > 0 {
             tracing::warn!(
                 dropped,
@@ -885,32 +895,44 @@ mod tests {
 
     /// A session killed after update 3 but checkpointed at update 2 (env steps 20): resuming
     /// must drop update 3's line, the eval line of update 3 and the half-written line, and keep
-    /// everything up to the checkpoint, a line without `env_steps` included, byte for byte.
+    /// everything up to the checkpoint byte for byte: a line that is not JSON, one that is not
+    /// UTF-8 and one without `env_steps` included. A fresh run appends to what is there.
     #[test]
+    #[allow(clippy::unwrap_used)]
     fn resuming_drops_the_log_lines_a_killed_session_wrote_after_its_checkpoint() {
-        let up_to_ckpt = "{\"kind\":\"update\",\"env_steps\":10}\n\
-                          {\"kind\":\"eval\",\"env_steps\":10,\"results\":[]}\n\
-                          not json, kept\n\
-                          {\"kind\":\"update\",\"env_steps\":20}\n";
-        let after = "{\"kind\":\"update\",\"env_steps\":30}\n{\"kind\":\"eval\",\"env_steps\":30}\n{\"kind\":\"upd";
-        assert_eq!(lines_up_to(&format!("{up_to_ckpt}{after}"), 20), (up_to_ckpt.to_string(), 3));
+        let up_to_ckpt: &[u8] = b"{\"kind\":\"update\",\"env_steps\":10}\n\
+                                  {\"kind\":\"eval\",\"env_steps\":10,\"results\":[]}\n\
+                                  not json, kept \xff\n\
+                                  {\"kind\":\"note\"}\n\
+                                  {\"kind\":\"update\",\"env_steps\":20}\n";
+        let after: &[u8] =
+            b"{\"kind\":\"update\",\"env_steps\":30}\n{\"kind\":\"eval\",\"env_steps\":30}\n{\"kind\":\"upd";
+        let log = [up_to_ckpt, after].concat();
+        assert_eq!(lines_up_to(&log, 20), (up_to_ckpt.to_vec(), 3));
         // Nothing after the checkpoint: nothing dropped.
-        assert_eq!(lines_up_to(up_to_ckpt, 20), (up_to_ckpt.to_string(), 0));
+        assert_eq!(lines_up_to(up_to_ckpt, 20), (up_to_ckpt.to_vec(), 0));
+        // A whole last line at the checkpoint that lost only its newline is kept, mended.
+        let unterminated = b"{\"kind\":\"update\",\"env_steps\":10}\n{\"kind\":\"update\",\"env_steps\":20}";
+        assert_eq!(lines_up_to(unterminated, 20), ([unterminated.as_slice(), b"\n"].concat(), 0));
 
         let dir = std::env::temp_dir().join(format!("dynav-log-trim-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let run = RunDir { dir: dir.clone() };
-        // No log yet: created empty.
-        let (_, dropped) = run.open_log(0).unwrap();
-        assert_eq!((dropped, std::fs::read_to_string(run.log()).unwrap()), (0, String::new()));
-        std::fs::write(run.log(), format!("{up_to_ckpt}{after}")).unwrap();
-        let (mut log, dropped) = run.open_log(20).unwrap();
+        // No log yet: created empty, on resume too.
+        let (_, dropped) = run.open_log(Some(0)).unwrap();
+        assert_eq!((dropped, std::fs::read(run.log()).unwrap()), (0, Vec::new()));
+        std::fs::write(run.log(), &log).unwrap();
+        // A fresh run touches nothing.
+        let (_, dropped) = run.open_log(None).unwrap();
+        assert_eq!((dropped, std::fs::read(run.log()).unwrap()), (0, log.clone()));
+        let (mut file, dropped) = run.open_log(Some(20)).unwrap();
         assert_eq!(dropped, 3);
-        writeln!(log, "{{\"kind\":\"update\",\"env_steps\":30}}").unwrap();
-        drop(log);
-        let text = std::fs::read_to_string(run.log()).unwrap();
-        assert_eq!(text, format!("{up_to_ckpt}{{\"kind\":\"update\",\"env_steps\":30}}\n"));
+        writeln!(file, "{{\"kind\":\"update\",\"env_steps\":30}}").unwrap();
+        drop(file);
+        let text = std::fs::read(run.log()).unwrap();
+        assert_eq!(text, [up_to_ckpt, b"{\"kind\":\"update\",\"env_steps\":30}\n"].concat());
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "a temporary file was left");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -33,6 +33,7 @@
 //! training; `model.valid()` drops the autodiff graph. This crate is for the learner side only:
 //! nothing drone-side (proto, policy client, bridge) depends on it.
 
+pub mod atomic;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

@@ -156,7 +156,7 @@ pub async fn run(models: &[PathBuf], opts: &Options, mut progress: impl FnMut(&s
                     Link::Tcp => tag.clone(),
                     Link::Unix => format!("{tag} unix"),
                 };
-                let served = Served { path, mopts: &mopts, link, run: threads, tag: &ltag, bare: &bare };
+                let served = Served { path, mopts: &mopts, link, threads, tag: &ltag, bare: &bare };
                 served.measure(opts, &mut rows).await?;
             }
         }
@@ -213,8 +213,9 @@ struct Served<'a> {
     path: &'a std::path::Path,
     mopts: &'a ModelOptions,
     link: Link,
-    /// Distinguishes this measurement's socket directory from the others of the run.
-    run: usize,
+    /// The intra-op threads; with the process id it names this measurement's socket directory
+    /// (removed before the next measurement opens its own).
+    threads: usize,
     /// The rows' prefix.
     tag: &'a str,
     bare: &'a Bare,
@@ -224,7 +225,7 @@ impl Served<'_> {
     /// Starts a server and a client over the link, then the batch-1 round trip with its split,
     /// and the concurrent-agents figures; stops both sessions whatever the outcome.
     async fn measure(&self, opts: &Options, rows: &mut Vec<Row>) -> Result<(), BenchError> {
-        let (ep, _socket_dir) = self.link.endpoint(self.run)?;
+        let (ep, _socket_dir) = self.link.endpoint(self.threads)?;
         let overlay = |mut bus: BusConfig| {
             bus.zenoh_config = opts.zenoh_config.clone();
             bus
@@ -333,13 +334,11 @@ impl Served<'_> {
         };
         let served = Arc::new(AtomicU64::new(0));
         let failed = Arc::new(AtomicU64::new(0));
-        let before = counters(srv);
-        let stop_at = Instant::now() + opts.duration;
-        let t0 = Instant::now();
-        let mut tasks = Vec::new();
+        // Every request is built before any client starts, so that a bad one fails the figure
+        // with no client left asking.
         let (mp, sp, cp) = observations(per, 3);
+        let mut requests = Vec::with_capacity(clients);
         for c in 0..clients {
-            let client = client.clone();
             let mut r = ActRequest::new(Header::default(), "bench", ActRequest::MODE_DETERMINISTIC, 0);
             for i in 0..per {
                 r.push(
@@ -350,6 +349,14 @@ impl Served<'_> {
                 )
                 .map_err(BenchError::Request)?;
             }
+            requests.push(r);
+        }
+        let before = counters(srv);
+        let stop_at = Instant::now() + opts.duration;
+        let t0 = Instant::now();
+        let mut tasks = Vec::new();
+        for r in requests {
+            let client = client.clone();
             let (served, failed) = (served.clone(), failed.clone());
             tasks.push(tokio::spawn(async move {
                 while Instant::now() < stop_at {
