@@ -398,8 +398,7 @@ impl Learner {
     fn write_model(&mut self) -> Result<(), TrainError> {
         let bytes = self.onnx()?;
         let path = self.run.model();
-        let tmp = path.with_extension("onnx.tmp");
-        std::fs::write(&tmp, &bytes).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| TrainError::io(&path, e))
+        crate::atomic::write_atomically(&path, &bytes).map_err(|e| TrainError::io(&path, e))
     }
 
     /// Measures the critic on `buf` (explained variance of the raw returns by the behaviour
