@@ -654,10 +654,7 @@ pub fn run(
     // A resumed run flies new episodes: the envs' seeds move on with the env steps done.
     let mut venv = VecEnv::new(sim.clone(), cfg.scenario()?, d.envs, cfg.run.seed ^ counters.env_steps, 0)?;
     let mut replay = Replay::new(d.buffer);
-    let (mut log, dropped) = run.open_log(opts.resume.then_some(counters.env_steps))?;
-    if dropped > 0 {
-        tracing::warn!(dropped, env_steps = counters.env_steps, "dropped the log lines written after the checkpoint");
-    }
+    let (mut log, _) = run.open_log(opts.resume.then_some(counters.env_steps))?;
     let wall_before = counters.wall_time;
     let total = cfg.run.total_env_steps;
     let fill_until = counters.env_steps + d.learning_starts;

@@ -75,7 +75,7 @@ impl RunDir {
     /// the resumed run trains those env steps again, so their lines, and a last line cut off
     /// mid-write, would count twice in the log and in the curve and windows read from it. Lines
     /// that are not JSON objects with an `env_steps` are kept as they are. The log is rewritten
-    /// atomically. Returns the file and how many lines went.
+    /// atomically, with a warning that says how many lines went. Returns the file and that count.
     ///
     /// # Errors
     /// [`TrainError::Io`] when the log cannot be read, rewritten or opened.
@@ -87,6 +87,13 @@ impl RunDir {
                 let (kept, dropped) = lines_up_to(&bytes, env_steps);
                 if dropped > 0 {
                     crate::atomic::write_atomically(&path, &kept).map_err(|e| TrainError::io(&path, e))?;
+                    tracing::warn!(
+                        dropped,
+                        env_steps,
+                        log = %path.display(),
+                        "dropped the log lines written after the checkpoint (a session killed before it could \
+                         stop): those env steps are trained again"
+                    );
                 }
                 dropped
             }
@@ -473,15 +480,7 @@ impl Learner {
             .wait()
             .zenoh(|| format!("declare a publisher on {}", keys::TRAIN_STATS))?;
         let log_path = self.run.log();
-        let (mut log, dropped) = self.run.open_log(self.opts.resume.then_some(self.counters.env_steps))?;
-        if dropped > 0 {
-            tracing::warn!(
-                dropped,
-                env_steps = self.counters.env_steps,
-                "dropped the log lines written after the checkpoint (a session killed before it could stop): \
-                 those env steps are trained again"
-            );
-        }
+        let (mut log, _) = self.run.open_log(self.opts.resume.then_some(self.counters.env_steps))?;
         let started = Instant::now();
         let total = self.cfg.run.total_env_steps;
         let ppo = self.cfg.ppo.clone();
