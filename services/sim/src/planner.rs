@@ -105,14 +105,19 @@ struct Point {
 }
 
 impl SensorPlanner {
-    /// The planner for `sim`'s encoder and decision rate.
+    /// The planner for `sim`'s encoder and decision rate, with the default tuning.
     pub fn for_sim(sim: &SimConfig) -> Self {
+        Self::default().fitted_to(sim)
+    }
+
+    /// This planner, tuning kept, with `sim`'s encoder geometry and decision rate.
+    pub fn fitted_to(self, sim: &SimConfig) -> Self {
         Self {
             sectors: sim.encoder.sectors,
             history: sim.encoder.history,
             d_max: sim.encoder.d_max,
             dt: 1.0 / sim.timing.control_hz,
-            ..Self::default()
+            ..self
         }
     }
 
@@ -648,7 +653,7 @@ impl Pilot {
     /// The same pilot set up for `sim` (the planner's encoder geometry and decision rate).
     pub fn for_sim(self, sim: &SimConfig) -> Self {
         match self {
-            Pilot::Sensor(_) => Pilot::Sensor(SensorPlanner::for_sim(sim)),
+            Pilot::Sensor(p) => Pilot::Sensor(p.fitted_to(sim)),
             other => other,
         }
     }
@@ -737,6 +742,18 @@ mod tests {
         assert_eq!((f.sampler.temperature, f.sampler.w_commit), (0.5, 0.2));
         assert!("straight".parse::<Pilot>().unwrap().with_smoothing(0.5, 0.0).is_none());
         assert_eq!(PrivilegedPlanner::default().temperature, 0.0, "the baselines stay argmin");
+    }
+
+    #[test]
+    fn a_tuned_sensor_planner_keeps_its_tuning_when_fitted_to_a_sim() {
+        // evaluate_pilot fits every pilot to the set's sim: only the geometry may change.
+        let mut sim = SimConfig::default();
+        sim.timing.control_hz = 10.0;
+        let tuned = SensorPlanner { speeds: vec![5.0], w_collision: 7.0, rate_lag: 1, ..SensorPlanner::default() };
+        let Pilot::Sensor(p) = Pilot::Sensor(tuned).for_sim(&sim) else { panic!("still the sensor pilot") };
+        assert_eq!((p.speeds.as_slice(), p.w_collision, p.rate_lag), ([5.0].as_slice(), 7.0, 1));
+        assert_eq!(p.dt, 0.1);
+        assert_eq!(SensorPlanner::for_sim(&sim).w_collision, SensorPlanner::default().w_collision);
     }
 
     #[test]
