@@ -73,6 +73,12 @@ pub struct SensorPlanner {
     pub w_overspeed: f32,
 }
 
+/// The tuning of `dynav eval --planner sensor`, chosen on the seeds from 5000 (100 episodes per
+/// scenario) and confirmed on the seeds from 6000 (200), never the benchmark's: a 0.8 s look-ahead
+/// (2 s saw every wandering obstacle's straight extrapolation as a threat and made it crawl),
+/// 0.8 m clearance, a 0.05 s lag and gain 4 (it tracks its choice harder), the range rate over 2
+/// columns. Sum of success over s1..s5 on the seeds from 5000: 304 against 163 for the first
+/// tuning (2 s, 1.2 m, 0.25 s, gain 2.5, 3 columns); see models/experiments/README.md.
 impl Default for SensorPlanner {
     fn default() -> Self {
         Self {
@@ -80,14 +86,14 @@ impl Default for SensorPlanner {
             history: 36,
             d_max: 10.0,
             dt: 0.05,
-            rate_lag: 3,
+            rate_lag: 2,
             headings: 48,
             speeds: vec![1.0, 2.0, 3.0, 4.0],
-            horizon_s: 2.0,
+            horizon_s: 0.8,
             collision_m: 0.45,
-            clearance_m: 1.2,
-            lag_s: 0.25,
-            gain: 2.5,
+            clearance_m: 0.8,
+            lag_s: 0.05,
+            gain: 4.0,
             braking: 2.0,
             w_collision: 40.0,
             w_clearance: 6.0,
@@ -790,11 +796,12 @@ mod tests {
     #[test]
     fn an_obstacle_closing_in_is_seen_by_its_range_rate() {
         // An obstacle due north (sector 9, 90-100 deg) closing at 4 m/s on the hovering drone:
-        // 3.0 m now, 3.6 m three columns (0.15 s) ago.
+        // 3.0 m now, 3.4 m two columns (0.1 s, the default rate lag) ago.
         let p = SensorPlanner::default();
+        assert_eq!(p.rate_lag, 2);
         let mut m = free();
         set(&mut m, 9, 0, 3.0);
-        set(&mut m, 9, 3, 3.6);
+        set(&mut m, 9, 2, 3.4);
         let pts = p.points(&m, [0.0, 0.0]);
         assert_eq!(pts.len(), 3);
         let w = pts[1].w;
@@ -810,7 +817,7 @@ mod tests {
         // And a static obstacle at 3 m does not chase a hovering drone away.
         let mut still = free();
         set(&mut still, 9, 0, 3.0);
-        set(&mut still, 9, 3, 3.0);
+        set(&mut still, 9, 2, 3.0);
         assert!(p.hazard([0.0, 0.0], [0.0, 0.0], &p.points(&still, [0.0, 0.0])) < p.w_collision);
     }
 
