@@ -111,11 +111,6 @@ struct Point {
 }
 
 impl SensorPlanner {
-    /// The planner for `sim`'s encoder and decision rate, with the default tuning.
-    pub fn for_sim(sim: &SimConfig) -> Self {
-        Self::default().fitted_to(sim)
-    }
-
     /// This planner, tuning kept, with `sim`'s encoder geometry and decision rate.
     pub fn fitted_to(self, sim: &SimConfig) -> Self {
         Self {
@@ -759,7 +754,7 @@ mod tests {
         let Pilot::Sensor(p) = Pilot::Sensor(tuned).for_sim(&sim) else { panic!("still the sensor pilot") };
         assert_eq!((p.speeds.as_slice(), p.w_collision, p.rate_lag), ([5.0].as_slice(), 7.0, 1));
         assert_eq!(p.dt, 0.1);
-        assert_eq!(SensorPlanner::for_sim(&sim).w_collision, SensorPlanner::default().w_collision);
+        assert_eq!(SensorPlanner::default().fitted_to(&sim).w_collision, SensorPlanner::default().w_collision);
     }
 
     #[test]
