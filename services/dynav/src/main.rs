@@ -20,6 +20,14 @@ mod serve_cmd;
 mod sitl_cmd;
 mod train_cmd;
 
+/// mimalloc, not glibc's malloc: the learner's conv buffers are freed and reallocated on every
+/// op, and glibc returns them to the kernel each time (README, "The policy server", below the burn
+/// forward-pass table). Without the `mimalloc` feature (on by default) the binary runs on the
+/// system allocator.
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser, Debug)]
 #[command(name = "dynav", version, about = "Learned quadrotor flight among fast-moving obstacles, as Zenoh services")]
 struct Cli {

@@ -3,7 +3,7 @@
 //! each as a ratio against a baseline measured in the same run (the paper preset's update rate;
 //! the bare VecEnv's step rate), so the table means the same on a busy or a quiet machine.
 
-use crate::config::{Frame, NetConfig, Pool, Preset};
+use crate::config::{Frame, NetConfig, Pool, Preset, RangeRate};
 use crate::learner::{Learner, LearnerOptions};
 use crate::local::run_local;
 use crate::net::PolicyNet;
@@ -86,6 +86,26 @@ pub fn update_throughput(net: &NetConfig, minibatch: usize, samples: usize) -> R
 /// The tiny preset as the time-pool runs train it: goal frame, `pool = "time"`.
 pub fn tiny_time_pool() -> NetConfig {
     NetConfig { frame: Frame::Goal, pool: Pool::Time, ..NetConfig::preset(Preset::Tiny) }
+}
+
+/// The default's net (`models/dynav-default/train.toml`: tiny, goal frame, the range-rate channel
+/// by the surface rule, lag 1 +-2 sectors) with the given pool: `Pool::Time` is `time-surface-sf`'s.
+pub fn tiny_surface_rate(pool: Pool) -> NetConfig {
+    let rate = RangeRate { lag: 1, column_s: 0.05, d_max: 10.0, neighbours: 0, surface: 2 };
+    NetConfig { frame: Frame::Goal, pool, range_rate: Some(rate), ..NetConfig::preset(Preset::Tiny) }
+}
+
+/// Update throughput (samples/s) of [`tiny_surface_rate`] with `Pool::Both` and with
+/// `Pool::Time`, measured alternately `rounds` times at minibatch 256: the allocator comparison
+/// of `examples/update_bench*.rs`, whose two binaries differ only in their global allocator.
+///
+/// # Errors
+/// [`TrainError::Net`] if a network cannot be built.
+pub fn pool_rates(samples: usize, rounds: usize) -> Result<Vec<(f64, f64)>, TrainError> {
+    let (both, time) = (tiny_surface_rate(Pool::Both), tiny_surface_rate(Pool::Time));
+    (0..rounds)
+        .map(|_| Ok((update_throughput(&both, 256, samples)?, update_throughput(&time, 256, samples)?)))
+        .collect()
 }
 
 /// Env steps per second of a bare VecEnv (32 envs, one thread, fixed actions): the baseline of
@@ -174,4 +194,18 @@ fn rayon_threads() -> usize {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_allocator_bench_measures_the_default_model_s_net() {
+        // `pool_rates` stands for the committed default; if the default's net changes, so must it.
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/dynav-default/train.toml");
+        let default = TrainConfig::from_file(std::path::Path::new(path)).expect("the default's train.toml");
+        assert_eq!(tiny_surface_rate(default.net.pool), default.net);
+        assert_eq!(tiny_surface_rate(Pool::Time), NetConfig { pool: Pool::Time, ..default.net });
+    }
 }
