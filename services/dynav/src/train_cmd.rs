@@ -613,6 +613,30 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
             r.versions[1]
         ));
     }
+    let with_hits: Vec<&ScenarioResult> = results.iter().filter(|r| r.summary.dynamic_hits.count > 0).collect();
+    if !with_hits.is_empty() {
+        s.push_str(
+            "dynamic hits: closed by the drone (its approach faster than the obstacle's), where the obstacle was against the direction of flight, mean speeds at impact\n\
+             scenario  hits  by drone  ahead  beside  behind  hovering  closing_m/s  drone_approach  obstacle_approach  drone_speed\n",
+        );
+        for r in with_hits {
+            let h = &r.summary.dynamic_hits;
+            s.push_str(&format!(
+                "{:<8}  {:>4}  {:>7.0}%  {:>4.0}%  {:>5.0}%  {:>5.0}%  {:>7.0}%  {:>11.2}  {:>14.2}  {:>17.2}  {:>11.2}\n",
+                r.scenario,
+                h.count,
+                h.closed_by_drone * 100.0,
+                h.ahead * 100.0,
+                h.beside * 100.0,
+                h.behind * 100.0,
+                h.hovering * 100.0,
+                h.closing_speed,
+                h.drone_approach,
+                h.obstacle_approach,
+                h.drone_speed
+            ));
+        }
+    }
     for r in results {
         let a = &r.summary;
         let (timeouts, collisions) = (a.timeout_after_reaching_rate, a.collision_after_reaching_rate);

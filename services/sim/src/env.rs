@@ -9,6 +9,7 @@
 
 use crate::config::{LidarPattern, SimConfig};
 use crate::dynamics::{QuadParams, Quadrotor};
+use crate::impact::Impact;
 use crate::lidar::Lidar;
 use crate::reward::{self, DynamicView, RewardInput, RewardTerms};
 use crate::scenario::{self, Motion, Scenario, Throw};
@@ -72,6 +73,8 @@ pub struct EpisodeMetrics {
     pub min_clearance: f32,
     /// What the drone hit, for a collision.
     pub hit: Option<Surface>,
+    /// The geometry of a dynamic hit (who closed the gap, from where).
+    pub impact: Option<Impact>,
     /// Sum of rewards.
     pub episode_return: f32,
     /// Whether the drone came within the goal's reach radius at any time (a timeout with it
@@ -128,6 +131,7 @@ pub struct Env {
     hold: f32,
     min_clearance: f32,
     hit: Option<Surface>,
+    impact: Option<Impact>,
     episode_return: f32,
     dyn_views: Vec<DynamicView>,
     finished: bool,
@@ -202,6 +206,7 @@ impl Env {
             hold: 0.0,
             min_clearance: f32::INFINITY,
             hit: None,
+            impact: None,
             episode_return: 0.0,
             dyn_views: Vec::new(),
             finished: false,
@@ -270,6 +275,7 @@ impl Env {
         self.hold = 0.0;
         self.min_clearance = f32::INFINITY;
         self.hit = None;
+        self.impact = None;
         self.episode_return = 0.0;
         self.finished = false;
         self.next_throw = 0;
@@ -371,7 +377,11 @@ impl Env {
             if clearance <= 0.0 {
                 collided = true;
                 let (p, z) = ([self.drone.pos[0], self.drone.pos[1]], self.drone.pos[2]);
-                self.hit = Some(self.world.nearest_surface(p, z));
+                let hit = self.world.nearest_surface(p, z);
+                self.hit = Some(hit);
+                if hit == Surface::Dynamic {
+                    self.impact = Impact::nearest(&self.world, p, z, [self.drone.vel[0], self.drone.vel[1]]);
+                }
                 break;
             }
             if let Scenario::Dodge(_) = self.scenario {
@@ -460,6 +470,7 @@ impl Env {
                 path_ratio: if straight > 0.0 { 10.0 * path_length / straight } else { 0.0 },
                 min_clearance: self.min_clearance,
                 hit: if outcome == Outcome::Collision { self.hit } else { None },
+                impact: if outcome == Outcome::Collision { self.impact } else { None },
                 episode_return: self.episode_return,
                 reached_goal: self.ever_reached,
             }
@@ -789,6 +800,10 @@ mod tests {
                 }
             };
             assert_eq!((m.outcome, m.hit), (Outcome::Collision, Some(Surface::Dynamic)), "seed {seed}");
+            // The ball closed the gap, and the drone that held still was hovering.
+            let i = m.impact.unwrap();
+            assert_eq!(i.side(), crate::impact::ImpactSide::Hovering, "seed {seed}: {i:?}");
+            assert!(i.obstacle_approach() > 1.0 && !i.closed_by_drone(), "seed {seed}: {i:?}");
             hit += 1;
 
             let mut evader = Env::new(cfg.clone(), sc, seed).unwrap();

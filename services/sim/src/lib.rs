@@ -74,6 +74,7 @@ pub mod bench;
 pub mod controller;
 pub mod dynamics;
 pub mod env;
+pub mod impact;
 pub mod lidar;
 pub mod planner;
 pub mod privileged;

@@ -17,6 +17,7 @@ pub mod metrics;
 use crate::config::SimConfig;
 use crate::controller::GoalSeeker;
 use crate::env::{EpisodeMetrics, Outcome, COMMAND_LEN, STATE_LEN};
+use crate::impact::DynamicHits;
 use crate::scenario::Scenario;
 use crate::vec_env::VecEnv;
 use crate::world::Surface;
@@ -132,12 +133,15 @@ pub struct Aggregate {
     pub path_ratio: f64,
     /// Mean flight time of successful episodes, s.
     pub time_s: f64,
+    /// The geometry of the dynamic hits: who closed the gap and from where.
+    pub dynamic_hits: DynamicHits,
 }
 
 /// Aggregates episodes (speed, `R_l` and time over the successful ones, as the paper does).
 pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> Aggregate {
     let (mut n, mut ok, mut col, mut v, mut r, mut t) = (0usize, 0usize, 0usize, 0.0, 0.0, 0.0);
     let (mut hits, mut timeouts, mut reached_timeouts, mut reached_collisions) = ([0usize; 3], 0usize, 0usize, 0usize);
+    let mut impacts = Vec::new();
     for m in episodes {
         n += 1;
         match m.outcome {
@@ -152,7 +156,10 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
                 reached_collisions += usize::from(m.reached_goal);
                 match m.hit {
                     Some(Surface::Static) => hits[0] += 1,
-                    Some(Surface::Dynamic) => hits[1] += 1,
+                    Some(Surface::Dynamic) => {
+                        hits[1] += 1;
+                        impacts.extend(m.impact);
+                    }
                     Some(Surface::Wall) => hits[2] += 1,
                     None => {}
                 }
@@ -165,6 +172,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
     }
     let okf = ok.max(1) as f64;
     let rate = |k: usize| k as f64 / n.max(1) as f64;
+    let dynamic_hits = DynamicHits::of(impacts.iter());
     Aggregate {
         episodes: n,
         success_rate: rate(ok),
@@ -178,6 +186,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,
+        dynamic_hits,
     }
 }
 
