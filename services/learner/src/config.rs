@@ -16,6 +16,7 @@
 //! # map_skip = 0           # the newest k map columns (36 k values) also go straight to the MLP
 //! # frame = "world"        # "goal": the network sees the observation turned towards the goal
 //! # privileged_critic = [] # e.g. [64, 64]: an asymmetric value branch on the simulator's view
+//! # aux_privileged = []    # e.g. [64]: an auxiliary head that predicts the simulator's view from the trunk
 //! # range_rate = { lag = 3, column_s = 0.05, d_max = 10.0 } # a second input channel: per-sector range rates
 //! ```
 //!
@@ -23,6 +24,12 @@
 //! obstacles' relative positions and velocities, the walls) during training; the learner then
 //! computes every value itself. The actor never reads it and the exported model has no such
 //! branch. A run may add it to a checkpoint without it (`init_from`).
+//!
+//! `aux_privileged` adds an auxiliary head that predicts that same privileged observation from
+//! the trunk's features, trained by a regression loss beside PPO's (`[ppo] aux_coef`), so that
+//! the shared trunk, which the actor reads, learns to carry the obstacles' positions and
+//! motion. Neither the actor nor the critic reads the head, and the exported model has none.
+//! A run may add it to a checkpoint without it (`init_from`).
 //!
 //! `range_rate` gives the first convolution a second channel computed from the map and the
 //! velocity (see [`RangeRate`]); a run may add it to a checkpoint without it (`init_from`): the new
@@ -280,6 +287,10 @@ pub struct NetConfig {
     /// simulator's privileged observation (`dynav_sim::privileged`) beside the trunk's features
     /// during training; empty = off. The actor, and the exported model, never read it.
     pub privileged_critic: Vec<usize>,
+    /// Hidden widths of the auxiliary head, which predicts the simulator's privileged
+    /// observation from the trunk's features during training (`[ppo] aux_coef` weighs its
+    /// loss); empty = off. Nothing reads its output, and the exported model does not have it.
+    pub aux_privileged: Vec<usize>,
     /// What the head computes: PPO's Gaussian actor-critic or the DQN baseline's Q-values.
     pub head: Head,
     /// The range-rate input channel ([`RangeRate`]); `None` = the map alone.
@@ -310,6 +321,7 @@ impl NetConfig {
             map_skip: 0,
             frame: Frame::World,
             privileged_critic: Vec::new(),
+            aux_privileged: Vec::new(),
             head: Head::Gaussian,
             range_rate: None,
         }
@@ -357,6 +369,12 @@ impl NetConfig {
         }
         if self.head == Head::Q && !self.privileged_critic.is_empty() {
             return bad("privileged_critic", "is a critic branch; a Q head has no critic");
+        }
+        if self.aux_privileged.len() > 4 || self.aux_privileged.iter().any(|&w| w == 0 || w > 4096) {
+            return bad("aux_privileged", "needs 0 to 4 hidden layers, each of width 1..=4096");
+        }
+        if self.head == Head::Q && !self.aux_privileged.is_empty() {
+            return bad("aux_privileged", "is trained beside PPO; the Q head's DQN learner does not train it");
         }
         if let Some(r) = &self.range_rate {
             if !(1..=35).contains(&r.lag) {
@@ -438,6 +456,8 @@ struct RawNetConfig {
     frame: Option<Frame>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     privileged_critic: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    aux_privileged: Vec<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     head: Option<Head>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -488,6 +508,7 @@ impl TryFrom<RawNetConfig> for NetConfig {
             c.frame = v;
         }
         c.privileged_critic = r.privileged_critic;
+        c.aux_privileged = r.aux_privileged;
         if let Some(v) = r.head {
             c.head = v;
         }
@@ -520,6 +541,7 @@ impl From<NetConfig> for RawNetConfig {
             map_skip: Some(c.map_skip),
             frame: Some(c.frame),
             privileged_critic: c.privileged_critic,
+            aux_privileged: c.aux_privileged,
             // Written only when it is not the default, so PPO configs read as before.
             head: (c.head != Head::Gaussian).then_some(c.head),
             range_rate: c.range_rate,

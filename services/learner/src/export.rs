@@ -686,5 +686,9 @@ mod tests {
         assert_eq!(export_onnx(&training, &ExportMeta::new("p", 3)).unwrap(), bytes);
         use burn::module::Module as _;
         assert_eq!(export_onnx(&training.valid(), &ExportMeta::new("p", 3)).unwrap(), bytes);
+        // The training-only auxiliary head is not exported: the same seed, the same file.
+        let aux = NetConfig { aux_privileged: vec![16], ..NetConfig::preset(Preset::Tiny) };
+        let with_aux = PolicyNet::new(&aux, 6.0, 1, &Device::flex()).unwrap();
+        assert_eq!(export_onnx(&with_aux, &ExportMeta::new("p", 3)).unwrap(), bytes);
     }
 }

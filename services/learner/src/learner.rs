@@ -184,6 +184,21 @@ fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
     std::fs::write(path, text).map_err(|e| TrainError::io(path, e))
 }
 
+/// A chunk's privileged observations are one per step of its envs, in this build's layout.
+fn privileged_fits(c: &RolloutChunk) -> Result<(), String> {
+    if c.privileged_len as usize != PRIVILEGED_LEN {
+        return Err(format!(
+            "it carries {} privileged values per observation, this learner reads {PRIVILEGED_LEN} (a worker of another version?)",
+            c.privileged_len
+        ));
+    }
+    let want = c.steps as usize * c.n_envs as usize * PRIVILEGED_LEN;
+    if c.privileged.len() != want {
+        return Err(format!("it carries {} privileged values for {want}", c.privileged.len()));
+    }
+    Ok(())
+}
+
 /// Loads the weights of the checkpoint at `path` into `trainer` (a fine-tuning start); returns its
 /// value-target statistics when this run normalises values.
 fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Option<ValueNorm>, TrainError> {
@@ -194,6 +209,13 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     // `PolicyNet::privileged`), so the source's are a prefix, and its zero output layer keeps the
     // source's values at the start.
     let adds_critic = theirs.net.privileged_critic.is_empty() && !cfg.net.privileged_critic.is_empty();
+    // Likewise the auxiliary head, which comes after it and which nothing else reads.
+    let adds_aux = theirs.net.aux_privileged.is_empty() && !cfg.net.aux_privileged.is_empty();
+    if adds_critic && !theirs.net.aux_privileged.is_empty() {
+        return Err(bad(
+            "it has an auxiliary head, whose parameters come after a privileged critic's: a run cannot add the critic to it".into(),
+        ));
+    }
     // Initialisation-only keys may differ: the weights come from the checkpoint, and a different
     // `init_log_std` resets the learned log-std to it (less exploration noise for a fine-tune).
     // It may add the range-rate channel: the new input channel's weights start at zero. It may
@@ -209,12 +231,16 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
     }
     let comparable = crate::NetConfig {
         privileged_critic: cfg.net.privileged_critic.clone(),
+        aux_privileged: cfg.net.aux_privileged.clone(),
         range_rate: if adds_rate || rereads_rate { cfg.net.range_rate } else { theirs.net.range_rate },
         init_log_std: cfg.net.init_log_std,
         actor_gain: cfg.net.actor_gain,
         ..theirs.net.clone()
     };
-    if comparable != cfg.net || !(adds_critic || theirs.net.privileged_critic == cfg.net.privileged_critic) {
+    if comparable != cfg.net
+        || !(adds_critic || theirs.net.privileged_critic == cfg.net.privileged_critic)
+        || !(adds_aux || theirs.net.aux_privileged == cfg.net.aux_privileged)
+    {
         return Err(bad(format!(
             "its network differs from this run's [net], so its weights cannot start it (its [net]: {:?}; this run's: {:?})",
             theirs.net, cfg.net
@@ -226,7 +252,7 @@ fn init_from(trainer: &mut Trainer, cfg: &TrainConfig, path: &Path) -> Result<Op
             .map_err(|e| bad(format!("adding the range-rate channel: {e}")))?;
         tracing::info!("the range-rate channel is added, its first-layer weights at zero");
     }
-    if adds_critic && params.len() < trainer.params.len() {
+    if (adds_critic || adds_aux) && params.len() < trainer.params.len() {
         params.extend_from_slice(&trainer.params[params.len()..]);
     }
     let mut adam = trainer.adam.clone();
@@ -487,6 +513,7 @@ impl Learner {
         let metrics = self.metrics.clone();
         let _running = metrics.running();
         let privileged_critic = !self.cfg.net.privileged_critic.is_empty();
+        let aux_head = !self.cfg.net.aux_privileged.is_empty();
         let mut buf = RolloutBuffer::default();
         let mut since = Instant::now();
         let mut last_heard = Instant::now();
@@ -556,6 +583,13 @@ impl Learner {
                     continue;
                 }
                 buf.privileged.extend_from_slice(&chunk.privileged);
+            } else if aux_head {
+                if let Err(e) = privileged_fits(&chunk) {
+                    tracing::warn!(worker = %chunk.worker, "dropping a chunk the auxiliary head cannot read: {e}");
+                    self.counters.chunks_dropped += 1;
+                    continue;
+                }
+                buf.privileged.extend_from_slice(&chunk.privileged);
             }
             workers.insert(chunk.worker.clone());
             ep.add(&chunk);
@@ -598,6 +632,9 @@ impl Learner {
             }
             metrics.observe(&ts);
             let mut extra: Vec<(&str, f64)> = critic.fields().to_vec();
+            if let Some(aux) = stats.aux_loss {
+                extra.push(("aux_loss", aux as f64));
+            }
             extra.extend(ep_parts.iter().map(|(k, v)| (k.as_str(), *v)));
             write_json_line(&mut log, "update", &ts, &extra, &log_path)?;
             if self.opts.progress {
@@ -636,12 +673,7 @@ impl Learner {
     /// from its network with the privileged observations: the policy server runs the exported
     /// model, whose value is the plain critic head's.
     fn privileged_values(&self, c: &mut RolloutChunk) -> Result<(), String> {
-        if c.privileged_len as usize != PRIVILEGED_LEN {
-            return Err(format!(
-                "it carries {} privileged values per observation, the critic reads {PRIVILEGED_LEN} (a worker of another version?)",
-                c.privileged_len
-            ));
-        }
+        privileged_fits(c)?;
         let net = self.trainer.inference_net();
         let dev = Device::flex();
         let (tn, n) = (c.value.len(), c.n_envs as usize);
@@ -1027,6 +1059,21 @@ mod tests {
         assert!(with.trainer.params.len() > n);
         assert_eq!(&with.trainer.params[..n], &source.trainer.params[..]);
         assert_eq!(with.value_norm, source.value_norm);
+        // Adding an auxiliary head: the same prefix, the actor and critic unchanged.
+        let mut aux = fresh.clone();
+        aux.net.aux_privileged = vec![16];
+        let with_aux = Learner::prepare(options(&tmp.join("k"), aux.clone())).unwrap();
+        assert!(with_aux.trainer.params.len() > n);
+        assert_eq!(&with_aux.trainer.params[..n], &source.trainer.params[..]);
+        // ... and a checkpoint with one may not have a privileged critic added (it would come
+        // before the head's parameters).
+        let mut with_aux = with_aux;
+        with_aux.checkpoint(1.0).unwrap();
+        let mut both = aux;
+        both.net.privileged_critic = vec![8];
+        both.run.init_from = Some(with_aux.run.checkpoint().display().to_string());
+        let e = Learner::prepare(options(&tmp.join("l"), both)).unwrap_err();
+        assert!(e.to_string().contains("auxiliary head"), "{e}");
         // Adding the range-rate channel: the source's outputs, since the new channel's first-layer
         // weights start at zero (a wrong layout would mix the source's weights up).
         let mut rate = fresh.clone();

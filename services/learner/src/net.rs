@@ -17,6 +17,10 @@
 //! with [NetConfig::privileged_critic] (training only; not exported):
 //! privileged [N,P] * privileged_scale, its 2-vectors turned like the state's
 //! value += linear0(mlp_p x [ linear -> relu ](concat(z, privileged)))  (last layer zero at init)
+//!
+//! with [NetConfig::aux_privileged] (training only; not exported): an auxiliary head that
+//! predicts the privileged observation from z, so that the trunk learns to carry it
+//! aux = linear(mlp_a x [ linear -> relu ](z)) [N,P]  ~  privileged * privileged_scale (turned)
 //! ```
 //!
 //! With [`Head::Q`] (the Double-DQN baseline) the actor layer has one output per action of
@@ -113,6 +117,31 @@ pub struct PrivilegedCritic {
     pub out: Linear,
 }
 
+/// The auxiliary head: an MLP from the trunk's features `z` to the privileged observation
+/// (scaled, in the network's frame), trained by a regression loss beside PPO's
+/// ([`crate::ppo::PpoConfig::aux_coef`]). The actor and critic never read it.
+#[derive(Module, Debug)]
+pub struct AuxHead {
+    /// Hidden layers (ReLU).
+    pub hidden: Vec<Linear>,
+    /// Output layer, `PRIVILEGED_LEN` wide.
+    pub out: Linear,
+}
+
+/// The heads of one training forward pass ([`PolicyNet::forward_train`]).
+#[derive(Debug, Clone)]
+pub struct TrainHeads {
+    /// The pre-squash mean [N,2].
+    pub mu: Tensor<2>,
+    /// The log-std [2].
+    pub log_std: Tensor<1>,
+    /// The value [N,1].
+    pub value: Tensor<2>,
+    /// The auxiliary head's prediction and its target, both [N, PRIVILEGED_LEN], when the
+    /// network has one and the privileged observation was given.
+    pub aux: Option<(Tensor<2>, Tensor<2>)>,
+}
+
 /// The policy network: actor (tanh mean, learned log-std) and critic on a shared trunk.
 #[derive(Module, Debug)]
 pub struct PolicyNet {
@@ -131,6 +160,9 @@ pub struct PolicyNet {
     /// The privileged critic branch ([`NetConfig::privileged_critic`]); last, so that the
     /// parameters of the same network without it are a prefix of this one's.
     pub privileged: Option<PrivilegedCritic>,
+    /// The auxiliary head ([`NetConfig::aux_privileged`]); after the privileged critic, so that
+    /// the parameters of the same network without it are a prefix of this one's.
+    pub aux: Option<AuxHead>,
     /// The configuration the network was built from.
     #[module(skip)]
     pub config: NetConfig,
@@ -501,7 +533,20 @@ impl PolicyNet {
                 .collect();
             PrivilegedCritic { hidden, out: init.linear(w, 1, 0.0, 0.0, device) }
         });
-        Ok(Self { stacks, dense, mlp, actor, critic, log_std, privileged, config: config.clone(), a_max })
+        let aux = (!config.aux_privileged.is_empty()).then(|| {
+            let mut w = width;
+            let hidden = config
+                .aux_privileged
+                .iter()
+                .map(|&h| {
+                    let l = init.hidden(w, h, device);
+                    w = h;
+                    l
+                })
+                .collect();
+            AuxHead { hidden, out: init.linear(w, PRIVILEGED_LEN, (1.0 / w as f32).sqrt(), 0.0, device) }
+        });
+        Ok(Self { stacks, dense, mlp, actor, critic, log_std, privileged, aux, config: config.clone(), a_max })
     }
 
     /// Number of trainable values (weights, biases and the log-std).
@@ -541,7 +586,21 @@ impl PolicyNet {
         command: Tensor<2>,
         privileged: Option<Tensor<2>>,
     ) -> (Tensor<2>, Tensor<1>, Tensor<2>) {
-        let device = state.device();
+        let h = self.forward_train(map, state, command, privileged, false);
+        (h.mu, h.log_std, h.value)
+    }
+
+    /// The training forward pass: [`Self::forward_heads_privileged`]'s heads and, with `aux` and
+    /// an auxiliary head, its prediction beside the target it is trained towards (the privileged
+    /// observation scaled by `privileged_scale` and turned into the network's frame).
+    pub fn forward_train(
+        &self,
+        map: Tensor<4>,
+        state: Tensor<2>,
+        command: Tensor<2>,
+        privileged: Option<Tensor<2>>,
+        aux: bool,
+    ) -> TrainHeads {
         let (z, frame) = self.trunk(map, state, command);
         let mu = self.actor.forward(z.clone());
         let mu = match &frame {
@@ -549,26 +608,26 @@ impl PolicyNet {
             None => mu,
         };
         let mut value = self.critic.forward(z.clone());
-        if let (Some(pc), Some(x)) = (&self.privileged, privileged) {
-            let n = x.dims()[0];
-            let scale =
-                Tensor::<2>::from_data(TensorData::new(privileged_scale().to_vec(), [1, PRIVILEGED_LEN]), &device);
-            let x = x * scale;
-            let x = match &frame {
-                Some(f) => {
-                    let vectors = x.clone().slice([0..n, 0..2 * PRIVILEGED_VECTORS]);
-                    let scalars = x.slice([0..n, 2 * PRIVILEGED_VECTORS..PRIVILEGED_LEN]);
-                    Tensor::cat(vec![f.turn(vectors), scalars], 1)
-                }
-                None => x,
-            };
-            let mut h = Tensor::cat(vec![z, x], 1);
+        let wanted = self.privileged.is_some() || (aux && self.aux.is_some());
+        let x = privileged.filter(|_| wanted).map(|x| privileged_in_frame(x, &frame));
+        if let (Some(pc), Some(x)) = (&self.privileged, &x) {
+            let mut h = Tensor::cat(vec![z.clone(), x.clone()], 1);
             for layer in &pc.hidden {
                 h = relu(layer.forward(h));
             }
             value = value + pc.out.forward(h);
         }
-        (mu, self.log_std.val(), value)
+        let aux = match (&self.aux, x) {
+            (Some(head), Some(target)) if aux => {
+                let mut h = z;
+                for layer in &head.hidden {
+                    h = relu(layer.forward(h));
+                }
+                Some((head.out.forward(h), target))
+            }
+            _ => None,
+        };
+        TrainHeads { mu, log_std: self.log_std.val(), value, aux }
     }
 
     /// The Q-values `[N, 9]` of a [`Head::Q`] network, one per action of [`DQN_ACTIONS`] (for a
@@ -706,6 +765,23 @@ impl PolicyNet {
             log_std: [log_std.first().copied().unwrap_or(0.0), log_std.get(1).copied().unwrap_or(0.0)],
             value: read(out.value.into_data())?,
         })
+    }
+}
+
+/// The privileged observation `[N, PRIVILEGED_LEN]` (raw SI) as the privileged critic and the
+/// auxiliary head read it: scaled by `privileged_scale`, its 2-vectors turned into the goal
+/// frame when the network reads one.
+fn privileged_in_frame(x: Tensor<2>, frame: &Option<GoalFrame>) -> Tensor<2> {
+    let [n, _] = x.dims();
+    let scale = Tensor::<2>::from_data(TensorData::new(privileged_scale().to_vec(), [1, PRIVILEGED_LEN]), &x.device());
+    let x = x * scale;
+    match frame {
+        Some(f) => {
+            let vectors = x.clone().slice([0..n, 0..2 * PRIVILEGED_VECTORS]);
+            let scalars = x.slice([0..n, 2 * PRIVILEGED_VECTORS..PRIVILEGED_LEN]);
+            Tensor::cat(vec![f.turn(vectors), scalars], 1)
+        }
+        None => x,
     }
 }
 

@@ -113,6 +113,10 @@ pub struct PpoConfig {
     /// Chunks whose oldest step is more than this many policy versions behind the learner are
     /// dropped; newer ones are learned from with their behaviour log-probabilities in the ratio.
     pub max_policy_lag: u64,
+    /// Weight of the auxiliary head's loss (`[net] aux_privileged`): the mean squared error of
+    /// its prediction of the scaled privileged observation, added to PPO's loss. Unused without
+    /// the head.
+    pub aux_coef: f32,
 }
 
 impl Default for PpoConfig {
@@ -138,6 +142,7 @@ impl Default for PpoConfig {
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
+            aux_coef: 0.5,
             max_policy_lag: 1,
         }
     }
@@ -252,6 +257,9 @@ impl PpoConfig {
         }
         if !(self.beta >= 0.0 && self.value_coef >= 0.0 && self.max_grad_norm >= 0.0 && self.adam_eps > 0.0) {
             return bad("beta, value_coef and max_grad_norm must be >= 0, adam_eps > 0".into());
+        }
+        if !(self.aux_coef >= 0.0 && self.aux_coef.is_finite()) {
+            return bad(format!("aux_coef = {} must be a weight >= 0", self.aux_coef));
         }
         if self.epochs == 0 || self.minibatch == 0 || self.time_horizon == 0 {
             return bad("epochs, minibatch and time_horizon must be at least 1".into());
@@ -684,6 +692,9 @@ pub struct UpdateStats {
     pub minibatches: usize,
     /// Samples through forward + backward per second.
     pub samples_per_s: f32,
+    /// The auxiliary head's loss (mean squared error, before `aux_coef`); `None` without the
+    /// head or without privileged observations.
+    pub aux_loss: Option<f32>,
 }
 
 /// The learner's trainable state: network (autodiff device), flat parameters, Adam and the
@@ -752,16 +763,19 @@ impl Trainer {
 
     /// Runs `epochs` passes of shuffled minibatches over `buf` at run `progress` in [0, 1].
     pub fn update(&mut self, buf: &RolloutBuffer, progress: f32) -> UpdateStats {
-        // Decided once per update: the privileged critic reads the buffer's privileged
-        // observations when it holds one per sample.
-        let with_privileged = self.net.privileged.is_some() && buf.privileged.len() == buf.len() * PRIVILEGED_LEN;
-        if self.net.privileged.is_some() && !with_privileged {
+        // Decided once per update: the privileged critic and the auxiliary head read the
+        // buffer's privileged observations when it holds one per sample.
+        let reads_privileged = self.net.privileged.is_some() || self.net.aux.is_some();
+        let with_privileged = reads_privileged && buf.privileged.len() == buf.len() * PRIVILEGED_LEN;
+        if reads_privileged && !with_privileged {
             tracing::error!(
                 have = buf.privileged.len(),
                 want = buf.len() * PRIVILEGED_LEN,
-                "the privileged critic has no privileged observations for this buffer: it is not trained this update"
+                "the privileged critic or auxiliary head has no privileged observations for this buffer: it is not trained this update"
             );
         }
+        let with_aux = with_privileged && self.net.aux.is_some();
+        let mut aux_sum = 0.0f32;
         let s = buf.len();
         let sched = self.cfg.scheduled(progress);
         let mb = self.cfg.minibatch.min(s).max(1);
@@ -801,7 +815,8 @@ impl Trainer {
                 let t1 = |v: &Vec<f32>| Tensor::<1>::from_data(TensorData::new(v.clone(), [n]), d);
                 let (map, state, cmd) = observation_tensors(&buf.maps, &buf.states, &buf.commands, chunk, d);
                 let privileged = with_privileged.then(|| privileged_tensor(&buf.privileged, chunk, d));
-                let (mu, log_std, value) = self.net.forward_heads_privileged(map, state, cmd, privileged);
+                let heads = self.net.forward_train(map, state, cmd, privileged, with_aux);
+                let (mu, log_std, value) = (heads.mu, heads.log_std, heads.value);
                 let u_t = Tensor::<2>::from_data(TensorData::new(u.clone(), [n, 2]), d);
                 let new_lp = gaussian_log_prob(u_t, mu, log_std.clone()) - t1(&jac);
                 let losses = ppo_losses(
@@ -827,7 +842,13 @@ impl Trainer {
                 ent += read(losses.entropy.clone()).first().copied().unwrap_or(0.0);
                 kl += ratio.iter().map(|r| (r - 1.0) - r.max(1e-12).ln()).sum::<f32>() / n as f32;
                 cf += ratio.iter().filter(|r| (**r - 1.0).abs() > sched.epsilon).count() as f32 / n as f32;
-                let grads = losses.total.backward();
+                let mut total = losses.total;
+                if let Some((pred, target)) = heads.aux {
+                    let mse = (pred - target).powf_scalar(2.0).mean();
+                    aux_sum += read(mse.clone()).first().copied().unwrap_or(0.0);
+                    total = total + mse * self.cfg.aux_coef;
+                }
+                let grads = total.backward();
                 let (max_norm, lr) = (self.cfg.max_grad_norm, sched.learning_rate);
                 // The count always matches: `params` was flattened from this network.
                 match gradient_step(self.net.clone(), &grads, &mut self.params, &mut self.adam, max_norm, lr) {
@@ -852,6 +873,7 @@ impl Trainer {
             learning_rate: sched.learning_rate,
             minibatches: count,
             samples_per_s: samples as f32 / started.elapsed().as_secs_f32().max(1e-9),
+            aux_loss: with_aux.then_some(aux_sum / c),
         }
     }
 }
@@ -1124,5 +1146,58 @@ mod tests {
             tr.update(&buf, 0.0);
         }
         assert!(value(&tr, 1.0) > value(&tr, -1.0) + 0.2, "{} vs {}", value(&tr, 1.0), value(&tr, -1.0));
+    }
+
+    /// The auxiliary head learns what only the map tells: the nearest dynamic obstacle's offset
+    /// (the privileged observation's first value) is +3 m where the map's upper half is near
+    /// and -3 m where its lower half is. Its loss falls with the updates, which it reports, and
+    /// the head is drawn last: the same seed gives the same actor and critic with or without it.
+    #[test]
+    fn an_update_trains_the_auxiliary_head_to_read_the_privileged_observation_from_the_map() {
+        let d = Device::flex().autodiff();
+        let net_cfg = NetConfig { aux_privileged: vec![16], ..NetConfig::preset(Preset::Tiny) };
+        let net = PolicyNet::new(&net_cfg, 6.0, 2, &d).unwrap();
+        let plain = flatten_params(&PolicyNet::new(&NetConfig::preset(Preset::Tiny), 6.0, 2, &d).unwrap());
+        assert_eq!(flatten_params(&net)[..plain.len()], plain[..], "the plain network's parameters are a prefix");
+        let cfg = PpoConfig { minibatch: 32, buffer: 64, epochs: 4, learning_rate: 3e-3, ..PpoConfig::default() };
+        let mut tr = Trainer::new(net, cfg, 5, d);
+        let mut buf = RolloutBuffer::default();
+        for i in 0..64 {
+            let upper = i % 2 == 0;
+            let mut map = [1.0; OBS_MAP_LEN];
+            let rows = if upper { 0..OBS_MAP_LEN / 2 } else { OBS_MAP_LEN / 2..OBS_MAP_LEN };
+            map[rows].fill(0.2);
+            buf.maps.extend(map);
+            buf.states.extend([0.0; 4]);
+            buf.commands.extend([5.0, 0.0]);
+            buf.actions.extend([0.0, 0.0]);
+            buf.log_probs.push(sampling::log_prob([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]));
+            buf.values.push(0.0);
+            buf.advantages.push(0.0);
+            buf.returns.push(0.0);
+            let mut p = [0.0; PRIVILEGED_LEN];
+            p[0] = if upper { 3.0 } else { -3.0 };
+            buf.privileged.extend(p);
+        }
+        let first = tr.update(&buf, 0.0).aux_loss.unwrap();
+        let mut last = first;
+        for _ in 0..20 {
+            last = tr.update(&buf, 0.0).aux_loss.unwrap();
+        }
+        assert!(last < 0.5 * first, "the auxiliary loss went from {first} to {last}");
+        // It reads the map: the first output (the offset / 10 m) follows the near half.
+        let dev = Device::flex();
+        let net = tr.inference_net();
+        let predicted = |i: usize| {
+            let (m, st, c) = observation_tensors(&buf.maps, &buf.states, &buf.commands, &[i], &dev);
+            let p = privileged_tensor(&buf.privileged, &[i], &dev);
+            let (pred, _) = net.forward_train(m, st, c, Some(p), true).aux.unwrap();
+            read(pred.slice([0..1, 0..1]).reshape([1]))[0]
+        };
+        let (up, down) = (predicted(0), predicted(1));
+        assert!(up > 0.1 && down < -0.1, "predicted {up} and {down} for +0.3 and -0.3");
+        // Without privileged observations the head is not trained, and says so.
+        buf.privileged.clear();
+        assert_eq!(tr.update(&buf, 0.0).aux_loss, None);
     }
 }
