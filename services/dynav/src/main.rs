@@ -28,6 +28,32 @@ mod train_cmd;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// Turns off mimalloc's purging of freed pages (its `purge_delay` option, 1000 ms by default in
+/// the v3 sources built here, set to -1), unless `MIMALLOC_PURGE_DELAY` is set in the environment, which then wins. The learner
+/// frees and reallocates its conv buffers on every op, so a purged page is faulted in (and
+/// zeroed by the kernel) again within the same update. Without purging the update bench runs
+/// 5-25 % faster at no higher peak RSS (README, "The policy server"; A/B by that env var on
+/// `examples/update_bench_mimalloc`). A long-lived service then keeps its peak heap resident,
+/// which is what its next burst would fault in again.
+#[cfg(feature = "mimalloc")]
+#[allow(unsafe_code)]
+fn tune_allocator() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: mi_option_set only stores an option value in mimalloc's option table; it is
+        // safe to call from any thread at any time, and the option is read anew at each purge.
+        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    }
+}
+
+/// `mi_option_purge_delay` in mimalloc.h's `mi_option_e` (the 16th, 15 from 0, in both the v2
+/// and the v3 sources of libmimalloc-sys 0.1.49, which has no constant for it). A test holds it
+/// to the option's default in v3's options.c, 1000 ms.
+#[cfg(feature = "mimalloc")]
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+#[cfg(not(feature = "mimalloc"))]
+fn tune_allocator() {}
+
 #[derive(Parser, Debug)]
 #[command(name = "dynav", version, about = "Learned quadrotor flight among fast-moving obstacles, as Zenoh services")]
 struct Cli {
@@ -217,6 +243,7 @@ pub(crate) fn load_config(path: &Option<PathBuf>) -> Result<SimConfig> {
 }
 
 fn main() -> Result<()> {
+    tune_allocator();
     let cli = Cli::parse();
     dynav_cli::init_tracing();
     match cli.command {
@@ -356,6 +383,22 @@ fn run_sim(args: SimArgs) -> Result<()> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// Option 15 is the purge delay: it reads its default in the v3 sources (1000 ms; its
+    /// neighbours default to 1 and 0) until `tune_allocator` turns purging off (-1).
+    #[cfg(feature = "mimalloc")]
+    #[test]
+    #[allow(unsafe_code)]
+    fn the_binary_turns_off_mimalloc_s_purging_of_freed_pages() {
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+            return; // the environment's value wins, and the default cannot be read
+        }
+        // SAFETY: mi_option_get only reads mimalloc's option table.
+        let get = || unsafe { libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) };
+        assert_eq!(get(), 1000, "option 15 is not mimalloc's purge_delay (default 1000 ms)");
+        tune_allocator();
+        assert_eq!(get(), -1);
+    }
 
     /// `dynav bridge` takes the shared bridge flags (their parsing is tested in dynav-cli).
     #[test]
