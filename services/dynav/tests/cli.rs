@@ -263,6 +263,31 @@ fn eval_also_flies_the_training_worlds() {
 }
 
 #[test]
+fn eval_says_how_the_dynamic_hits_came_about() {
+    // Scenario 4 (10 wandering obstacles, no statics): a hovering drone is hit by obstacles that
+    // close the gap themselves, with the drone slower than 0.5 m/s.
+    let dir = dynav_tests::TempDir::new("eval-hits");
+    let json = dir.path().join("hover.json");
+    let out = dynav()
+        .args(["eval", "--planner", "hover", "--episodes", "6", "--scenarios", "4", "--envs", "3", "--seed", "7"])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("run dynav eval");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    let r = &v["results"][0];
+    let hits = (r["dynamic_collision_rate"].as_f64().expect("rate") * 6.0).round() as u64;
+    assert!(hits > 0, "the wandering obstacles hit the hovering drone: {r}");
+    let h = &r["dynamic_hits"];
+    assert_eq!(h["count"].as_u64(), Some(hits), "{h}");
+    assert_eq!((h["hovering"].as_f64(), h["closed_by_drone"].as_f64()), (Some(1.0), Some(0.0)), "{h}");
+    assert!(h["obstacle_approach"].as_f64().expect("speed") > 0.0, "{h}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("dynamic hits: closed by the drone"), "{stdout}");
+}
+
+#[test]
 fn report_writes_the_tables_pictures_and_json() {
     let dir = dynav_tests::TempDir::new("report");
     let model = dynav_tests::workspace_root().join("models/dynav-default/policy.onnx");
