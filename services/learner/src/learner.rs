@@ -632,8 +632,9 @@ impl Learner {
             }
             metrics.observe(&ts);
             let mut extra: Vec<(&str, f64)> = critic.fields().to_vec();
-            if let Some(aux) = stats.aux_loss {
+            if let (Some(aux), Some(explained)) = (stats.aux_loss, stats.aux_explained) {
                 extra.push(("aux_loss", aux as f64));
+                extra.push(("aux_explained", explained as f64));
             }
             extra.extend(ep_parts.iter().map(|(k, v)| (k.as_str(), *v)));
             write_json_line(&mut log, "update", &ts, &extra, &log_path)?;

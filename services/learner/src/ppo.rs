@@ -695,6 +695,9 @@ pub struct UpdateStats {
     /// The auxiliary head's loss (mean squared error, before `aux_coef`); `None` without the
     /// head or without privileged observations.
     pub aux_loss: Option<f32>,
+    /// The share of the privileged observation's spread that the head explains: 1 - its error
+    /// over that of guessing each value's minibatch mean (0: no better than the mean).
+    pub aux_explained: Option<f32>,
 }
 
 /// The learner's trainable state: network (autodiff device), flat parameters, Adam and the
@@ -775,7 +778,7 @@ impl Trainer {
             );
         }
         let with_aux = with_privileged && self.net.aux.is_some();
-        let mut aux_sum = 0.0f32;
+        let (mut aux_sum, mut aux_spread) = (0.0f32, 0.0f32);
         let s = buf.len();
         let sched = self.cfg.scheduled(progress);
         let mb = self.cfg.minibatch.min(s).max(1);
@@ -844,8 +847,11 @@ impl Trainer {
                 cf += ratio.iter().filter(|r| (**r - 1.0).abs() > sched.epsilon).count() as f32 / n as f32;
                 let mut total = losses.total;
                 if let Some((pred, target)) = heads.aux {
-                    let mse = (pred - target).powf_scalar(2.0).mean();
+                    let mse = (pred - target.clone()).powf_scalar(2.0).mean();
+                    // The error of the best constant guess on this minibatch: each value's mean.
+                    let spread = (target.clone() - target.mean_dim(0)).powf_scalar(2.0).mean();
                     aux_sum += read(mse.clone()).first().copied().unwrap_or(0.0);
+                    aux_spread += read(spread).first().copied().unwrap_or(0.0);
                     total = total + mse * self.cfg.aux_coef;
                 }
                 let grads = total.backward();
@@ -874,6 +880,7 @@ impl Trainer {
             minibatches: count,
             samples_per_s: samples as f32 / started.elapsed().as_secs_f32().max(1e-9),
             aux_loss: with_aux.then_some(aux_sum / c),
+            aux_explained: with_aux.then(|| if aux_spread > 0.0 { 1.0 - aux_sum / aux_spread } else { 0.0 }),
         }
     }
 }
@@ -1185,6 +1192,8 @@ mod tests {
             last = tr.update(&buf, 0.0).aux_loss.unwrap();
         }
         assert!(last < 0.5 * first, "the auxiliary loss went from {first} to {last}");
+        let explained = tr.update(&buf, 0.0).aux_explained.unwrap();
+        assert!(explained > 0.5, "it explains {explained} of its targets' spread");
         // It reads the map: the first output (the offset / 10 m) follows the near half.
         let dev = Device::flex();
         let net = tr.inference_net();
