@@ -242,6 +242,28 @@ impl Init {
     fn hidden(&mut self, fin: usize, fout: usize, device: &Device) -> Linear {
         self.linear(fin, fout, (2.0 / fin as f32).sqrt(), 1.0 / (fin as f32).sqrt(), device)
     }
+
+    /// Hidden layers of these widths on an input `fin` wide, and the width they end at.
+    fn hidden_stack(&mut self, fin: usize, widths: &[usize], device: &Device) -> (Vec<Linear>, usize) {
+        let mut w = fin;
+        let layers = widths
+            .iter()
+            .map(|&h| {
+                let l = self.hidden(w, h, device);
+                w = h;
+                l
+            })
+            .collect();
+        (layers, w)
+    }
+}
+
+/// `x` through each layer and a ReLU.
+fn relu_stack(layers: &[Linear], mut x: Tensor<2>) -> Tensor<2> {
+    for layer in layers {
+        x = relu(layer.forward(x));
+    }
+    x
 }
 
 /// Padding of the 3x3 convolutions and max-pools: 1 on every side, or, with a circular sector
@@ -507,12 +529,8 @@ impl PolicyNet {
         let side_w = config.spatial_sides(OBS_MAP_COLS);
         let feat = cin * side.last().copied().unwrap_or(OBS_MAP_ROWS) * side_w.last().copied().unwrap_or(OBS_MAP_COLS);
         let dense = init.hidden(feat, config.dense, device);
-        let mut width = config.dense + STATE_LEN + COMMAND_LEN + OBS_MAP_ROWS * config.map_skip;
-        let mut mlp = Vec::with_capacity(config.mlp.len());
-        for &w in &config.mlp {
-            mlp.push(init.hidden(width, w, device));
-            width = w;
-        }
+        let concat = config.dense + STATE_LEN + COMMAND_LEN + OBS_MAP_ROWS * config.map_skip;
+        let (mlp, width) = init.hidden_stack(concat, &config.mlp, device);
         let actor = match config.head {
             Head::Gaussian => init.linear(width, 2, config.actor_gain * (1.0 / width as f32).sqrt(), 0.0, device),
             Head::Q => init.linear(width, DQN_ACTIONS.len(), (1.0 / width as f32).sqrt(), 0.0, device),
@@ -521,29 +539,11 @@ impl PolicyNet {
         let log_std = Param::from_data(TensorData::new(vec![config.init_log_std; 2], [2]), device);
         // Drawn after everything else: the same seed gives the same trunk and heads either way.
         let privileged = (!config.privileged_critic.is_empty()).then(|| {
-            let mut w = width + PRIVILEGED_LEN;
-            let hidden = config
-                .privileged_critic
-                .iter()
-                .map(|&h| {
-                    let l = init.hidden(w, h, device);
-                    w = h;
-                    l
-                })
-                .collect();
+            let (hidden, w) = init.hidden_stack(width + PRIVILEGED_LEN, &config.privileged_critic, device);
             PrivilegedCritic { hidden, out: init.linear(w, 1, 0.0, 0.0, device) }
         });
         let aux = (!config.aux_privileged.is_empty()).then(|| {
-            let mut w = width;
-            let hidden = config
-                .aux_privileged
-                .iter()
-                .map(|&h| {
-                    let l = init.hidden(w, h, device);
-                    w = h;
-                    l
-                })
-                .collect();
+            let (hidden, w) = init.hidden_stack(width, &config.aux_privileged, device);
             AuxHead { hidden, out: init.linear(w, PRIVILEGED_LEN, (1.0 / w as f32).sqrt(), 0.0, device) }
         });
         Ok(Self { stacks, dense, mlp, actor, critic, log_std, privileged, aux, config: config.clone(), a_max })
@@ -611,20 +611,11 @@ impl PolicyNet {
         let wanted = self.privileged.is_some() || (aux && self.aux.is_some());
         let x = privileged.filter(|_| wanted).map(|x| privileged_in_frame(x, &frame));
         if let (Some(pc), Some(x)) = (&self.privileged, &x) {
-            let mut h = Tensor::cat(vec![z.clone(), x.clone()], 1);
-            for layer in &pc.hidden {
-                h = relu(layer.forward(h));
-            }
+            let h = relu_stack(&pc.hidden, Tensor::cat(vec![z.clone(), x.clone()], 1));
             value = value + pc.out.forward(h);
         }
         let aux = match (&self.aux, x) {
-            (Some(head), Some(target)) if aux => {
-                let mut h = z;
-                for layer in &head.hidden {
-                    h = relu(layer.forward(h));
-                }
-                Some((head.out.forward(h), target))
-            }
+            (Some(head), Some(target)) if aux => Some((head.out.forward(relu_stack(&head.hidden, z)), target)),
             _ => None,
         };
         TrainHeads { mu, log_std: self.log_std.val(), value, aux }
@@ -703,11 +694,7 @@ impl PolicyNet {
         let c_scale = Tensor::<2>::from_data(TensorData::new(command_scale().to_vec(), [1, COMMAND_LEN]), &device);
         let mut parts = vec![features, state * s_scale, command * c_scale];
         parts.extend(skip);
-        let mut z = Tensor::cat(parts, 1);
-        for layer in &self.mlp {
-            z = relu(layer.forward(z));
-        }
-        (z, frame)
+        (relu_stack(&self.mlp, Tensor::cat(parts, 1)), frame)
     }
 
     /// Runs `n` observations from host slices (`maps` n*1296, `states` n*4, `commands` n*2

@@ -1113,6 +1113,22 @@ mod tests {
         assert!(after.unwrap().accel_mean[0] > before.unwrap().accel_mean[0] + 0.01, "mean x moves towards +0.5");
     }
 
+    /// One sample of a still drone with the goal 5 m ahead, a zero action of zero advantage, this
+    /// return, and a privileged observation of zeros but its first value.
+    fn push_still_sample(buf: &mut RolloutBuffer, map: &[f32], ret: f32, privileged_first: f32) {
+        buf.maps.extend_from_slice(map);
+        buf.states.extend([0.0; 4]);
+        buf.commands.extend([5.0, 0.0]);
+        buf.actions.extend([0.0, 0.0]);
+        buf.log_probs.push(sampling::log_prob([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]));
+        buf.values.push(0.0);
+        buf.advantages.push(0.0);
+        buf.returns.push(ret);
+        let mut p = [0.0; PRIVILEGED_LEN];
+        p[0] = privileged_first;
+        buf.privileged.extend(p);
+    }
+
     /// Returns that only the privileged observation predicts (its first value): the value
     /// loss trains the privileged branch, whose output layer starts at zero.
     #[test]
@@ -1126,18 +1142,8 @@ mod tests {
         assert!(tr.params[plain..].iter().rev().take(17).all(|&w| w == 0.0), "the output layer starts at zero");
         let mut buf = RolloutBuffer::default();
         for i in 0..64 {
-            buf.maps.extend([1.0; OBS_MAP_LEN]);
-            buf.states.extend([0.0; 4]);
-            buf.commands.extend([5.0, 0.0]);
-            buf.actions.extend([0.0, 0.0]);
-            buf.log_probs.push(sampling::log_prob([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]));
-            buf.values.push(0.0);
-            buf.advantages.push(0.0);
             let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
-            buf.returns.push(sign);
-            let mut p = [0.0; PRIVILEGED_LEN];
-            p[0] = 5.0 * sign;
-            buf.privileged.extend(p);
+            push_still_sample(&mut buf, &[1.0; OBS_MAP_LEN], sign, 5.0 * sign);
         }
         let value = |tr: &Trainer, sign: f32| {
             let mut p = [0.0; PRIVILEGED_LEN];
@@ -1174,17 +1180,7 @@ mod tests {
             let mut map = [1.0; OBS_MAP_LEN];
             let rows = if upper { 0..OBS_MAP_LEN / 2 } else { OBS_MAP_LEN / 2..OBS_MAP_LEN };
             map[rows].fill(0.2);
-            buf.maps.extend(map);
-            buf.states.extend([0.0; 4]);
-            buf.commands.extend([5.0, 0.0]);
-            buf.actions.extend([0.0, 0.0]);
-            buf.log_probs.push(sampling::log_prob([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]));
-            buf.values.push(0.0);
-            buf.advantages.push(0.0);
-            buf.returns.push(0.0);
-            let mut p = [0.0; PRIVILEGED_LEN];
-            p[0] = if upper { 3.0 } else { -3.0 };
-            buf.privileged.extend(p);
+            push_still_sample(&mut buf, &map, 0.0, if upper { 3.0 } else { -3.0 });
         }
         let first = tr.update(&buf, 0.0).aux_loss.unwrap();
         let mut last = first;
