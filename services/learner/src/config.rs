@@ -364,13 +364,15 @@ impl NetConfig {
         if self.map_skip > 36 {
             return bad("map_skip", "must be at most the map's 36 columns");
         }
-        if self.privileged_critic.len() > 4 || self.privileged_critic.iter().any(|&w| w == 0 || w > 4096) {
+        // A branch's hidden layers: at most 4, each 1..=4096 wide.
+        let branch_fits = |widths: &[usize]| widths.len() <= 4 && widths.iter().all(|&w| (1..=4096).contains(&w));
+        if !branch_fits(&self.privileged_critic) {
             return bad("privileged_critic", "needs 0 to 4 layers, each of width 1..=4096");
         }
         if self.head == Head::Q && !self.privileged_critic.is_empty() {
             return bad("privileged_critic", "is a critic branch; a Q head has no critic");
         }
-        if self.aux_privileged.len() > 4 || self.aux_privileged.iter().any(|&w| w == 0 || w > 4096) {
+        if !branch_fits(&self.aux_privileged) {
             return bad("aux_privileged", "needs 0 to 4 hidden layers, each of width 1..=4096");
         }
         if self.head == Head::Q && !self.aux_privileged.is_empty() {

@@ -184,17 +184,14 @@ fn write_file(path: &Path, text: &str) -> Result<(), TrainError> {
     std::fs::write(path, text).map_err(|e| TrainError::io(path, e))
 }
 
-/// A chunk's privileged observations are one per step of its envs, in this build's layout.
+/// A chunk's privileged observations are in this build's layout. (That it holds one per step
+/// of its envs, `RolloutChunk::validate` has already checked.)
 fn privileged_fits(c: &RolloutChunk) -> Result<(), String> {
     if c.privileged_len as usize != PRIVILEGED_LEN {
         return Err(format!(
             "it carries {} privileged values per observation, this learner reads {PRIVILEGED_LEN} (a worker of another version?)",
             c.privileged_len
         ));
-    }
-    let want = c.steps as usize * c.n_envs as usize * PRIVILEGED_LEN;
-    if c.privileged.len() != want {
-        return Err(format!("it carries {} privileged values for {want}", c.privileged.len()));
     }
     Ok(())
 }
@@ -513,7 +510,7 @@ impl Learner {
         let metrics = self.metrics.clone();
         let _running = metrics.running();
         let privileged_critic = !self.cfg.net.privileged_critic.is_empty();
-        let aux_head = !self.cfg.net.aux_privileged.is_empty();
+        let reads_privileged = privileged_critic || !self.cfg.net.aux_privileged.is_empty();
         let mut buf = RolloutBuffer::default();
         let mut since = Instant::now();
         let mut last_heard = Instant::now();
@@ -576,16 +573,10 @@ impl Learner {
                 continue;
             }
             let mut chunk = chunk;
-            if privileged_critic {
-                if let Err(e) = self.privileged_values(&mut chunk) {
-                    tracing::warn!(worker = %chunk.worker, "dropping a chunk the privileged critic cannot read: {e}");
-                    self.counters.chunks_dropped += 1;
-                    continue;
-                }
-                buf.privileged.extend_from_slice(&chunk.privileged);
-            } else if aux_head {
-                if let Err(e) = privileged_fits(&chunk) {
-                    tracing::warn!(worker = %chunk.worker, "dropping a chunk the auxiliary head cannot read: {e}");
+            if reads_privileged {
+                let read = if privileged_critic { self.privileged_values(&mut chunk) } else { privileged_fits(&chunk) };
+                if let Err(e) = read {
+                    tracing::warn!(worker = %chunk.worker, "dropping a chunk whose privileged view this learner cannot read: {e}");
                     self.counters.chunks_dropped += 1;
                     continue;
                 }
