@@ -28,7 +28,8 @@
 //! `aux_privileged` adds an auxiliary head that predicts that same privileged observation from
 //! the trunk's features, trained by a regression loss beside PPO's (`[ppo] aux_coef`), so that
 //! the shared trunk, which the actor reads, learns to carry the obstacles' positions and
-//! motion. Neither the actor nor the critic reads the head, and the exported model has none.
+//! motion. `[ppo] aux_dynamic = k` narrows its loss to the k nearest dynamic obstacles' values.
+//! Neither the actor nor the critic reads the head, and the exported model has none.
 //! A run may add it to a checkpoint without it (`init_from`).
 //!
 //! `range_rate` gives the first convolution a second channel computed from the map and the

@@ -32,7 +32,7 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Device, Gradients, Tensor, TensorData};
 use dynav_policy::sampling;
 use dynav_proto::msg::dynav_msgs::{COMMAND_LEN, OBS_MAP_COLS, OBS_MAP_LEN, OBS_MAP_ROWS, STATE_LEN};
-use dynav_sim::privileged::PRIVILEGED_LEN;
+use dynav_sim::privileged::{dynamic_slots_mask, PRIVILEGED_DYNAMIC, PRIVILEGED_LEN};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -117,6 +117,10 @@ pub struct PpoConfig {
     /// its prediction of the scaled privileged observation, added to PPO's loss. Unused without
     /// the head.
     pub aux_coef: f32,
+    /// What the auxiliary head's loss reads: 0 = the whole privileged observation; k > 0 = only
+    /// the k nearest dynamic obstacles' values ([`dynamic_slots_mask`]: offset, relative
+    /// velocity, distance, presence), the head still predicting the whole layout.
+    pub aux_dynamic: usize,
 }
 
 impl Default for PpoConfig {
@@ -143,6 +147,7 @@ impl Default for PpoConfig {
             adam_beta2: 0.999,
             adam_eps: 1e-8,
             aux_coef: 0.5,
+            aux_dynamic: 0,
             max_policy_lag: 1,
         }
     }
@@ -260,6 +265,12 @@ impl PpoConfig {
         }
         if !(self.aux_coef >= 0.0 && self.aux_coef.is_finite()) {
             return bad(format!("aux_coef = {} must be a weight >= 0", self.aux_coef));
+        }
+        if self.aux_dynamic > PRIVILEGED_DYNAMIC {
+            return bad(format!(
+                "aux_dynamic = {} must be 0 (the whole privileged observation) or a number of dynamic slots up to {PRIVILEGED_DYNAMIC}",
+                self.aux_dynamic
+            ));
         }
         if self.epochs == 0 || self.minibatch == 0 || self.time_horizon == 0 {
             return bad("epochs, minibatch and time_horizon must be at least 1".into());
@@ -847,9 +858,7 @@ impl Trainer {
                 cf += ratio.iter().filter(|r| (**r - 1.0).abs() > sched.epsilon).count() as f32 / n as f32;
                 let mut total = losses.total;
                 if let Some((pred, target)) = heads.aux {
-                    let mse = (pred - target.clone()).powf_scalar(2.0).mean();
-                    // The error of the best constant guess on this minibatch: each value's mean.
-                    let spread = (target.clone() - target.mean_dim(0)).powf_scalar(2.0).mean();
+                    let (mse, spread) = aux_errors(pred, target, self.cfg.aux_dynamic);
                     aux_sum += read(mse.clone()).first().copied().unwrap_or(0.0);
                     aux_spread += read(spread).first().copied().unwrap_or(0.0);
                     total = total + mse * self.cfg.aux_coef;
@@ -883,6 +892,23 @@ impl Trainer {
             aux_explained: with_aux.then(|| if aux_spread > 0.0 { 1.0 - aux_sum / aux_spread } else { 0.0 }),
         }
     }
+}
+
+/// The auxiliary head's mean squared error against its target and the error of the best
+/// constant guess on this minibatch (each value's mean), both over the values that
+/// `aux_dynamic` selects ([`PpoConfig::aux_dynamic`]; 0 = all of them).
+fn aux_errors(pred: Tensor<2>, target: Tensor<2>, aux_dynamic: usize) -> (Tensor<1>, Tensor<1>) {
+    let err = (pred - target.clone()).powf_scalar(2.0);
+    let dev = (target.clone() - target.mean_dim(0)).powf_scalar(2.0);
+    if aux_dynamic == 0 {
+        return (err.mean(), dev.mean());
+    }
+    let mask = dynamic_slots_mask(aux_dynamic);
+    let picked = mask.iter().sum::<f32>();
+    let n = err.dims()[0] as f32;
+    let m = Tensor::<2>::from_data(TensorData::new(mask.to_vec(), [1, PRIVILEGED_LEN]), &err.device());
+    let mean = |t: Tensor<2>| (t * m.clone()).sum() / (n * picked);
+    (mean(err), mean(dev))
 }
 
 #[cfg(test)]
@@ -926,6 +952,34 @@ mod tests {
 
     fn scalar(t: Tensor<1>) -> f32 {
         read(t)[0]
+    }
+
+    #[test]
+    fn the_aux_errors_read_only_the_selected_slots() {
+        // Two samples. The head is off by 1 on value 0 (slot 0's offset x) of both samples and by
+        // 3 on value 20 (a static slot's offset) of the first; the targets of value 0 are 0 and 2
+        // (mean 1: each is 1 off it) and of value 20 are 4 and 4 (no spread).
+        let d = Device::flex();
+        let mut target = vec![0.0f32; 2 * PRIVILEGED_LEN];
+        target[PRIVILEGED_LEN] = 2.0;
+        target[20] = 4.0;
+        target[PRIVILEGED_LEN + 20] = 4.0;
+        let mut pred = target.clone();
+        pred[0] += 1.0;
+        pred[PRIVILEGED_LEN] += 1.0;
+        pred[20] += 3.0;
+        let t = |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [2, PRIVILEGED_LEN]), &d);
+        let (mse, spread) = aux_errors(t(&pred), t(&target), 0);
+        // All values: (1 + 1 + 9) / (2 x 56); the spread (1 + 1) / (2 x 56).
+        assert!((scalar(mse) - 11.0 / 112.0).abs() < 1e-6);
+        assert!((scalar(spread) - 2.0 / 112.0).abs() < 1e-6);
+        // The nearest dynamic slot only: its 6 values per sample, the static slot's error unread.
+        let (mse, spread) = aux_errors(t(&pred), t(&target), 1);
+        assert!((scalar(mse) - 2.0 / 12.0).abs() < 1e-6);
+        assert!((scalar(spread) - 2.0 / 12.0).abs() < 1e-6);
+        let bad = PpoConfig { aux_dynamic: PRIVILEGED_DYNAMIC + 1, ..PpoConfig::default() };
+        assert!(bad.validate().is_err());
+        assert!(PpoConfig { aux_dynamic: 2, ..PpoConfig::default() }.validate().is_ok());
     }
 
     #[test]

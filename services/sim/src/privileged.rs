@@ -54,6 +54,20 @@ pub fn privileged_scale() -> [f32; PRIVILEGED_LEN] {
     s
 }
 
+/// Which values of the layout describe the `k` nearest dynamic obstacles (1) and which do not
+/// (0): each of those slots' offset, relative velocity, surface distance and presence flag. A
+/// loss weighted by it reads only the moving obstacles nearest the drone, the ones it must dodge
+/// next. `k` above [`PRIVILEGED_DYNAMIC`] reads as all of them.
+pub fn dynamic_slots_mask(k: usize) -> [f32; PRIVILEGED_LEN] {
+    let mut m = [0.0; PRIVILEGED_LEN];
+    for slot in 0..k.min(PRIVILEGED_DYNAMIC) {
+        m[4 * slot..4 * slot + 4].fill(1.0);
+        let sc = 2 * PRIVILEGED_VECTORS + 2 * slot;
+        m[sc..sc + 2].fill(1.0);
+    }
+    m
+}
+
 /// Writes the privileged observation of a drone at `pos` (flight height `pos[2]`) moving at
 /// `vel` into `out` (`PRIVILEGED_LEN` values).
 ///
@@ -115,6 +129,35 @@ pub fn write(world: &World, pos: [f32; 3], vel: [f32; 3], out: &mut [f32]) {
 mod tests {
     use super::*;
     use crate::world::StaticShape;
+
+    #[test]
+    fn the_dynamic_slots_mask_picks_the_nearest_moving_obstacles_values() {
+        // Layout: 6 dynamic slots x 4 (offset, velocity), 4 static x 2, 2 walls x 2 = 36 vector
+        // values, then 6 x 2 + 4 x 2 = 20 scalars: 56.
+        assert_eq!(PRIVILEGED_LEN, 56);
+        let m = dynamic_slots_mask(2);
+        let ones: Vec<usize> = (0..PRIVILEGED_LEN).filter(|&i| m[i] == 1.0).collect();
+        // Slots 0 and 1: values 0..8, and the scalars at 36..40 (distance, present per slot).
+        assert_eq!(ones, vec![0, 1, 2, 3, 4, 5, 6, 7, 36, 37, 38, 39]);
+        assert!(m.iter().all(|&x| x == 0.0 || x == 1.0));
+        assert!(dynamic_slots_mask(0).iter().all(|&x| x == 0.0));
+        assert_eq!(dynamic_slots_mask(99), dynamic_slots_mask(PRIVILEGED_DYNAMIC));
+        assert_eq!(dynamic_slots_mask(PRIVILEGED_DYNAMIC).iter().sum::<f32>(), 36.0);
+        // The mask lines up with what `write` puts in a slot.
+        let mut w = World::new(20.0);
+        w.add_dynamic([0.0, -2.0], 1.5, [1.0, 0.5], 0.25);
+        let mut out = [0.0; PRIVILEGED_LEN];
+        write(&w, [0.0, 0.0, 1.5], [0.0, 0.0, 0.0], &mut out);
+        let m1 = dynamic_slots_mask(1);
+        for i in 0..36 {
+            // Slot 0's four vector values are set; the other vector values of the
+            // dynamic slots are zero, so only slot 0's may be nonzero under the mask.
+            if m1[i] == 0.0 && i < 4 * PRIVILEGED_DYNAMIC {
+                assert_eq!(out[i], 0.0, "value {i}");
+            }
+        }
+        assert_eq!((out[36], out[37]), (1.75, 1.0));
+    }
 
     #[test]
     fn the_layout_holds_the_nearest_obstacles_first_and_the_walls() {
