@@ -2,7 +2,14 @@
 //!
 //! `R = r_b - k_a|a| - k_v r_v - k_g g - k_p r_p - k_j r_j - k_o (r_o + r_d) + k_h r_h`, plus a
 //! collision penalty on the step that ends the episode by collision and an optional success bonus
-//! (0 reproduces the paper, which has none).
+//! (0 reproduces the paper, which has none), and an optional collision-course term
+//! `- k_c r_c` (not in the paper; `k_c = 0` leaves it out).
+//!
+//! `r_c` sums, over the dynamic obstacles on a collision course with the drone,
+//! `1 - t*/T_c`: with both moving as they do now, `t*` is when they come closest and the drone's
+//! centre then passes within `course_margin` of the obstacle's surface, within the horizon
+//! `T_c = course_horizon_s`. The proximity terms only see how near an obstacle is; this one sees
+//! one coming, the way most dynamic hits happen (the eval's impact table).
 //!
 //! Units and choices the paper leaves open, fixed here:
 //! * `a` in `k_a|a|` and `r_j` is the commanded acceleration divided by `a_max` (the network
@@ -63,6 +70,13 @@ pub struct RewardConfig {
     pub dynamic_penalty: DynamicPenalty,
     /// Use `a / a_max` in the acceleration and jerk terms.
     pub normalized_accel: bool,
+    /// Weight of the collision-course term `r_c`; 0 = the paper (no such term).
+    pub k_c: f32,
+    /// Horizon `T_c` of `r_c`, seconds: closest approaches later than this are not counted.
+    pub course_horizon_s: f32,
+    /// A closest approach of the drone's centre within this distance of an obstacle's surface
+    /// counts as a collision course, metres.
+    pub course_margin: f32,
 }
 
 impl Default for RewardConfig {
@@ -84,6 +98,9 @@ impl Default for RewardConfig {
             success_bonus: 5.0,
             dynamic_penalty: DynamicPenalty::Dilated,
             normalized_accel: true,
+            k_c: 0.0,
+            course_horizon_s: 1.5,
+            course_margin: 0.5,
         }
     }
 }
@@ -131,11 +148,17 @@ impl RewardConfig {
             ("g_h", self.g_h),
             ("collision_penalty", self.collision_penalty),
             ("success_bonus", self.success_bonus),
+            ("k_c", self.k_c),
+            ("course_horizon_s", self.course_horizon_s),
+            ("course_margin", self.course_margin),
         ];
         for (name, v) in fields {
             if !v.is_finite() || v < 0.0 {
                 return Err(SimError::Config(format!("reward.{name} must be finite and >= 0, got {v}")));
             }
+        }
+        if self.course_horizon_s <= 0.0 {
+            return Err(SimError::Config("reward.course_horizon_s must be > 0".into()));
         }
         if self.v_min > self.v_max {
             return Err(SimError::Config("reward.v_min must not exceed reward.v_max".into()));
@@ -199,6 +222,8 @@ pub struct RewardTerms {
     pub r_d: f32,
     /// `r_h`.
     pub r_h: f32,
+    /// `r_c` (computed only when `k_c > 0`, else 0).
+    pub r_c: f32,
     /// The total reward `R` of the step.
     pub total: f32,
     /// What each part of the equation added to `total`, weights and signs included, in the
@@ -210,9 +235,9 @@ pub struct RewardTerms {
 /// one's mean per step of an update as `reward_NAME`): `base` (`r_b` while not collided),
 /// `accel` (`-k_a |a|`), `velocity` (`-k_v r_v`), `goal_distance` (`-k_g g`), `progress`
 /// (`-k_p r_p`), `jerk` (`-k_j r_j`), `obstacles` (`-k_o (r_o + r_d)`), `reaching` (`k_h r_h`),
-/// `terminal` (`-collision_penalty` or `+success_bonus`).
-pub const REWARD_PARTS: [&str; 9] =
-    ["base", "accel", "velocity", "goal_distance", "progress", "jerk", "obstacles", "reaching", "terminal"];
+/// `terminal` (`-collision_penalty` or `+success_bonus`), `course` (`-k_c r_c`).
+pub const REWARD_PARTS: [&str; 10] =
+    ["base", "accel", "velocity", "goal_distance", "progress", "jerk", "obstacles", "reaching", "terminal", "course"];
 
 fn norm2(v: [f32; 2]) -> f32 {
     (v[0] * v[0] + v[1] * v[1]).sqrt()
@@ -252,6 +277,40 @@ pub fn dilation(velocity: [f32; 2], to_drone: [f32; 2]) -> f32 {
     1.0 + speed * (1.0 - 2.0 * theta / std::f32::consts::PI) * (1.0 / (1.0 + clearance)).exp()
 }
 
+/// One dynamic obstacle's share of `r_c`: `1 - t/horizon`, where `t` is when, both moving on as
+/// they do now (the drone at `drone_velocity`), the drone's centre comes within `margin` of the
+/// obstacle's surface, if that is in `[0, horizon)`; else 0. The gap must be closing: an obstacle
+/// already within the margin counts at `t = 0` while it comes nearer, 0 once they move apart.
+pub fn course_term(o: &DynamicView, drone_velocity: [f32; 2], horizon: f32, margin: f32) -> f32 {
+    let r = o.to_drone;
+    let centre2 = r[0] * r[0] + r[1] * r[1];
+    // The obstacle's extent towards the drone (its radius for a ball): centre-to-centre distance
+    // at which the drone's centre is `margin` from its surface.
+    let reach = norm2(r) - o.distance + margin;
+    let u = [drone_velocity[0] - o.velocity[0], drone_velocity[1] - o.velocity[1]];
+    let uu = u[0] * u[0] + u[1] * u[1];
+    let ru = r[0] * u[0] + r[1] * u[1]; // < 0 while the gap closes
+    if uu <= 0.0 || ru >= 0.0 {
+        return 0.0;
+    }
+    // |r + u t| = reach: uu t^2 + 2 ru t + (|r|^2 - reach^2) = 0, the earlier root.
+    let c = centre2 - reach * reach;
+    let t = if c <= 0.0 {
+        0.0
+    } else {
+        let disc = ru * ru - uu * c;
+        if disc < 0.0 {
+            return 0.0; // the closest approach stays outside the margin
+        }
+        (-ru - disc.sqrt()) / uu
+    };
+    if t < horizon {
+        1.0 - t / horizon
+    } else {
+        0.0
+    }
+}
+
 /// Computes every term and the total for one step.
 pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
     let scale = if cfg.normalized_accel && input.a_max > 0.0 { 1.0 / input.a_max } else { 1.0 };
@@ -275,6 +334,11 @@ pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
         })
         .sum::<f32>();
     let r_h = if g <= cfg.g_h { (cfg.g_h - g).exp() - 1.0 } else { 0.0 };
+    let r_c = if cfg.k_c > 0.0 {
+        input.dynamics.iter().map(|o| course_term(o, input.velocity, cfg.course_horizon_s, cfg.course_margin)).sum()
+    } else {
+        0.0
+    };
     let base = if input.collided { 0.0 } else { cfg.r_b };
     let terminal = if input.collided { -cfg.collision_penalty } else { 0.0 }
         + if input.succeeded { cfg.success_bonus } else { 0.0 };
@@ -288,10 +352,12 @@ pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
         -cfg.k_o * (r_o + r_d),
         cfg.k_h * r_h,
         terminal,
+        -cfg.k_c * r_c,
     ];
     let mut total =
         -cfg.k_a * accel - cfg.k_v * r_v - cfg.k_g * g - cfg.k_p * r_p - cfg.k_j * r_j - cfg.k_o * (r_o + r_d)
-            + cfg.k_h * r_h;
+            + cfg.k_h * r_h
+            - cfg.k_c * r_c;
     if input.collided {
         total -= cfg.collision_penalty;
     } else {
@@ -300,7 +366,7 @@ pub fn compute(cfg: &RewardConfig, input: &RewardInput<'_>) -> RewardTerms {
     if input.succeeded {
         total += cfg.success_bonus;
     }
-    RewardTerms { accel, r_v, g, r_p, r_j, r_o, r_d, r_h, total, parts }
+    RewardTerms { accel, r_v, g, r_p, r_j, r_o, r_d, r_h, r_c, total, parts }
 }
 
 #[cfg(test)]
@@ -351,6 +417,7 @@ mod tests {
             -ko * (0.6f32.exp() - 1.0),
             kh * (0.2f32.exp() - 1.0),
             cfg.success_bonus,
+            0.0, // k_c = 0: no collision-course term
         ];
         for (k, (&got, want)) in t.parts.iter().zip(want).enumerate() {
             assert!((got - want).abs() < 1e-5, "{}: {got} != {want}", REWARD_PARTS[k]);
@@ -361,6 +428,47 @@ mod tests {
         let t = compute(&cfg, &i);
         assert_eq!((t.parts[0], t.parts[8]), (0.0, -cfg.collision_penalty));
         close(t.parts.iter().sum(), t.total);
+    }
+
+    #[test]
+    fn the_collision_course_term_by_hand() {
+        // A ball of radius 0.5 at (3, 0) coming at a still drone at 2 m/s, margin 0.5: the drone's
+        // centre is 1 m from the ball's centre when 3 - 2 t = 1, at t = 1 s; horizon 1.5 s: 1/3.
+        let ball = |at: [f32; 2], vel: [f32; 2]| DynamicView {
+            distance: norm2(at) - 0.5,
+            to_drone: [-at[0], -at[1]],
+            velocity: vel,
+        };
+        close(course_term(&ball([3.0, 0.0], [-2.0, 0.0]), [0.0, 0.0], 1.5, 0.5), 1.0 / 3.0);
+        // The same closing from the drone's side (a still ball, the drone at 2 m/s): the same.
+        close(course_term(&ball([3.0, 0.0], [0.0, 0.0]), [2.0, 0.0], 1.5, 0.5), 1.0 / 3.0);
+        // Beyond the horizon: at 1 m/s contact is at t = 2 s.
+        assert_eq!(course_term(&ball([3.0, 0.0], [-1.0, 0.0]), [0.0, 0.0], 1.5, 0.5), 0.0);
+        // Moving apart, or no relative motion: none.
+        assert_eq!(course_term(&ball([3.0, 0.0], [2.0, 0.0]), [0.0, 0.0], 1.5, 0.5), 0.0);
+        assert_eq!(course_term(&ball([3.0, 0.0], [2.0, 0.0]), [2.0, 0.0], 1.5, 0.5), 0.0);
+        // Passing by: at (3, 2) moving along -x it passes 2 m from the drone's centre, 1.5 m from
+        // its surface: outside the margin.
+        assert_eq!(course_term(&ball([3.0, 2.0], [-2.0, 0.0]), [0.0, 0.0], 1.5, 0.5), 0.0);
+        // Passing at 0.9 m from the centre (0.4 m from the surface, inside the margin): the drone
+        // is 1 m from the centre when (3 - 2 t)^2 + 0.81 = 1, t = (3 - sqrt(0.19)) / 2.
+        let t = (3.0 - 0.19f32.sqrt()) / 2.0;
+        close(course_term(&ball([3.0, 0.9], [-2.0, 0.0]), [0.0, 0.0], 3.0, 0.5), 1.0 - t / 3.0);
+        // Already within the margin and closing: t = 0, the whole share.
+        close(course_term(&ball([0.8, 0.0], [-1.0, 0.0]), [0.0, 0.0], 1.5, 0.5), 1.0);
+        // In `compute`: two obstacles on a course sum, weighted by k_c, as the `course` part.
+        let obstacles = [ball([3.0, 0.0], [-2.0, 0.0]), ball([0.0, -3.0], [0.0, 2.0])];
+        let cfg = RewardConfig { k_c: 0.3, ..RewardConfig::default() };
+        let mut i = quiet();
+        i.velocity = [0.0, 0.0];
+        i.dynamics = &obstacles;
+        let t = compute(&cfg, &i);
+        close(t.r_c, 2.0 / 3.0);
+        close(t.parts[9], -0.3 * 2.0 / 3.0);
+        close(t.parts.iter().sum(), t.total);
+        // k_c = 0 (the default, the paper) leaves it out.
+        assert_eq!(compute(&RewardConfig::default(), &i).r_c, 0.0);
+        assert!(RewardConfig { course_horizon_s: 0.0, ..RewardConfig::default() }.validate().is_err());
     }
 
     #[test]
