@@ -957,17 +957,17 @@ mod tests {
     #[test]
     fn the_aux_errors_read_only_the_selected_slots() {
         // Two samples. The head is off by 1 on value 0 (slot 0's offset x) of both samples and by
-        // 3 on value 20 (a static slot's offset) of the first; the targets of value 0 are 0 and 2
-        // (mean 1: each is 1 off it) and of value 20 are 4 and 4 (no spread).
+        // 3 on value 24 (static slot 0's offset x) of the first; the targets of value 0 are 0 and 2
+        // (mean 1: each is 1 off it) and of value 24 are 4 and 4 (no spread).
         let d = Device::flex();
         let mut target = vec![0.0f32; 2 * PRIVILEGED_LEN];
         target[PRIVILEGED_LEN] = 2.0;
-        target[20] = 4.0;
-        target[PRIVILEGED_LEN + 20] = 4.0;
+        target[24] = 4.0;
+        target[PRIVILEGED_LEN + 24] = 4.0;
         let mut pred = target.clone();
         pred[0] += 1.0;
         pred[PRIVILEGED_LEN] += 1.0;
-        pred[20] += 3.0;
+        pred[24] += 3.0;
         let t = |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [2, PRIVILEGED_LEN]), &d);
         let (mse, spread) = aux_errors(t(&pred), t(&target), 0);
         // All values: (1 + 1 + 9) / (2 x 56); the spread (1 + 1) / (2 x 56).

@@ -5,11 +5,12 @@
 //! (0 reproduces the paper, which has none), and an optional collision-course term
 //! `- k_c r_c` (not in the paper; `k_c = 0` leaves it out).
 //!
-//! `r_c` sums, over the dynamic obstacles on a collision course with the drone,
-//! `1 - t*/T_c`: with both moving as they do now, `t*` is when they come closest and the drone's
-//! centre then passes within `course_margin` of the obstacle's surface, within the horizon
+//! `r_c` sums, over the dynamic obstacles on a collision course with the drone, `1 - t/T_c`:
+//! with both moving on as they do now, `t` is when the drone's centre first comes within
+//! `course_margin` of the obstacle's surface, if that is within the horizon
 //! `T_c = course_horizon_s`. The proximity terms only see how near an obstacle is; this one sees
-//! one coming, the way most dynamic hits happen (the eval's impact table).
+//! one coming, the way most dynamic hits happen (the eval's impact table). It is planar: it
+//! takes the obstacles' centres at the drone's height, where every scenario flies them.
 //!
 //! Units and choices the paper leaves open, fixed here:
 //! * `a` in `k_a|a|` and `r_j` is the commanded acceleration divided by `a_max` (the network
@@ -72,10 +73,11 @@ pub struct RewardConfig {
     pub normalized_accel: bool,
     /// Weight of the collision-course term `r_c`; 0 = the paper (no such term).
     pub k_c: f32,
-    /// Horizon `T_c` of `r_c`, seconds: closest approaches later than this are not counted.
+    /// Horizon `T_c` of `r_c`, seconds: courses that reach the margin later than this are not
+    /// counted.
     pub course_horizon_s: f32,
-    /// A closest approach of the drone's centre within this distance of an obstacle's surface
-    /// counts as a collision course, metres.
+    /// A course that brings the drone's centre within this distance of an obstacle's surface is
+    /// a collision course, metres.
     pub course_margin: f32,
 }
 
@@ -281,6 +283,8 @@ pub fn dilation(velocity: [f32; 2], to_drone: [f32; 2]) -> f32 {
 /// they do now (the drone at `drone_velocity`), the drone's centre comes within `margin` of the
 /// obstacle's surface, if that is in `[0, horizon)`; else 0. The gap must be closing: an obstacle
 /// already within the margin counts at `t = 0` while it comes nearer, 0 once they move apart.
+/// Planar: `o.distance` is taken as the horizontal distance to the surface, as it is while the
+/// obstacle's centre is at the drone's height (every scenario's).
 pub fn course_term(o: &DynamicView, drone_velocity: [f32; 2], horizon: f32, margin: f32) -> f32 {
     let r = o.to_drone;
     let centre2 = r[0] * r[0] + r[1] * r[1];
