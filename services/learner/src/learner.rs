@@ -344,6 +344,13 @@ impl Learner {
                     .into(),
             ));
         }
+        if cfg.ppo.aux_dynamic > 0 && cfg.net.aux_privileged.is_empty() {
+            return Err(TrainError::Config(
+                "[ppo] aux_dynamic narrows the auxiliary head's loss, and [net] aux_privileged adds no head: nothing \
+                 would change"
+                    .into(),
+            ));
+        }
         crate::train::check_net_against_sim(&cfg.net, &opts.sim)?;
         let reward = &opts.sim.reward;
         if !reward.success_outweighs_staying(cfg.ppo.gamma) {
@@ -1001,6 +1008,19 @@ mod tests {
             total_env_steps: None,
             progress: false,
         }
+    }
+
+    /// `[ppo] aux_dynamic` without an auxiliary head would change nothing: refused, by name.
+    #[test]
+    fn aux_dynamic_without_an_auxiliary_head_is_refused() {
+        let tmp = std::env::temp_dir().join(format!("dynav-aux-dynamic-{}", std::process::id()));
+        let mut cfg = TrainConfig { net: crate::NetConfig::preset(crate::config::Preset::Tiny), ..Default::default() };
+        cfg.ppo.aux_dynamic = 2;
+        let e = Learner::prepare(options(&tmp, cfg.clone())).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("aux_dynamic") && e.contains("nothing would change"), "{e}");
+        cfg.net.aux_privileged = vec![8];
+        assert!(Learner::prepare(options(&tmp, cfg)).is_ok());
+        let _ = std::fs::remove_dir_all(&tmp);
     }
 
     /// A fine-tuning run starts from the source's weights and value statistics, with its own
