@@ -57,6 +57,9 @@ fn twenty_swaps_under_load_lose_nothing_and_never_mix_versions() {
         let srv_session = open(BusConfig::peer(vec![ep.clone()], vec![])).await;
         let mut cfg = ServerConfig::new(vec![ModelSource { name: "live".into(), path: live.clone() }]);
         cfg.watch = Some(Duration::from_millis(50));
+        // The idle inference thread polls its queue for 200 us before it sleeps: requests and
+        // swaps then also arrive through that path (every other server test sleeps at once).
+        cfg.idle_spin = Duration::from_micros(200);
         let srv = server::start(&srv_session, cfg).await.expect("server");
         let cli = open(BusConfig::peer(vec![], vec![ep])).await;
         let events: Arc<Mutex<Vec<PolicyStatus>>> = Arc::default();

@@ -22,6 +22,11 @@ pub struct ServeArgs {
     /// Longest wait for more requests after the first of a batch, microseconds (0 = greedy).
     #[arg(long, default_value_t = 0)]
     pub max_wait_us: u64,
+    /// How long an idle inference thread polls for the next request before it sleeps,
+    /// microseconds (0 = sleep at once): a request within it skips a thread wake-up, at the
+    /// cost of that much CPU after each batch.
+    #[arg(long, default_value_t = 0)]
+    pub idle_spin_us: u64,
     /// Largest batch a single request may carry.
     #[arg(long, default_value_t = 4096)]
     pub max_request_batch: u32,
@@ -78,6 +83,7 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     cfg.bus = args.zenoh.to_bus();
     cfg.max_batch = args.max_batch;
     cfg.max_wait = Duration::from_micros(args.max_wait_us);
+    cfg.idle_spin = Duration::from_micros(args.idle_spin_us);
     cfg.max_request_batch = args.max_request_batch;
     cfg.options = opts;
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
@@ -106,6 +112,11 @@ pub struct BenchPolicyArgs {
     /// The server's max wait for more requests in the concurrent-agents figure, microseconds.
     #[arg(long, default_value_t = 0)]
     pub max_wait_us: u64,
+    /// How long an idle inference thread polls for the next request before it sleeps,
+    /// microseconds (0 = sleep at once): a request within it skips a thread wake-up, at the
+    /// cost of that much CPU after each batch.
+    #[arg(long, default_value_t = 0)]
+    pub idle_spin_us: u64,
     /// ONNX Runtime library to load.
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
@@ -136,6 +147,7 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         agents: args.agents,
         duration: Duration::from_secs_f64(args.seconds),
         max_wait: Duration::from_micros(args.max_wait_us),
+        idle_spin: Duration::from_micros(args.idle_spin_us),
         zenoh_config: args.zenoh_config.clone(),
         links: args
             .links

@@ -60,6 +60,8 @@ pub struct Options {
     pub duration: Duration,
     /// The server's `max_wait` for the concurrent-agents figure (0 = greedy batching).
     pub max_wait: Duration,
+    /// The server's `idle_spin` ([`ServerConfig::idle_spin`]) for every figure over a link.
+    pub idle_spin: Duration,
     /// A Zenoh config overlay (JSON5, [`BusConfig::zenoh_config`]) for both sessions, e.g. a
     /// deployment's transport settings.
     pub zenoh_config: Option<PathBuf>,
@@ -257,6 +259,7 @@ impl Served<'_> {
         cfg.watch = None;
         cfg.max_batch = n;
         cfg.max_wait = opts.max_wait;
+        cfg.idle_spin = opts.idle_spin;
         let srv = server::start(srv_session, cfg).await?;
         let result = async {
             let client = PolicyClient::new(cli_session, "bench", Duration::from_secs(2))?;
@@ -380,7 +383,11 @@ impl Served<'_> {
             format!("{tag}: served, {what}"),
             rate,
             "samples/s",
-            format!("max_batch {n}, max_wait {} us", opts.max_wait.as_micros()),
+            format!(
+                "max_batch {n}, max_wait {} us, idle_spin {} us",
+                opts.max_wait.as_micros(),
+                opts.idle_spin.as_micros()
+            ),
         ));
         rows.push(Row::new(
             format!("{tag}:   ratio to bare b={n} throughput"),

@@ -118,6 +118,10 @@ pub struct ServerConfig {
     pub max_batch: usize,
     /// Longest wait for more requests after the first one of a batch (0 = take what is queued).
     pub max_wait: Duration,
+    /// How long an idle inference thread polls its queue (yielding the core between polls)
+    /// before it sleeps until the next request (0 = it sleeps at once). A request that comes
+    /// within it skips the thread's wake-up, at the price of that much CPU after each batch.
+    pub idle_spin: Duration,
     /// Largest batch one request may carry.
     pub max_request_batch: u32,
     /// Requests queued per policy before new ones are answered `STATUS_OVERLOADED`.
@@ -144,6 +148,7 @@ impl ServerConfig {
             bus: BusConfig::default(),
             max_batch: 256,
             max_wait: Duration::ZERO,
+            idle_spin: Duration::ZERO,
             max_request_batch: 4096,
             queue_capacity: 4096,
             options: ModelOptions::default(),

@@ -74,6 +74,7 @@ pub(super) async fn spawn(
         answers,
         max_batch: cfg.max_batch,
         max_wait: cfg.max_wait,
+        idle_spin: cfg.idle_spin,
         maps: Vec::new(),
         states: Vec::new(),
         commands: Vec::new(),
@@ -108,6 +109,8 @@ struct Worker {
     answers: Arc<Answers>,
     max_batch: usize,
     max_wait: Duration,
+    /// How long the idle thread polls the queue before it sleeps ([`ServerConfig::idle_spin`]).
+    idle_spin: Duration,
     /// The model's inputs for the batch being run, reused from batch to batch.
     maps: Vec<f32>,
     states: Vec<f32>,
@@ -216,7 +219,7 @@ impl Worker {
         loop {
             let first = match carry.take() {
                 Some(j) => j,
-                None => match self.jobs.recv() {
+                None => match self.next_work() {
                     Ok(Work::Job(j)) => j,
                     Ok(Work::Swap(m)) => {
                         self.swap(*m);
@@ -231,6 +234,23 @@ impl Worker {
                 self.swap(*m);
             }
         }
+    }
+
+    /// The next work from the queue: polled for up to `idle_spin` (yielding the core between
+    /// polls), then waited for.
+    fn next_work(&self) -> Result<Work, mpsc::RecvError> {
+        if !self.idle_spin.is_zero() {
+            let until = Instant::now() + self.idle_spin;
+            loop {
+                match self.jobs.try_recv() {
+                    Ok(w) => return Ok(w),
+                    Err(TryRecvError::Disconnected) => return Err(mpsc::RecvError),
+                    Err(TryRecvError::Empty) if Instant::now() >= until => break,
+                    Err(TryRecvError::Empty) => std::thread::yield_now(),
+                }
+            }
+        }
+        self.jobs.recv()
     }
 
     /// Forms a batch that starts with `first`: takes what is queued until the batch holds
