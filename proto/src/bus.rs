@@ -413,20 +413,112 @@ pub async fn loopback_pair() -> Result<(zenoh::Session, zenoh::Session, String),
     Ok((listener, connector, endpoint))
 }
 
-/// A free UDP port on 127.0.0.1 (MAVLink links of tests and `dynav sitl`).
+/// A free UDP port on 127.0.0.1 (MAVLink links of tests and `dynav sitl`), drawn as
+/// [`free_loopback_port`] draws its ports.
 pub fn free_loopback_udp_port() -> std::io::Result<u16> {
-    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
+    free_port_below_ephemeral(
+        |p| std::net::UdpSocket::bind(("127.0.0.1", p)).is_ok(),
+        || Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()),
+    )
 }
 
 /// A free TCP port on 127.0.0.1 (for tests and embedded setups that must know the port).
+///
+/// The port is free when this returns, and the caller binds it later. It is drawn from below
+/// the kernel's ephemeral range (Linux's `ip_local_port_range`, 32768-60999 by default), the
+/// range from which `bind(0)` and every outgoing connection take their local port: a port from
+/// `bind(0)` can be handed to another process's outgoing connection in the gap before the
+/// caller listens on it, and the listener then fails with "address in use". Successive calls
+/// in one process return different ports; the start is drawn per process, so processes started
+/// side by side rarely probe the same ports.
 pub fn free_loopback_port() -> std::io::Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
-    Ok(l.local_addr()?.port())
+    free_port_below_ephemeral(
+        |p| std::net::TcpListener::bind(("127.0.0.1", p)).is_ok(),
+        || Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()),
+    )
+}
+
+/// The lowest port [`free_loopback_port`] draws: above the well-known ports and zenohd's 7447.
+/// Ports in the draw that a service on the machine holds fail the probe and are skipped.
+const FREE_PORT_LOW: u16 = 10_000;
+
+/// The kernel's ephemeral range, `(first, last)`; Linux's default where it cannot be read.
+fn ephemeral_port_range() -> (u16, u16) {
+    parse_port_range(&std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range").unwrap_or_default())
+        .unwrap_or((32768, 60999))
+}
+
+/// `"32768\t60999\n"` -> `(32768, 60999)`.
+fn parse_port_range(text: &str) -> Option<(u16, u16)> {
+    let mut it = text.split_whitespace().map(str::parse::<u16>);
+    match (it.next(), it.next()) {
+        (Some(Ok(first)), Some(Ok(last))) if first <= last => Some((first, last)),
+        _ => None,
+    }
+}
+
+/// The first port from a per-process cursor through `[FREE_PORT_LOW, ephemeral start)` that
+/// `probe` can bind; `fallback` (`bind(0)`) where that range is too small or all taken.
+fn free_port_below_ephemeral(
+    probe: impl Fn(u16) -> bool,
+    fallback: impl FnOnce() -> std::io::Result<u16>,
+) -> std::io::Result<u16> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    use std::sync::OnceLock;
+    static START: OnceLock<u32> = OnceLock::new();
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let (first_ephemeral, _) = ephemeral_port_range();
+    let span = u32::from(first_ephemeral.saturating_sub(FREE_PORT_LOW));
+    if span < 1000 {
+        return fallback();
+    }
+    let start = *START.get_or_init(|| {
+        let nanos =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+        // A multiplicative hash of pid and clock: neighbouring pids start far apart.
+        (std::process::id().wrapping_mul(2_654_435_761) ^ nanos.wrapping_mul(40_503)) % span
+    });
+    for _ in 0..span {
+        let i = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = FREE_PORT_LOW + ((start + i) % span) as u16;
+        if probe(port) {
+            return Ok(port);
+        }
+    }
+    fallback()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn free_ports_lie_below_the_ephemeral_range_and_differ_between_calls() {
+        assert_eq!(parse_port_range("32768\t60999\n"), Some((32768, 60999)));
+        assert_eq!(parse_port_range("1024 65000"), Some((1024, 65000)));
+        assert_eq!(parse_port_range("60999 32768"), None);
+        assert_eq!(parse_port_range(""), None);
+        assert_eq!(parse_port_range("x 2"), None);
+        let (first_ephemeral, _) = ephemeral_port_range();
+        let tcp: Vec<u16> = (0..20).map(|_| free_loopback_port().expect("tcp port")).collect();
+        let udp: Vec<u16> = (0..20).map(|_| free_loopback_udp_port().expect("udp port")).collect();
+        for p in tcp.iter().chain(&udp) {
+            if first_ephemeral >= FREE_PORT_LOW + 1000 {
+                assert!(
+                    (FREE_PORT_LOW..first_ephemeral).contains(p),
+                    "{p} outside [{FREE_PORT_LOW}, {first_ephemeral})"
+                );
+            }
+        }
+        let distinct: std::collections::BTreeSet<u16> = tcp.iter().copied().collect();
+        assert_eq!(distinct.len(), tcp.len(), "{tcp:?}");
+        // What it returns can be listened on.
+        for p in &tcp[..3] {
+            std::net::TcpListener::bind(("127.0.0.1", *p)).expect("listen on the port");
+        }
+        // No port in the range: the fallback answers.
+        assert_eq!(free_port_below_ephemeral(|_| false, || Ok(7)).expect("fallback"), 7);
+    }
 
     #[test]
     fn defaults_are_loopback_without_scouting() {

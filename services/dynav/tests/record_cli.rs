@@ -13,11 +13,23 @@ fn dynav() -> Command {
     c
 }
 
-struct Kill(Child);
+/// A `dynav sim` killed when dropped; its stderr goes to a file, so a test that waits in vain
+/// can say whether the sim is up and what it said.
+struct Kill(Child, PathBuf);
 impl Drop for Kill {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
+    }
+}
+impl Kill {
+    fn state(&mut self) -> String {
+        let status = match self.0.try_wait() {
+            Ok(None) => "running".to_string(),
+            Ok(Some(s)) => format!("exited ({s})"),
+            Err(e) => format!("unknown ({e})"),
+        };
+        format!("the sim is {status}; its stderr:\n{}", std::fs::read_to_string(&self.1).unwrap_or_default())
     }
 }
 
@@ -36,14 +48,15 @@ impl Drop for Dir {
     }
 }
 
-fn sim(port: u16) -> Kill {
+fn sim(port: u16, dir: &Dir) -> Kill {
+    let log = dir.0.join("sim.stderr");
     let child = dynav()
         .args(["sim", "--agents", "4", "--rate", "1", "--listen", &format!("tcp/127.0.0.1:{port}")])
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("sim log"))
         .spawn()
         .expect("start dynav sim");
-    Kill(child)
+    Kill(child, log)
 }
 
 fn recorder(port: u16, out: &Path, extra: &[&str]) -> Child {
@@ -57,11 +70,28 @@ fn recorder(port: u16, out: &Path, extra: &[&str]) -> Child {
         .expect("start dynav record")
 }
 
-fn wait_for_size(path: &Path, bytes: u64, timeout: Duration) {
+/// Waits until `path` holds `bytes`; if it does not in time, fails with `why()` (the state of
+/// the processes that should have written it).
+fn wait_for_size(path: &Path, bytes: u64, timeout: Duration, mut why: impl FnMut() -> String) {
     let deadline = Instant::now() + timeout;
     while std::fs::metadata(path).map(|m| m.len()).unwrap_or(0) < bytes {
-        assert!(Instant::now() < deadline, "{} did not reach {bytes} bytes", path.display());
+        assert!(Instant::now() < deadline, "{} did not reach {bytes} bytes; {}", path.display(), why());
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether a recorder is still running; its exit status and stderr if not.
+fn recorder_state(rec: &mut Child) -> String {
+    match rec.try_wait() {
+        Ok(None) => "running".into(),
+        Ok(Some(s)) => {
+            let mut err = String::new();
+            if let Some(mut e) = rec.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            format!("exited ({s}) with stderr:\n{err}")
+        }
+        Err(e) => format!("unknown ({e})"),
     }
 }
 
@@ -69,11 +99,13 @@ fn wait_for_size(path: &Path, bytes: u64, timeout: Duration) {
 fn sigkill_mid_session_then_recover() {
     let dir = Dir::new("kill");
     let port = free_loopback_port().expect("port");
-    let _sim = sim(port);
+    let mut sim = sim(port, &dir);
     let file = dir.0.join("crash.mcap");
     let mut rec = recorder(port, &file, &["--flush-interval", "200ms"]);
     // Header + session metadata, then at least a few chunks of agent traffic.
-    wait_for_size(&file, 200_000, Duration::from_secs(30));
+    wait_for_size(&file, 200_000, Duration::from_secs(30), || {
+        format!("the recorder is {}; {}", recorder_state(&mut rec), sim.state())
+    });
     std::thread::sleep(Duration::from_millis(500));
     let killed_at = dynav_proto::msg::std_msgs::now_ns();
     rec.kill().expect("SIGKILL the recorder");
@@ -138,11 +170,14 @@ fn wait_with_timeout(mut child: Child, timeout: Duration) -> std::process::Outpu
 fn sigint_and_sigterm_finish_the_file() {
     let dir = Dir::new("term");
     let port = free_loopback_port().expect("port");
-    let _sim = sim(port);
+    let mut sim = sim(port, &dir);
     let files = [dir.0.join("int.mcap"), dir.0.join("term.mcap")];
-    let recs: Vec<Child> = files.iter().map(|f| recorder(port, f, &[])).collect();
+    let mut recs: Vec<Child> = files.iter().map(|f| recorder(port, f, &[])).collect();
     for f in &files {
-        wait_for_size(f, 1, Duration::from_secs(30));
+        wait_for_size(f, 1, Duration::from_secs(30), || {
+            let states: Vec<String> = recs.iter_mut().map(recorder_state).collect();
+            format!("the recorders are {}; {}", states.join(", "), sim.state())
+        });
     }
     std::thread::sleep(Duration::from_millis(1500));
     for (rec, sig) in recs.iter().zip(["-INT", "-TERM"]) {

@@ -148,14 +148,12 @@ mod tests {
         w.add_dynamic([0.0, -2.0], 1.5, [1.0, 0.5], 0.25);
         let mut out = [0.0; PRIVILEGED_LEN];
         write(&w, [0.0, 0.0, 1.5], [0.0, 0.0, 0.0], &mut out);
+        // The one obstacle fills slot 0, which the mask of 1 covers; the other dynamic slots'
+        // vector values (4..24), outside it, are empty.
         let m1 = dynamic_slots_mask(1);
-        for i in 0..36 {
-            // Slot 0's four vector values are set; the other vector values of the
-            // dynamic slots are zero, so only slot 0's may be nonzero under the mask.
-            if m1[i] == 0.0 && i < 4 * PRIVILEGED_DYNAMIC {
-                assert_eq!(out[i], 0.0, "value {i}");
-            }
-        }
+        assert!(m1[..4].iter().all(|&x| x == 1.0) && m1[4..4 * PRIVILEGED_DYNAMIC].iter().all(|&x| x == 0.0));
+        assert!(out[..4].iter().any(|&x| x != 0.0), "{:?}", &out[..4]);
+        assert!(out[4..4 * PRIVILEGED_DYNAMIC].iter().all(|&x| x == 0.0), "{:?}", &out[4..4 * PRIVILEGED_DYNAMIC]);
         assert_eq!((out[36], out[37]), (1.75, 1.0));
     }
 
