@@ -7,6 +7,32 @@ use dynav_policy::server::{self, ModelSource, ServerConfig};
 use std::path::PathBuf;
 use std::time::Duration;
 
+/// How the policy server forms its batches: the flags `dynav serve` and `dynav bench policy`
+/// share.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct BatchingArgs {
+    /// Longest wait for more requests after the first of a batch, microseconds (0 = greedy).
+    #[arg(long, default_value_t = 0)]
+    pub max_wait_us: u64,
+    /// How long an idle inference thread polls for the next request before it sleeps,
+    /// microseconds (0 = sleep at once): a request within it skips a thread wake-up, at the
+    /// cost of that much CPU after each batch.
+    #[arg(long, default_value_t = 0)]
+    pub idle_spin_us: u64,
+}
+
+impl BatchingArgs {
+    /// `--max-wait-us` as the server's `max_wait`.
+    pub fn max_wait(&self) -> Duration {
+        Duration::from_micros(self.max_wait_us)
+    }
+
+    /// `--idle-spin-us` as the server's `idle_spin`.
+    pub fn idle_spin(&self) -> Duration {
+        Duration::from_micros(self.idle_spin_us)
+    }
+}
+
 /// Serve ONNX policies on the bus.
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -19,14 +45,8 @@ pub struct ServeArgs {
     /// Most observations in one inference batch.
     #[arg(long, default_value_t = 256)]
     pub max_batch: usize,
-    /// Longest wait for more requests after the first of a batch, microseconds (0 = greedy).
-    #[arg(long, default_value_t = 0)]
-    pub max_wait_us: u64,
-    /// How long an idle inference thread polls for the next request before it sleeps,
-    /// microseconds (0 = sleep at once): a request within it skips a thread wake-up, at the
-    /// cost of that much CPU after each batch.
-    #[arg(long, default_value_t = 0)]
-    pub idle_spin_us: u64,
+    #[command(flatten)]
+    pub batching: BatchingArgs,
     /// Largest batch a single request may carry.
     #[arg(long, default_value_t = 4096)]
     pub max_request_batch: u32,
@@ -82,8 +102,8 @@ pub fn run(args: ServeArgs, rt: tokio::runtime::Runtime) -> Result<()> {
     let mut cfg = ServerConfig::new(models);
     cfg.bus = args.zenoh.to_bus();
     cfg.max_batch = args.max_batch;
-    cfg.max_wait = Duration::from_micros(args.max_wait_us);
-    cfg.idle_spin = Duration::from_micros(args.idle_spin_us);
+    cfg.max_wait = args.batching.max_wait();
+    cfg.idle_spin = args.batching.idle_spin();
     cfg.max_request_batch = args.max_request_batch;
     cfg.options = opts;
     cfg.watch = (!args.no_watch).then(|| Duration::from_millis(500));
@@ -109,14 +129,9 @@ pub struct BenchPolicyArgs {
     /// Seconds per throughput figure.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
-    /// The server's max wait for more requests in the concurrent-agents figure, microseconds.
-    #[arg(long, default_value_t = 0)]
-    pub max_wait_us: u64,
-    /// How long an idle inference thread polls for the next request before it sleeps,
-    /// microseconds (0 = sleep at once): a request within it skips a thread wake-up, at the
-    /// cost of that much CPU after each batch.
-    #[arg(long, default_value_t = 0)]
-    pub idle_spin_us: u64,
+    /// The measured server's batching, for every figure over a link.
+    #[command(flatten)]
+    pub batching: BatchingArgs,
     /// ONNX Runtime library to load.
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
@@ -146,8 +161,8 @@ pub fn bench(args: BenchPolicyArgs, rt: tokio::runtime::Runtime) -> Result<()> {
         requests: args.requests,
         agents: args.agents,
         duration: Duration::from_secs_f64(args.seconds),
-        max_wait: Duration::from_micros(args.max_wait_us),
-        idle_spin: Duration::from_micros(args.idle_spin_us),
+        max_wait: args.batching.max_wait(),
+        idle_spin: args.batching.idle_spin(),
         zenoh_config: args.zenoh_config.clone(),
         links: args
             .links
