@@ -642,10 +642,23 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
         let (timeouts, collisions) = (a.timeout_after_reaching_rate, a.collision_after_reaching_rate);
         if timeouts > 0.0 || collisions > 0.0 {
             s.push_str(&format!(
-                "{}: after reaching the goal (within its reach radius) and before holding it, {:.1}% of the episodes timed out and {:.1}% collided\n",
+                "{}: after reaching the goal (within its reach radius) and before holding it, {:.1}% of the episodes timed out and {:.1}% collided",
                 r.scenario,
                 timeouts * 100.0,
                 collisions * 100.0
+            ));
+            if collisions > 0.0 {
+                s.push_str(&format!(
+                    " ({:.2} s after arriving at {:.2} m/s)",
+                    a.reach_to_collision_s, a.reach_speed_collided
+                ));
+            }
+            s.push('\n');
+        }
+        if a.success_rate > 0.0 {
+            s.push_str(&format!(
+                "{}: the successes arrived at the goal at {:.2} m/s and held it {:.2} s after arriving\n",
+                r.scenario, a.reach_speed_success, a.reach_to_success_s
             ));
         }
     }

@@ -77,9 +77,29 @@ pub struct EpisodeMetrics {
     pub impact: Option<Impact>,
     /// Sum of rewards.
     pub episode_return: f32,
-    /// Whether the drone came within the goal's reach radius at any time (a timeout with it
-    /// reached the goal and did not hold it).
-    pub reached_goal: bool,
+    /// When and how fast the drone first came within the goal's reach radius, if it did (a
+    /// timeout or collision with it reached the goal and did not hold it).
+    pub first_reach: Option<GoalReach>,
+}
+
+impl EpisodeMetrics {
+    /// Whether the drone came within the goal's reach radius at any time.
+    pub fn reached_goal(&self) -> bool {
+        self.first_reach.is_some()
+    }
+}
+
+/// The drone's first entry into the goal's reach radius in an episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalReach {
+    /// Episode time of the entry, seconds.
+    pub time_s: f32,
+    /// Horizontal speed then, m/s: how fast it arrived, which is what it must shed to hold the
+    /// goal.
+    pub speed: f32,
+    /// Seconds from the entry to the end of the episode (the whole episode time `hold_s` plus
+    /// any excursions for a success; how long it survived near the goal for a collision).
+    pub until_end_s: f32,
 }
 
 /// Result of one step.
@@ -126,8 +146,8 @@ pub struct Env {
     time: f32,
     path: f32,
     reached_at: Option<(f32, f32)>,
-    /// Came within the reach radius at some time of this episode.
-    ever_reached: bool,
+    /// The first entry into the reach radius in this episode: (time, horizontal speed).
+    first_reach: Option<(f32, f32)>,
     hold: f32,
     min_clearance: f32,
     hit: Option<Surface>,
@@ -202,7 +222,7 @@ impl Env {
             time: 0.0,
             path: 0.0,
             reached_at: None,
-            ever_reached: false,
+            first_reach: None,
             hold: 0.0,
             min_clearance: f32::INFINITY,
             hit: None,
@@ -271,7 +291,7 @@ impl Env {
         self.time = 0.0;
         self.path = 0.0;
         self.reached_at = None;
-        self.ever_reached = false;
+        self.first_reach = None;
         self.hold = 0.0;
         self.min_clearance = f32::INFINITY;
         self.hit = None;
@@ -395,7 +415,9 @@ impl Env {
                 if self.reached_at.is_none() {
                     self.reached_at = Some((self.time, self.path));
                 }
-                self.ever_reached = true;
+                if self.first_reach.is_none() {
+                    self.first_reach = Some((self.time, self.drone.vel[0].hypot(self.drone.vel[1])));
+                }
                 self.hold += dt;
                 if self.hold + 1e-6 >= self.cfg.goal.hold_s {
                     succeeded = true;
@@ -472,7 +494,11 @@ impl Env {
                 hit: if outcome == Outcome::Collision { self.hit } else { None },
                 impact: if outcome == Outcome::Collision { self.impact } else { None },
                 episode_return: self.episode_return,
-                reached_goal: self.ever_reached,
+                first_reach: self.first_reach.map(|(at, speed)| GoalReach {
+                    time_s: at,
+                    speed,
+                    until_end_s: self.time - at,
+                }),
             }
         });
         lap(&mut self.profile, &mut t, |p| &mut p.reward_ns);
@@ -683,9 +709,18 @@ mod tests {
         let mut unholdable = empty.clone();
         unholdable.goal.hold_s = 1000.0;
         let seed = (0..20).find(|&s| run(empty.clone(), s).outcome == Outcome::Success).expect("a success");
-        assert!(run(empty, seed).reached_goal);
+        let success = run(empty.clone(), seed);
+        let reach = success.first_reach.expect("reached");
+        // A success holds the goal `hold_s` from the entry (one physics step of slack), and the
+        // seeker arrives flying.
+        assert!((reach.until_end_s - empty.goal.hold_s).abs() < 0.02, "{reach:?}");
+        assert!(reach.speed > 0.5 && reach.time_s > 0.0 && reach.time_s <= success.time_s + 1e-3, "{reach:?}");
         let timeout = run(unholdable, seed);
-        assert_eq!((timeout.outcome, timeout.reached_goal), (Outcome::Timeout, true));
+        assert_eq!((timeout.outcome, timeout.reached_goal()), (Outcome::Timeout, true));
+        // The same flight, so the same entry; the timeout then hovers to the step limit.
+        let t_reach = timeout.first_reach.expect("reached");
+        assert_eq!((t_reach.time_s, t_reach.speed), (reach.time_s, reach.speed));
+        assert!((t_reach.time_s + t_reach.until_end_s - timeout.time_s).abs() < 1e-3, "{t_reach:?} {}", timeout.time_s);
         // A crash on the way never reached it.
         let mut env = Env::new(Arc::new(SimConfig::default()), Scenario::Training, 3).unwrap();
         let m = loop {
@@ -694,12 +729,22 @@ mod tests {
             }
         };
         assert_eq!(m.outcome, Outcome::Collision);
-        assert!(!m.reached_goal);
+        assert!(!m.reached_goal());
         // The aggregate counts each kind: one timeout and one collision after reaching, of three.
         let hit_there = EpisodeMetrics { outcome: Outcome::Collision, hit: Some(Surface::Dynamic), ..timeout.clone() };
         let a = crate::service::aggregate([&timeout, &m, &hit_there]);
         assert_eq!((a.timeout_rate, a.collision_rate), (1.0 / 3.0, 2.0 / 3.0));
         assert_eq!((a.timeout_after_reaching_rate, a.collision_after_reaching_rate), (1.0 / 3.0, 1.0 / 3.0));
+        // Arrival speed and survival near the goal of the collision after reaching, and of the
+        // successes (none here).
+        let hit_reach = hit_there.first_reach.expect("reached");
+        assert_eq!(
+            (a.reach_speed_collided, a.reach_to_collision_s),
+            (hit_reach.speed as f64, hit_reach.until_end_s as f64)
+        );
+        assert_eq!(a.reach_speed_success, 0.0);
+        let b = crate::service::aggregate([&success, &hit_there]);
+        assert_eq!((b.reach_speed_success, b.reach_to_success_s), (reach.speed as f64, reach.until_end_s as f64));
     }
 
     #[test]

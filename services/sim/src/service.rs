@@ -127,6 +127,17 @@ pub struct Aggregate {
     pub timeout_after_reaching_rate: f64,
     /// Fraction that collided after coming within the goal's reach radius.
     pub collision_after_reaching_rate: f64,
+    /// Mean horizontal speed at the first entry into the goal's reach radius, m/s, over the
+    /// successful episodes (0 without any).
+    pub reach_speed_success: f64,
+    /// Mean seconds from the first entry into the reach radius to success, over the successful
+    /// episodes (`hold_s` for a drone that stops at once; more for one that loiters).
+    pub reach_to_success_s: f64,
+    /// The same over the episodes that collided after reaching the goal (0 without any).
+    pub reach_speed_collided: f64,
+    /// Mean seconds from the first entry into the reach radius to the hit, over the episodes
+    /// that collided after reaching the goal (0 without any).
+    pub reach_to_collision_s: f64,
     /// Mean average speed over successful episodes, m/s.
     pub average_speed: f64,
     /// Mean `R_l` over successful episodes.
@@ -142,18 +153,31 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
     let (mut n, mut ok, mut col, mut v, mut r, mut t) = (0usize, 0usize, 0usize, 0.0, 0.0, 0.0);
     let (mut hits, mut timeouts, mut reached_timeouts, mut reached_collisions) = ([0usize; 3], 0usize, 0usize, 0usize);
     let mut impacts = Vec::new();
+    // Sums over the successes, and over the collisions after reaching: arrival speed, and
+    // (collisions) time from arrival to the hit.
+    let (mut ok_reach_v, mut ok_reach_t, mut ok_reached) = (0.0, 0.0, 0usize);
+    let (mut col_reach_v, mut col_reach_t) = (0.0, 0.0);
     for m in episodes {
         n += 1;
         match m.outcome {
             Outcome::Success => {
                 ok += 1;
+                if let Some(r) = m.first_reach {
+                    ok_reach_v += r.speed as f64;
+                    ok_reach_t += r.until_end_s as f64;
+                    ok_reached += 1;
+                }
                 v += m.average_speed as f64;
                 r += m.path_ratio as f64;
                 t += m.time_s as f64;
             }
             Outcome::Collision => {
                 col += 1;
-                reached_collisions += usize::from(m.reached_goal);
+                if let Some(r) = m.first_reach {
+                    reached_collisions += 1;
+                    col_reach_v += r.speed as f64;
+                    col_reach_t += r.until_end_s as f64;
+                }
                 match m.hit {
                     Some(Surface::Static) => hits[0] += 1,
                     Some(Surface::Dynamic) => {
@@ -166,7 +190,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
             }
             Outcome::Timeout => {
                 timeouts += 1;
-                reached_timeouts += usize::from(m.reached_goal);
+                reached_timeouts += usize::from(m.reached_goal());
             }
         }
     }
@@ -183,6 +207,10 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         timeout_rate: rate(timeouts),
         timeout_after_reaching_rate: rate(reached_timeouts),
         collision_after_reaching_rate: rate(reached_collisions),
+        reach_speed_success: ok_reach_v / ok_reached.max(1) as f64,
+        reach_to_success_s: ok_reach_t / ok_reached.max(1) as f64,
+        reach_speed_collided: col_reach_v / reached_collisions.max(1) as f64,
+        reach_to_collision_s: col_reach_t / reached_collisions.max(1) as f64,
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,
