@@ -430,7 +430,9 @@ pub fn free_loopback_udp_port() -> std::io::Result<u16> {
 /// `bind(0)` can be handed to another process's outgoing connection in the gap before the
 /// caller listens on it, and the listener then fails with "address in use". Successive calls
 /// in one process return different ports; the start is drawn per process, so processes started
-/// side by side rarely probe the same ports.
+/// side by side rarely probe the same ports. The cost: a long-lived user (the learner's loopback
+/// sessions, `dynav demo`, `dynav sitl`) holds a port of that range for its run, which a service
+/// started later with a fixed port there would find taken.
 pub fn free_loopback_port() -> std::io::Result<u16> {
     free_port_below_ephemeral(
         |p| std::net::TcpListener::bind(("127.0.0.1", p)).is_ok(),
@@ -480,7 +482,7 @@ fn free_port_below_ephemeral(
     });
     for _ in 0..span {
         let i = NEXT.fetch_add(1, Ordering::Relaxed);
-        let port = FREE_PORT_LOW + ((start + i) % span) as u16;
+        let port = FREE_PORT_LOW + (start.wrapping_add(i) % span) as u16;
         if probe(port) {
             return Ok(port);
         }

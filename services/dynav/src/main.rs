@@ -446,6 +446,20 @@ mod tests {
     }
 
     #[test]
+    fn the_command_line_is_consistent_and_the_batching_flags_reach_both_commands() {
+        // clap's own checks of every command (duplicate ids, conflicting flags, bad defaults).
+        <Cli as clap::CommandFactory>::command().debug_assert();
+        let flags = ["--max-wait-us", "250", "--idle-spin-us", "40"];
+        let serve = Cli::try_parse_from(["dynav", "serve", "--model", "m.onnx", "--name", "p"].iter().chain(&flags));
+        match serve.unwrap().command {
+            Command::Serve(a) => assert_eq!((a.batching.max_wait_us, a.batching.idle_spin_us), (250, 40)),
+            other => panic!("parsed as {other:?}"),
+        }
+        let bench = Cli::try_parse_from(["dynav", "bench", "policy", "--model", "m.onnx"].iter().chain(&flags));
+        assert!(bench.is_ok(), "{bench:?}");
+    }
+
+    #[test]
     fn bridge_is_the_shared_bridge_command() {
         match Cli::try_parse_from(["dynav", "bridge", "--goal", "-3.5,12", "--auto-engage", "--mode", "client"])
             .unwrap()

@@ -7,8 +7,8 @@ use dynav_policy::server::{self, ModelSource, ServerConfig};
 use std::path::PathBuf;
 use std::time::Duration;
 
-/// How the policy server forms its batches: the flags `dynav serve` and `dynav bench policy`
-/// share.
+// How the policy server forms its batches: the flags `dynav serve` and `dynav bench policy`
+// share. (A `//` comment: clap would take a doc comment here as the parent command's about.)
 #[derive(Args, Debug, Clone, Copy)]
 pub struct BatchingArgs {
     /// Longest wait for more requests after the first of a batch, microseconds (0 = greedy).
@@ -129,7 +129,7 @@ pub struct BenchPolicyArgs {
     /// Seconds per throughput figure.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
-    /// The measured server's batching, for every figure over a link.
+    // The measured server's batching, for every figure over a link.
     #[command(flatten)]
     pub batching: BatchingArgs,
     /// ONNX Runtime library to load.

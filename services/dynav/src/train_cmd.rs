@@ -647,18 +647,15 @@ pub fn format_results(results: &[ScenarioResult]) -> String {
                 timeouts * 100.0,
                 collisions * 100.0
             ));
-            if collisions > 0.0 {
-                s.push_str(&format!(
-                    " ({:.2} s after arriving at {:.2} m/s)",
-                    a.reach_to_collision_s, a.reach_speed_collided
-                ));
+            if let (Some(t), Some(v)) = (a.reach_to_collision_s, a.reach_speed_collided) {
+                s.push_str(&format!(" ({t:.2} s after arriving at {v:.2} m/s)"));
             }
             s.push('\n');
         }
-        if a.success_rate > 0.0 {
+        if let (Some(v), Some(t)) = (a.reach_speed_success, a.reach_to_success_s) {
             s.push_str(&format!(
-                "{}: the successes arrived at the goal at {:.2} m/s and held it {:.2} s after arriving\n",
-                r.scenario, a.reach_speed_success, a.reach_to_success_s
+                "{}: the successes arrived at the goal at {v:.2} m/s and held it {t:.2} s after arriving\n",
+                r.scenario
             ));
         }
     }

@@ -80,19 +80,23 @@ fn wait_for_size(path: &Path, bytes: u64, timeout: Duration, mut why: impl FnMut
     }
 }
 
-/// Whether a recorder is still running; its exit status and stderr if not.
+/// For a test that gives up on a recorder: whether it was still running (it is killed then, so
+/// no recorder outlives the failed test) or how it had exited, and what it wrote on stderr.
 fn recorder_state(rec: &mut Child) -> String {
-    match rec.try_wait() {
-        Ok(None) => "running".into(),
-        Ok(Some(s)) => {
-            let mut err = String::new();
-            if let Some(mut e) = rec.stderr.take() {
-                let _ = std::io::Read::read_to_string(&mut e, &mut err);
-            }
-            format!("exited ({s}) with stderr:\n{err}")
+    let state = match rec.try_wait() {
+        Ok(None) => {
+            let _ = rec.kill();
+            let _ = rec.wait();
+            "running (now killed)".to_string()
         }
+        Ok(Some(s)) => format!("exited ({s})"),
         Err(e) => format!("unknown ({e})"),
+    };
+    let mut err = String::new();
+    if let Some(mut e) = rec.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
     }
+    format!("{state}, with stderr:\n{err}")
 }
 
 #[test]

@@ -97,8 +97,9 @@ pub struct GoalReach {
     /// Horizontal speed then, m/s: how fast it arrived, which is what it must shed to hold the
     /// goal.
     pub speed: f32,
-    /// Seconds from the entry to the end of the episode (the whole episode time `hold_s` plus
-    /// any excursions for a success; how long it survived near the goal for a collision).
+    /// Seconds from the entry to the end of the episode: for a success, `hold_s` less one
+    /// physics step (the entry's step counts towards the hold) plus any time spent outside the
+    /// radius and coming back; for a collision, how long the drone lasted near the goal.
     pub until_end_s: f32,
 }
 
@@ -720,7 +721,9 @@ mod tests {
         // The same flight, so the same entry; the timeout then hovers to the step limit.
         let t_reach = timeout.first_reach.expect("reached");
         assert_eq!((t_reach.time_s, t_reach.speed), (reach.time_s, reach.speed));
-        assert!((t_reach.time_s + t_reach.until_end_s - timeout.time_s).abs() < 1e-3, "{t_reach:?} {}", timeout.time_s);
+        // It hovered there to the step limit (within a decision: the clock sums f32 ticks).
+        let episode_s = SimConfig::default().timing.episode_time_s;
+        assert!((t_reach.time_s + t_reach.until_end_s - episode_s).abs() < 0.05, "{t_reach:?}");
         // A crash on the way never reached it.
         let mut env = Env::new(Arc::new(SimConfig::default()), Scenario::Training, 3).unwrap();
         let m = loop {
@@ -740,11 +743,17 @@ mod tests {
         let hit_reach = hit_there.first_reach.expect("reached");
         assert_eq!(
             (a.reach_speed_collided, a.reach_to_collision_s),
-            (hit_reach.speed as f64, hit_reach.until_end_s as f64)
+            (Some(hit_reach.speed as f64), Some(hit_reach.until_end_s as f64))
         );
-        assert_eq!(a.reach_speed_success, 0.0);
+        assert_eq!((a.reach_speed_success, a.reach_to_success_s), (None, None));
         let b = crate::service::aggregate([&success, &hit_there]);
-        assert_eq!((b.reach_speed_success, b.reach_to_success_s), (reach.speed as f64, reach.until_end_s as f64));
+        assert_eq!(
+            (b.reach_speed_success, b.reach_to_success_s),
+            (Some(reach.speed as f64), Some(reach.until_end_s as f64))
+        );
+        // A success without a goal entry (a ball-dodge trial) leaves the successes' figures out.
+        let dodged = EpisodeMetrics { first_reach: None, ..success.clone() };
+        assert_eq!(crate::service::aggregate([&dodged]).reach_speed_success, None);
     }
 
     #[test]

@@ -128,16 +128,19 @@ pub struct Aggregate {
     /// Fraction that collided after coming within the goal's reach radius.
     pub collision_after_reaching_rate: f64,
     /// Mean horizontal speed at the first entry into the goal's reach radius, m/s, over the
-    /// successful episodes (0 without any).
-    pub reach_speed_success: f64,
-    /// Mean seconds from the first entry into the reach radius to success, over the successful
-    /// episodes (`hold_s` for a drone that stops at once; more for one that loiters).
-    pub reach_to_success_s: f64,
-    /// The same over the episodes that collided after reaching the goal (0 without any).
-    pub reach_speed_collided: f64,
-    /// Mean seconds from the first entry into the reach radius to the hit, over the episodes
-    /// that collided after reaching the goal (0 without any).
-    pub reach_to_collision_s: f64,
+    /// successful episodes that entered it (`None` without any: no success, or a scenario with no
+    /// goal to reach, such as the ball-dodge trials).
+    pub reach_speed_success: Option<f64>,
+    /// Mean seconds from the first entry into the reach radius to success, over the same
+    /// episodes (`hold_s` less one physics step for a drone that stops at once; more for one
+    /// that loiters or leaves the radius and comes back).
+    pub reach_to_success_s: Option<f64>,
+    /// Mean arrival speed over the episodes that collided after reaching the goal (`None`
+    /// without any).
+    pub reach_speed_collided: Option<f64>,
+    /// Mean seconds from the first entry into the reach radius to the hit, over the same
+    /// episodes.
+    pub reach_to_collision_s: Option<f64>,
     /// Mean average speed over successful episodes, m/s.
     pub average_speed: f64,
     /// Mean `R_l` over successful episodes.
@@ -195,6 +198,7 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         }
     }
     let okf = ok.max(1) as f64;
+    let mean = |sum: f64, count: usize| (count > 0).then(|| sum / count as f64);
     let rate = |k: usize| k as f64 / n.max(1) as f64;
     let dynamic_hits = DynamicHits::of(impacts.iter());
     Aggregate {
@@ -207,10 +211,10 @@ pub fn aggregate<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> 
         timeout_rate: rate(timeouts),
         timeout_after_reaching_rate: rate(reached_timeouts),
         collision_after_reaching_rate: rate(reached_collisions),
-        reach_speed_success: ok_reach_v / ok_reached.max(1) as f64,
-        reach_to_success_s: ok_reach_t / ok_reached.max(1) as f64,
-        reach_speed_collided: col_reach_v / reached_collisions.max(1) as f64,
-        reach_to_collision_s: col_reach_t / reached_collisions.max(1) as f64,
+        reach_speed_success: mean(ok_reach_v, ok_reached),
+        reach_to_success_s: mean(ok_reach_t, ok_reached),
+        reach_speed_collided: mean(col_reach_v, reached_collisions),
+        reach_to_collision_s: mean(col_reach_t, reached_collisions),
         average_speed: v / okf,
         path_ratio: r / okf,
         time_s: t / okf,
