@@ -467,19 +467,19 @@ fn free_port_below_ephemeral(
 ) -> std::io::Result<u16> {
     use std::sync::atomic::{AtomicU32, Ordering};
     use std::sync::OnceLock;
-    static START: OnceLock<u32> = OnceLock::new();
+    // The draw, fixed once per process: (cursor start, span), `None` for a range too small.
+    static DRAW: OnceLock<Option<(u32, u32)>> = OnceLock::new();
     static NEXT: AtomicU32 = AtomicU32::new(0);
-    let (first_ephemeral, _) = ephemeral_port_range();
-    let span = u32::from(first_ephemeral.saturating_sub(FREE_PORT_LOW));
-    if span < 1000 {
-        return fallback();
-    }
-    let start = *START.get_or_init(|| {
+    let draw = *DRAW.get_or_init(|| {
+        let (first_ephemeral, _) = ephemeral_port_range();
+        let span = u32::from(first_ephemeral.saturating_sub(FREE_PORT_LOW));
         let nanos =
             std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
         // A multiplicative hash of pid and clock: neighbouring pids start far apart.
-        (std::process::id().wrapping_mul(2_654_435_761) ^ nanos.wrapping_mul(40_503)) % span
+        (span >= 1000)
+            .then(|| ((std::process::id().wrapping_mul(2_654_435_761) ^ nanos.wrapping_mul(40_503)) % span, span))
     });
+    let Some((start, span)) = draw else { return fallback() };
     for _ in 0..span {
         let i = NEXT.fetch_add(1, Ordering::Relaxed);
         let port = FREE_PORT_LOW + (start.wrapping_add(i) % span) as u16;

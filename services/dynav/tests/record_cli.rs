@@ -24,12 +24,17 @@ impl Drop for Kill {
 }
 impl Kill {
     fn state(&mut self) -> String {
-        let status = match self.0.try_wait() {
-            Ok(None) => "running".to_string(),
-            Ok(Some(s)) => format!("exited ({s})"),
-            Err(e) => format!("unknown ({e})"),
-        };
+        let status = exit_state(&mut self.0).unwrap_or_else(|| "running".into());
         format!("the sim is {status}; its stderr:\n{}", std::fs::read_to_string(&self.1).unwrap_or_default())
+    }
+}
+
+/// How a child ended, or `None` while it runs.
+fn exit_state(child: &mut Child) -> Option<String> {
+    match child.try_wait() {
+        Ok(None) => None,
+        Ok(Some(s)) => Some(format!("exited ({s})")),
+        Err(e) => Some(format!("unknown ({e})")),
     }
 }
 
@@ -83,15 +88,11 @@ fn wait_for_size(path: &Path, bytes: u64, timeout: Duration, mut why: impl FnMut
 /// For a test that gives up on a recorder: whether it was still running (it is killed then, so
 /// no recorder outlives the failed test) or how it had exited, and what it wrote on stderr.
 fn recorder_state(rec: &mut Child) -> String {
-    let state = match rec.try_wait() {
-        Ok(None) => {
-            let _ = rec.kill();
-            let _ = rec.wait();
-            "running (now killed)".to_string()
-        }
-        Ok(Some(s)) => format!("exited ({s})"),
-        Err(e) => format!("unknown ({e})"),
-    };
+    let state = exit_state(rec).unwrap_or_else(|| {
+        let _ = rec.kill();
+        let _ = rec.wait();
+        "running (now killed)".into()
+    });
     let mut err = String::new();
     if let Some(mut e) = rec.stderr.take() {
         let _ = std::io::Read::read_to_string(&mut e, &mut err);
